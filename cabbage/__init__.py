@@ -1,0 +1,5 @@
+"""Cabbage: differential growth of open surfaces."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
