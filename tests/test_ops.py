@@ -1,0 +1,313 @@
+"""Topology operations: hand-computed tiny cases, random sequences, OpenMesh as an oracle."""
+
+from __future__ import annotations
+
+import numpy as np
+import openmesh
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cabbage.mesh import ops
+from cabbage.mesh.surface import (
+    COLLAPSE_MAX,
+    COLLAPSE_MEAN,
+    SPLIT_MEAN,
+    SPLIT_ZERO,
+    SurfaceMesh,
+)
+from cabbage.mesh.validate import assert_valid, topology
+from tests._meshes import grid, strip
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def corner_of(mesh: SurfaceMesh, a: int, b: int) -> int:
+    """A corner whose opposite edge is (a, b)."""
+    for f in np.flatnonzero(mesh.falive[: mesh.nf]):
+        for k in range(3):
+            if {int(mesh.F[f, (k + 1) % 3]), int(mesh.F[f, (k + 2) % 3])} == {a, b}:
+                return 3 * int(f) + k
+    raise KeyError((a, b))
+
+
+def alive_faces(mesh: SurfaceMesh) -> set[frozenset[int]]:
+    return {frozenset(map(int, mesh.F[f])) for f in np.flatnonzero(mesh.falive[: mesh.nf])}
+
+
+def quad() -> SurfaceMesh:
+    #  2 --- 3
+    #  | \   |      faces (0, 1, 2) and (1, 3, 2), diagonal 1-2
+    #  0 --- 1
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float)
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    return SurfaceMesh.from_arrays(V, F)
+
+
+def hexagon_fan(extra_ring: bool = False) -> SurfaceMesh:
+    ang = np.arange(6) * np.pi / 3
+    V = np.vstack([[0, 0, 0], np.c_[np.cos(ang), np.sin(ang), np.zeros(6)]])
+    F = np.array([[0, 1 + i, 1 + (i + 1) % 6] for i in range(6)])
+    return SurfaceMesh.from_arrays(V, F)
+
+
+MESHES = {
+    "disk": lambda: grid(5, 5, noise=0.05, seed=1),
+    "annulus": lambda: strip(12, 2, twist=False),
+    "mobius": lambda: strip(13, 2, twist=True),
+}
+
+
+def shape_mesh(kind: str) -> SurfaceMesh:
+    if kind == "punctured-torus":
+        from cabbage.mesh.shapes import make_shape
+
+        V, F = make_shape("punctured-torus")
+    else:
+        V, F = MESHES[kind]()
+    m = SurfaceMesh.from_arrays(V, F)
+    m.add_attribute("growth", SPLIT_MEAN, COLLAPSE_MEAN, 0.0)
+    m.add_attribute("picked", SPLIT_ZERO, COLLAPSE_MAX, 0.0)
+    return m
+
+
+# ----------------------------------------------------------------------------- tiny cases
+
+
+def test_split_interior_edge_at_loop_point():
+    m = quad()
+    c = corner_of(m, 1, 2)
+    new = ops.mesh_split_edge(m, c)
+    assert new == 4
+    assert_valid(m)
+    V = m.V
+    want = 3 / 8 * (V[1] + V[2]) + 1 / 8 * (V[0] + V[3])
+    np.testing.assert_allclose(V[4], want)
+    assert alive_faces(m) == {
+        frozenset(s) for s in [(0, 1, 4), (0, 4, 2), (1, 3, 4), (3, 2, 4)]
+    }
+    assert m.valence[4] == 4 and m.valence[0] == 3 and m.valence[3] == 3
+    assert m.vid[4] == 4 and m.next_id == 5
+
+
+def test_split_boundary_edge_at_midpoint():
+    m = quad()
+    new = ops.mesh_split_edge(m, corner_of(m, 0, 1))
+    assert_valid(m)
+    np.testing.assert_allclose(m.V[new], [0.5, 0, 0])
+    assert m.valence[new] == 3
+    assert alive_faces(m) == {frozenset(s) for s in [(0, 4, 2), (4, 1, 2), (1, 3, 2)]}
+
+
+def test_flip_quad_diagonal():
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [0.5, -1, 0], [0.5, 2, 0],
+                  [-1, 0.5, 0], [2, 0.5, 0]], dtype=float)
+    # a quad 0-1-3-2 with diagonal 1-2, padded so that every vertex has valence >= 4
+    F = np.array([[0, 1, 2], [1, 3, 2], [0, 4, 1], [2, 3, 5], [0, 2, 6], [1, 7, 3]])
+    m = SurfaceMesh.from_arrays(V, F)
+    # valences before: 0 and 3 have 4, 1 and 2 have 5; the flip moves one edge from 1-2 to 0-3
+    assert ops.mesh_flip_edge(m, corner_of(m, 1, 2))
+    assert_valid(m)
+    faces = alive_faces(m)
+    assert frozenset((0, 1, 3)) in faces and frozenset((0, 3, 2)) in faces
+    assert list(m.valence[:4]) == [5, 4, 4, 5]
+
+
+def test_flip_refusals():
+    m = quad()
+    # valence of 1 and 2 is 3: a flip would drop them to 2
+    assert not ops.mesh_flip_edge(m, corner_of(m, 1, 2))
+    # boundary edge
+    assert not ops.mesh_flip_edge(m, corner_of(m, 0, 1))
+    assert_valid(m)
+
+
+def test_flip_refuses_existing_edge():
+    # closed tetrahedron: flipping any edge would duplicate the opposite edge
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+    F = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 3, 2]])
+    m = SurfaceMesh.from_arrays(V, F)
+    m.valence[:4] = 9  # pretend the valence rule allows it: only the duplicate-edge rule refuses
+    assert not ops.mesh_flip_edge(m, corner_of(m, 0, 1))
+
+
+def test_collapse_interior_edge_hexagon():
+    m = hexagon_fan()
+    # collapse centre 0 into rim vertex 1: centre is interior, 1 is boundary -> keeps 1's place
+    s = ops.mesh_collapse_edge(m, corner_of(m, 0, 1))
+    assert s in (0, 1)
+    assert_valid(m)
+    assert m.n_faces == 4 and m.n_vertices == 6
+    np.testing.assert_allclose(m.V[s], [1, 0, 0])
+    assert topology(m).euler == 1
+
+
+def test_collapse_refuses_interior_edge_between_boundary_vertices():
+    m = quad()
+    assert ops.mesh_collapse_edge(m, corner_of(m, 1, 2)) == -1
+    assert_valid(m)
+
+
+def test_collapse_refuses_link_condition():
+    # a triangle strip closed into an annulus of 3 columns: the rim vertices of one ring are
+    # all mutually adjacent, so a collapse along the ring would pinch the hole shut
+    V, F = strip(3, 1)
+    m = SurfaceMesh.from_arrays(V, F)
+    before = alive_faces(m)
+    for f in range(m.nf):
+        for k in range(3):
+            assert ops.mesh_collapse_edge(m, 3 * f + k) == -1
+    assert alive_faces(m) == before
+
+
+def test_collapse_hands_pick_to_survivor():
+    m = hexagon_fan()
+    m.add_attribute("picked", SPLIT_ZERO, COLLAPSE_MAX, 0.0)
+    m.attr[2, 0] = 1.0  # rim vertex 2 picked
+    s = ops.mesh_collapse_edge(m, corner_of(m, 1, 2), keep="picked")
+    assert s == 2  # the picked endpoint survives
+    assert m.attr[s, 0] == 1.0
+    assert_valid(m)
+
+
+def test_collapse_boundary_edge_midpoint():
+    m = hexagon_fan()
+    s = ops.mesh_collapse_edge(m, corner_of(m, 1, 2))
+    assert s >= 0
+    assert_valid(m)
+    np.testing.assert_allclose(m.V[s], 0.5 * (np.array([1, 0, 0]) + [0.5, np.sqrt(3) / 2, 0]))
+
+
+def test_ear_removal():
+    m = quad()
+    # vertex 0 has neighbours 1 and 2 only, both on the boundary: an ear
+    assert ops.mesh_remove_ear(m, 0)
+    assert_valid(m)
+    assert alive_faces(m) == {frozenset((1, 3, 2))}
+    # the last triangle is a whole component: refused
+    assert not ops.mesh_remove_ear(m, 3)
+
+
+def test_attribute_rules_on_split():
+    m = quad()
+    m.add_attribute("growth", SPLIT_MEAN, COLLAPSE_MEAN, np.array([0.0, 0.2, 0.4, 1.0]))
+    m.add_attribute("picked", SPLIT_ZERO, COLLAPSE_MAX, np.array([1.0, 1.0, 0.0, 0.0]))
+    new = ops.mesh_split_edge(m, corner_of(m, 1, 2))
+    assert m.attr[new, 0] == pytest.approx(0.3)
+    assert m.attr[new, 1] == 0.0
+
+
+def test_compact_preserves_ids_and_topology():
+    m = shape_mesh("mobius")
+    ops.mesh_split_pass(m, 1.0, 0.7)
+    ops.mesh_collapse_pass(m, 0.5)
+    ids_before = {int(i): tuple(m.V[s]) for s, i in enumerate(m.vid[: m.nv]) if m.valive[s]}
+    t0 = topology(m)
+    m.compact()
+    assert m.is_compact()
+    assert_valid(m)
+    assert topology(m) == t0
+    ids_after = {int(i): tuple(m.V[s]) for s, i in enumerate(m.vid[: m.nv])}
+    assert ids_after == ids_before
+
+
+# ----------------------------------------------------------------------------- random sequences
+
+OPS = st.lists(
+    st.tuples(st.sampled_from(["split", "flip", "collapse", "ear", "pass"]), st.floats(0, 1)),
+    min_size=1,
+    max_size=40,
+)
+
+
+def apply_random(m: SurfaceMesh, seq) -> None:
+    for op, u in seq:
+        faces = np.flatnonzero(m.falive[: m.nf])
+        if op == "pass":
+            ops.mesh_flip_pass(m)
+            continue
+        if op == "ear":
+            verts = np.flatnonzero(m.valive[: m.nv])
+            ops.mesh_remove_ear(m, int(verts[int(u * (len(verts) - 1))]))
+            continue
+        f = int(faces[int(u * (len(faces) - 1))])
+        c = 3 * f + int(u * 1000) % 3
+        if op == "split":
+            ops.mesh_split_edge(m, c)
+        elif op == "flip":
+            ops.mesh_flip_edge(m, c)
+        else:
+            ops.mesh_collapse_edge(m, c, keep="picked")
+        if np.random.default_rng(int(u * 1e6)).random() < 0.2:
+            m.compact()
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seq=OPS)
+def test_random_sequences_keep_invariants(kind, seq):
+    m = shape_mesh(kind)
+    t0 = topology(m)
+    apply_random(m, seq)
+    assert_valid(m)
+    t1 = topology(m)
+    assert (t1.euler, t1.boundary_loops, t1.orientable) == (t0.euler, t0.boundary_loops,
+                                                            t0.orientable)
+    if kind == "mobius":
+        assert not t1.orientable
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])
+def test_growth_like_passes_keep_invariants(kind):
+    m = shape_mesh(kind)
+    t0 = topology(m)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        m.attr[: m.nv, 0] = rng.random(m.nv)
+        ops.mesh_split_pass(m, 1.0, 0.9, growth="growth")
+        assert_valid(m)
+        ops.mesh_flip_pass(m)
+        assert_valid(m)
+        ops.mesh_collapse_pass(m, 0.35, keep="picked")
+        assert_valid(m)
+        ops.mesh_ear_pass(m)
+        assert_valid(m)
+        m.compact()
+        assert_valid(m)
+    t1 = topology(m)
+    assert (t1.euler, t1.boundary_loops, t1.orientable) == (t0.euler, t0.boundary_loops,
+                                                            t0.orientable)
+
+
+# ----------------------------------------------------------------------------- OpenMesh oracle
+
+
+def openmesh_agrees(m: SurfaceMesh) -> None:
+    V, F = m.to_arrays()
+    om = openmesh.TriMesh()
+    handles = [om.add_vertex(p) for p in V]
+    for a, b, c in F:
+        fh = om.add_face(handles[a], handles[b], handles[c])
+        assert fh.is_valid(), f"OpenMesh rejected face {(a, b, c)}"
+    assert om.n_faces() == F.shape[0]
+    mc = m.copy()
+    mc.compact()
+    from cabbage.mesh.adjacency import boundary_vertex_mask, csr_one_ring, edge_table
+
+    et = edge_table(F, V.shape[0])
+    ours_b = boundary_vertex_mask(et.E, et.EF, V.shape[0])
+    ptr, idx = csr_one_ring(et.E, V.shape[0])
+    for v in range(V.shape[0]):
+        vh = om.vertex_handle(v)
+        assert om.is_boundary(vh) == bool(ours_b[v])
+        assert om.valence(vh) == mc.valence[v]
+        assert {h.idx() for h in om.vv(vh)} == set(idx[ptr[v] : ptr[v + 1]].tolist())
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "punctured-torus"])
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seq=OPS)
+def test_openmesh_oracle(kind, seq):
+    m = shape_mesh(kind)
+    apply_random(m, seq)
+    openmesh_agrees(m)
