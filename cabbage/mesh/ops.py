@@ -35,6 +35,7 @@ from cabbage.mesh.surface import (
     SPLIT_MIN,
     SPLIT_ZERO,
     SurfaceMesh,
+    count_edges,
 )
 
 RING_MAX = 256  #: largest one-ring an operation will walk; larger vertices are left alone
@@ -754,7 +755,7 @@ def mesh_split_pass(
     max_splits: int | None = None,
 ) -> int:
     """Run one split pass (see :func:`split_pass`); returns the number of splits."""
-    n_edges = 3 * mesh.nf  # upper bound on edges considered
+    n_edges = count_edges(mesh)  # each edge splits at most once per pass
     budget = n_edges if max_splits is None else min(max_splits, n_edges)
     mesh.reserve(budget, 2 * budget)
     counts = _counts(mesh)

@@ -337,3 +337,46 @@ def _grow(a: np.ndarray, cap: int, fill: float | int | bool = 0) -> np.ndarray:
     out = np.full(shape, fill, dtype=a.dtype)
     out[: a.shape[0]] = a
     return out
+
+
+@njit(cache=True)
+def edges_from_corners(F, O, nf):  # pragma: no cover - compiled
+    """Edge tables of a compact mesh straight from its corner table, O(m).
+
+    Returns ``E`` (e, 2), ``EF`` (e, 2), ``EO`` (e, 2) with the conventions of
+    :mod:`cabbage.mesh.adjacency` (``E[i, 0] < E[i, 1]``; ``-1`` where there is no second face),
+    edges in corner storage order.
+    """
+    ne = 0
+    for c in range(3 * nf):
+        if O[c] < 0 or c < O[c]:
+            ne += 1
+    E = np.empty((ne, 2), dtype=np.int64)
+    EF = np.full((ne, 2), -1, dtype=np.int64)
+    EO = np.full((ne, 2), -1, dtype=np.int64)
+    i = 0
+    for c in range(3 * nf):
+        o = O[c]
+        if o < 0 or c < o:
+            f = c // 3
+            k = c % 3
+            a = F[f, (k + 1) % 3]
+            b = F[f, (k + 2) % 3]
+            if a > b:
+                a, b = b, a
+            E[i, 0] = a
+            E[i, 1] = b
+            EF[i, 0] = f
+            EO[i, 0] = F[f, k]
+            if o >= 0:
+                EF[i, 1] = o // 3
+                EO[i, 1] = F[o // 3, o % 3]
+            i += 1
+    return E, EF, EO
+
+
+def count_edges(mesh: SurfaceMesh) -> int:
+    """Number of edges of the alive faces."""
+    c = np.flatnonzero(np.repeat(mesh.falive[: mesh.nf], 3))
+    o = mesh.O[c]
+    return int(np.count_nonzero((o < 0) | (c < o)))

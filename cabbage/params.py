@@ -1,0 +1,269 @@
+"""The simulation's parameters: one validated, frozen object.
+
+Every field has a meaning, a unit, a default (the paper's value where it gives one) and the range
+the engine handles.  Lengths are in units of the rest edge length ``L0`` (SPEC section 0), so the
+same values behave the same on a mesh of any size.  :meth:`Params.validate` refuses a value
+outside its range with a :class:`~cabbage.errors.ParameterError` naming the field and range.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from cabbage.errors import ParameterError
+
+SOURCE_MODES = ("boundary", "picked", "both")
+
+
+class FieldSpec(NamedTuple):
+    """How one parameter is shown and checked."""
+
+    default: Any
+    low: float | None
+    high: float | None
+    unit: str
+    doc: str
+    #: the range the paper explores / a slider should offer (within ``low``..``high``)
+    typical: tuple[float, float] | None = None
+
+
+def _f(default: Any, low: float | None, high: float | None, unit: str, doc: str,
+       typical: tuple[float, float] | None = None) -> Any:
+    return field(default=default, metadata={"spec": FieldSpec(default, low, high, unit, doc,
+                                                              typical)})
+
+
+@dataclass(frozen=True)
+class Params:
+    """Parameters of a Cabbage-Shell run (all lengths in units of L0)."""
+
+    # growth factors (SPEC 1.2)
+    cutoff: float = _f(0.5, 0.01, 0.99, "", "cutoff p of the growth curve: where g crosses the "
+                       "identity; larger confines growth closer to the sources", (0.1, 0.9))
+    steepness: float = _f(0.5, 0.0, 0.95, "", "steepness s of the growth curve: 0 gives g = x, "
+                          "towards 1 a step at the cutoff", (0.0, 0.9))
+    sources: str = _f("boundary", None, None, "", "growth sources: 'boundary' (every boundary "
+                      "vertex, re-assigned each step), 'picked', or 'both'")
+    geodesic_refresh: int = _f(10, 1, 1000, "steps", "recompute geodesic distances at least "
+                               "every N steps (1 = every step); in between, growth factors are "
+                               "carried through splits by interpolation", (1, 20))
+    geodesic_growth_tol: float = _f(0.3, 0.0, 10.0, "", "also recompute when the vertex count "
+                                    "grew by more than this fraction since the last solve")
+    # splits (SPEC 1.3)
+    k_split: float = _f(1.0, 0.5, 4.0, "L0", "split factor k: split when length > k L0 / "
+                        "(1 + mean g); larger delays buckling", (1.0, 2.0))
+    # forces (SPEC 1.4)
+    stretch_stiffness: float = _f(2.0, 0.0, 8.0, "1/time", "Hooke stiffness of every edge",
+                                  (0.5, 4.0))
+    bending_stiffness: float = _f(0.01, 0.0, 0.2, "L0^2/time", "Discrete Shells bending "
+                                  "coefficient; larger delays buckling, smaller crumples",
+                                  (0.005, 0.03))
+    bending_stiffness_end: float | None = _f(None, 0.0, 0.2, "L0^2/time", "if set, bending "
+                                             "stiffness ramps linearly to this value over "
+                                             "bending_ramp_steps (a low start buckles sooner)")
+    bending_ramp_steps: int = _f(200, 1, 1_000_000, "steps", "length of the bending ramp")
+    gravity: float = _f(0.0, 0.0, 2.0, "L0/time^2", "gravity strength, scaled by 1 - g",
+                        (0.0, 0.5))
+    gravity_direction: tuple[float, float, float] = _f((0.0, 0.0, -1.0), None, None, "",
+                                                       "gravity direction (normalised)")
+    torque: float = _f(0.0, 0.0, 2.0, "L0/time^2", "strength of the rotational force about the "
+                       "torque axis, scaled by g", (0.0, 0.5))
+    torque_axis: tuple[float, float, float] = _f((0.0, 0.0, 1.0), None, None, "",
+                                                 "torque axis direction")
+    torque_center: tuple[float, float, float] = _f((0.0, 0.0, 0.0), None, None, "L0",
+                                                   "a point on the torque axis")
+    # integration (SPEC 1.5)
+    dt: float = _f(0.01, 1e-5, 0.05, "time", "explicit Euler time step; stretching limits it "
+                   "to about 0.08, collision is clean up to about 0.02", (0.002, 0.02))
+    # smoothing (SPEC 1.6)
+    alpha: float = _f(0.75, 0.0, 1.0, "", "ODT smoothing strength of interior vertices",
+                      (0.25, 1.0))
+    boundary_smoothing: float = _f(0.05, 0.0, 0.5, "", "boundary smoothing coefficient",
+                                   (0.0, 0.2))
+    # corrective collision (SPEC 1.7)
+    collision: bool = _f(True, None, None, "", "corrective collision on/off")
+    collision_stiffness: float = _f(0.5, 0.1, 1.0, "L0", "collision response k", (0.1, 1.0))
+    rn_factor: float = _f(0.25, 0.05, 1.0, "L0", "normal radius of the collision ellipsoids",
+                          (0.1, 0.5))
+    rt_factor: float = _f(0.9, 0.3, 2.0, "", "tangent radius / median incident edge length",
+                          (0.5, 1.5))
+    # remeshing (SPEC 1.8)
+    k_collapse: float = _f(0.2, 0.0, 0.45, "L0", "collapse edges shorter than this", (0.1, 0.3))
+    flip_fold_cos: float = _f(0.0, -1.0, 1.0, "", "refuse flips whose new faces meet at a "
+                              "dihedral angle with cosine below this (no folding flips)")
+    # symmetry breaking
+    seed: int = _f(0, 0, 2**63 - 1, "", "seed of the initial out-of-plane jitter (the same seed "
+                   "and scene give the same mesh, bit for bit)")
+    jitter: float = _f(0.01, 0.0, 0.2, "L0", "amplitude of a random displacement along the "
+                       "vertex normals applied once at the start: a perfectly flat sheet has no "
+                       "reason to buckle out of its plane")
+    # guards and monitoring
+    max_edge: float = _f(8.0, 2.0, 1000.0, "L0", "an edge longer than this is an explosion")
+    min_face_quality: float = _f(1e-4, 0.0, 0.5, "", "a face of quality (2r/R) below this is "
+                                 "degenerate")
+    monitor_interval: int = _f(0, 0, 1_000_000, "steps", "check self-intersection every N steps "
+                               "and record the first step it happens (0 = off)")
+    strict: bool = _f(False, None, None, "", "check self-intersection every step exactly and "
+                      "retry a step that made faces cross with a smaller time step")
+    strict_retries: int = _f(4, 0, 20, "", "how many times strict mode halves dt before giving "
+                             "up on a step")
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    @classmethod
+    def unchecked(cls, **values: Any) -> Params:
+        """Parameters WITHOUT validation -- for tests that force an instability on purpose."""
+        obj = object.__new__(cls)
+        for f in dataclasses.fields(cls):
+            object.__setattr__(obj, f.name, values.pop(f.name, f.default))
+        if values:
+            raise ParameterError(f"unknown parameter {sorted(values)[0]!r}")
+        return obj
+
+    # ------------------------------------------------------------------ specs and validation
+    @classmethod
+    def field_specs(cls) -> dict[str, FieldSpec]:
+        """Every field's :class:`FieldSpec` (default, range, unit, meaning)."""
+        return {f.name: f.metadata["spec"] for f in dataclasses.fields(cls)}
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """All field names."""
+        return tuple(f.name for f in dataclasses.fields(cls))
+
+    def validate(self) -> Params:
+        """Return ``self`` when every field is in range, else raise :class:`ParameterError`."""
+        for name, spec in self.field_specs().items():
+            value = getattr(self, name)
+            if name == "sources":
+                if value not in SOURCE_MODES:
+                    raise ParameterError(
+                        f"sources must be one of {', '.join(SOURCE_MODES)}, got {value!r}"
+                    )
+                continue
+            if name.endswith(("_direction", "_axis", "_center")):
+                try:
+                    vec = tuple(float(x) for x in value)
+                except (TypeError, ValueError):
+                    raise ParameterError(f"{name} must be three numbers, got {value!r}") from None
+                if len(vec) != 3 or not all(math.isfinite(x) for x in vec):
+                    raise ParameterError(f"{name} must be three finite numbers, got {value!r}")
+                if not name.endswith("_center") and math.hypot(*vec) == 0.0:
+                    raise ParameterError(f"{name} must not be the zero vector")
+                continue
+            if value is None and spec.default is None:
+                continue
+            if isinstance(spec.default, bool):
+                if not isinstance(value, bool):
+                    raise ParameterError(f"{name} must be true or false, got {value!r}")
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ParameterError(
+                    f"{name} must be a finite number in [{spec.low}, {spec.high}], got {value}"
+                )
+            if isinstance(spec.default, int) and int(value) != value:
+                raise ParameterError(f"{name} must be a whole number, got {value}")
+            if (spec.low is not None and value < spec.low) or (
+                spec.high is not None and value > spec.high
+            ):
+                unit = f" {spec.unit}" if spec.unit else ""
+                raise ParameterError(
+                    f"{name} = {value} is outside the allowed range "
+                    f"[{spec.low}, {spec.high}]{unit}"
+                )
+        # coupled limits: explicit Euler stability of the stretch springs (SPEC pitfalls)
+        if self.stretch_stiffness * self.dt > 0.1:
+            raise ParameterError(
+                f"stretch_stiffness * dt = {self.stretch_stiffness * self.dt:.3g} exceeds 0.1: "
+                "explicit integration would explode; lower dt or stretch_stiffness"
+            )
+        if self.bending_stiffness * self.dt > 5e-3 or (
+            self.bending_stiffness_end is not None and self.bending_stiffness_end * self.dt > 5e-3
+        ):
+            raise ParameterError(
+                "bending_stiffness * dt exceeds 0.005: explicit integration would explode; "
+                "lower dt or bending_stiffness"
+            )
+        return self
+
+    def replace(self, **changes: Any) -> Params:
+        """A validated copy with ``changes`` applied; unknown names are refused."""
+        unknown = sorted(set(changes) - set(self.names()))
+        if unknown:
+            raise ParameterError(
+                f"unknown parameter {unknown[0]!r}; allowed: {', '.join(self.names())}"
+            )
+        coerced = {k: coerce(k, v) for k, v in changes.items()}
+        return dataclasses.replace(self, **coerced)
+
+    def bending_at(self, step: int) -> float:
+        """Bending stiffness in effect at ``step`` (the optional linear ramp)."""
+        if self.bending_stiffness_end is None:
+            return self.bending_stiffness
+        t = min(max(step / self.bending_ramp_steps, 0.0), 1.0)
+        return self.bending_stiffness + t * (self.bending_stiffness_end - self.bending_stiffness)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (tuples as lists; ``None`` fields omitted) for TOML and JSON."""
+        out: dict[str, Any] = {}
+        for name in self.names():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            out[name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Params:
+        """Validated parameters from a dict (e.g. a scene file's ``[params]`` table)."""
+        return cls().replace(**d)
+
+
+def coerce(name: str, value: Any) -> Any:
+    """Convert a value (possibly a command-line string) to the type of field ``name``."""
+    spec = Params.field_specs().get(name)
+    if spec is None:
+        raise ParameterError(f"unknown parameter {name!r}; allowed: {', '.join(Params.names())}")
+    d = spec.default
+    if isinstance(value, str):
+        text = value.strip()
+        if name == "sources":
+            return text
+        if isinstance(d, bool):
+            low = text.lower()
+            if low in ("1", "true", "yes", "on"):
+                return True
+            if low in ("0", "false", "no", "off"):
+                return False
+            raise ParameterError(f"{name} must be true or false, got {value!r}")
+        if isinstance(d, tuple):
+            parts = [p for p in text.replace(",", " ").split() if p]
+            try:
+                return tuple(float(p) for p in parts)
+            except ValueError:
+                raise ParameterError(f"{name} must be three numbers like 0,0,1") from None
+        if text.lower() == "none" and d is None:
+            return None
+        try:
+            num = float(text)
+        except ValueError:
+            raise ParameterError(f"{name} must be a number, got {value!r}") from None
+        if isinstance(d, int) and not isinstance(d, bool):
+            if not num.is_integer():
+                raise ParameterError(f"{name} must be a whole number, got {value!r}")
+            return int(num)
+        return num
+    if isinstance(d, tuple) and isinstance(value, list):
+        return tuple(value)
+    if isinstance(d, int) and not isinstance(d, bool) and isinstance(value, float):
+        if value.is_integer():
+            return int(value)
+    if isinstance(d, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
