@@ -1,0 +1,53 @@
+"""Geometric checks shared by the CAD stage: self-intersection of triangle meshes."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def self_intersecting_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """(m,) bool: faces of the triangle mesh ``(V, F)`` that cross another face.
+
+    Faces that share a vertex are not tested against each other.  Uses the project's exact
+    kernel ``cabbage.intersect.self_intersecting_faces`` when it is installed, else MeshLab's
+    self-intersection filter (pymeshlab).
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    F : (m, 3) int64
+    """
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    try:
+        from cabbage.intersect import self_intersecting_faces as exact
+    except (ImportError, AttributeError):
+        exact = None
+    if exact is not None:
+        return np.asarray(exact(V, F), dtype=bool)
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(V, F.astype(np.int32)))
+    ms.compute_selection_by_self_intersections_per_face()
+    return np.asarray(ms.current_mesh().face_selection_array(), dtype=bool)
+
+
+def triangulate_quads(Q: np.ndarray, V: np.ndarray | None = None) -> np.ndarray:
+    """Split quads ``Q`` (m, 4) int64 into triangles (2 m, 3) int64, keeping their winding.
+
+    With ``V`` given, each quad is split along its shorter diagonal; otherwise along 0-2.
+    Triangles ``2 i`` and ``2 i + 1`` come from quad ``i``.
+    """
+    Q = np.asarray(Q, dtype=np.int64)
+    use02 = np.ones(Q.shape[0], dtype=bool)
+    if V is not None:
+        d02 = np.linalg.norm(V[Q[:, 0]] - V[Q[:, 2]], axis=1)
+        d13 = np.linalg.norm(V[Q[:, 1]] - V[Q[:, 3]], axis=1)
+        use02 = d02 <= d13
+    T = np.empty((2 * Q.shape[0], 3), dtype=np.int64)
+    a = np.where(use02[:, None], Q[:, [0, 1, 2]], Q[:, [0, 1, 3]])
+    b = np.where(use02[:, None], Q[:, [0, 2, 3]], Q[:, [1, 2, 3]])
+    T[0::2] = a
+    T[1::2] = b
+    return T

@@ -1,0 +1,233 @@
+"""The CAD stage end to end: grown triangle mesh -> quad sheet -> closed solid -> files.
+
+``convert`` runs the geometry (input checks, optional Loop subdivision, boundary-constrained
+quad remeshing, offset with the safe-thickness check, NURBS polysurface) and ``write_outputs``
+writes whichever files were asked for.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cabbage.cad.offset import SIDES, Solid, safe_thicken, sheet_area, signed_volume
+from cabbage.cad.quads import QuadMesh, quad_remesh
+from cabbage.cad.subdivide import loop_subdivide
+from cabbage.cad.topology import boundary_loops, orient_polygons, polygon_edges
+from cabbage.errors import MeshError, ParameterError
+
+#: Fewest vertices an input may have (a coarser sheet cannot be quad-remeshed usefully).
+MIN_VERTICES = 100
+
+
+@dataclass
+class CadResult:
+    """Everything the CAD stage made.
+
+    Attributes
+    ----------
+    sheet : QuadMesh
+        The quad sheet on the (subdivided) input surface.
+    solid : Solid
+        The closed quad solid.
+    brep : rhino3dm.Brep
+        The closed NURBS polysurface (one bilinear patch per quad of ``solid``).
+    input_vertices : int
+        Vertices of the triangle mesh that was quad-remeshed (after subdivision).
+    area : float
+        Area of the quad sheet.
+    volume : float
+        Volume of the triangulated solid.
+    timings : dict of str to float
+        Seconds per stage.
+    """
+
+    sheet: QuadMesh
+    solid: Solid
+    brep: object
+    input_vertices: int
+    area: float
+    volume: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def check_input(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Validate a triangle mesh for the CAD stage and wind it consistently.
+
+    Returns
+    -------
+    V : (n, 3) float64
+    F : (m, 3) int64
+        Re-wound consistently where orientable (keeping the majority winding).
+    orientable : bool
+
+    Raises
+    ------
+    MeshError
+        For wrong shapes, non-finite positions, out-of-range indices, degenerate faces,
+        non-manifold edges or vertices, a closed surface, or fewer than ``MIN_VERTICES``.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F)
+    if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
+        raise MeshError(f"expected V (n, 3) and triangles F (m, 3), got {V.shape} and {F.shape}")
+    if not np.all(np.isfinite(V)):
+        raise MeshError("mesh has non-finite vertex positions")
+    F = F.astype(np.int64)
+    if F.size == 0 or F.min() < 0 or F.max() >= V.shape[0]:
+        raise MeshError("mesh has no faces or a face index out of range")
+    used, inv = np.unique(F, return_inverse=True)
+    V, F = np.ascontiguousarray(V[used]), inv.reshape(F.shape).astype(np.int64)
+    n = V.shape[0]
+    s = np.sort(F, axis=1)
+    if np.any(s[:, 1:] == s[:, :-1]):
+        raise MeshError("mesh has degenerate faces (a repeated vertex)")
+    if n < MIN_VERTICES:
+        raise MeshError(
+            f"mesh is too coarse for the CAD stage: {n} vertices, at least {MIN_VERTICES} needed"
+        )
+    edges = polygon_edges(F, n)
+    if edges.max_faces_per_edge > 2:
+        raise MeshError("mesh is non-manifold: an edge is shared by more than two faces")
+    if not np.any(edges.EH[:, 1] < 0):
+        raise MeshError("mesh is closed (no boundary): the CAD stage needs an open surface")
+    boundary_loops(F, n)  # raises at a non-manifold boundary vertex
+    F, orientable = orient_polygons(F, n)
+    return V, F, orientable
+
+
+def convert(
+    V: np.ndarray,
+    F: np.ndarray,
+    thickness: float,
+    side: str = "both",
+    subdivide: int = 0,
+    fraction: float = 0.3,
+) -> CadResult:
+    """Convert a grown open triangle mesh into a closed NURBS solid.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Triangle mesh vertices (the result's length unit is the input's).
+    F : (m, 3) int64
+        Triangles of a manifold, open surface (orientable, or non-orientable with
+        ``side="both"``).
+    thickness : float
+        Solid thickness, > 0, in the input's length unit.
+    side : {"outer", "inner", "both"}
+        Material on the side the input's face winding points to, the other side, or centred.
+    subdivide : int
+        Rounds of Loop subdivision before quad remeshing (0 to 3).
+    fraction : float
+        Quad vertex count as a fraction of the (subdivided) triangle mesh's, in [0.2, 0.5].
+
+    Returns
+    -------
+    CadResult
+
+    Raises
+    ------
+    MeshError
+        For a mesh it cannot convert, or a thickness at which the shell self-intersects (the
+        message gives the largest safe thickness).
+    ParameterError
+        For parameters out of range.
+    """
+    from cabbage.cad.nurbs import quads_to_brep
+
+    if side not in SIDES:
+        raise ParameterError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
+    if not thickness > 0.0 or not np.isfinite(thickness):
+        raise ParameterError(f"thickness must be a positive number, got {thickness}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    V, F, orientable = check_input(V, F)
+    if not orientable and side != "both":
+        raise MeshError(
+            f"side {side!r} needs an orientable surface; this one is non-orientable "
+            "(a Möbius band has no outer side): use --side both"
+        )
+    if not orientable:
+        raise MeshError(
+            "non-orientable surfaces (Möbius bands) cannot be quad-remeshed yet: "
+            "Instant Meshes needs an orientable surface"
+        )
+    timings["check"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    V, F = loop_subdivide(V, F, subdivide)
+    timings["subdivide"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sheet = quad_remesh(V, F, fraction=fraction)
+    timings["quads"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    solid = safe_thicken(sheet.V, sheet.Q, thickness, side, sheet.orientable)
+    timings["offset"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    brep = quads_to_brep(solid.V, solid.Q)
+    timings["nurbs"] = time.perf_counter() - t0
+    return CadResult(
+        sheet=sheet,
+        solid=solid,
+        brep=brep,
+        input_vertices=int(V.shape[0]),
+        area=sheet_area(sheet.V, sheet.Q),
+        volume=signed_volume(solid.V, solid.triangles()),
+        timings=timings,
+    )
+
+
+def write_obj(path: str | Path, V: np.ndarray, P: np.ndarray) -> None:
+    """Write a polygon mesh ``(V (n,3), P (m,k))`` as Wavefront OBJ (1-based indices)."""
+    with open(path, "w", encoding="ascii") as fh:
+        fh.write("# written by cabbage cad\n")
+        np.savetxt(fh, V, fmt="v %.9g %.9g %.9g")
+        np.savetxt(fh, np.asarray(P, dtype=np.int64) + 1, fmt="f" + " %d" * P.shape[1])
+
+
+def write_stl(path: str | Path, V: np.ndarray, T: np.ndarray) -> None:
+    """Write triangles ``(V (n,3), T (m,3))`` as binary STL."""
+    import trimesh
+
+    trimesh.Trimesh(V, T, process=False).export(str(path), file_type="stl")
+
+
+def write_outputs(
+    result: CadResult,
+    out_3dm: str | Path | None = None,
+    quads_obj: str | Path | None = None,
+    solid_obj: str | Path | None = None,
+    stl: str | Path | None = None,
+    step: str | Path | None = None,
+) -> dict[str, float]:
+    """Write the requested files; returns seconds spent per file kind.
+
+    ``out_3dm``: the closed NURBS polysurface (plus the quad sheet on a hidden layer);
+    ``quads_obj``: the quad sheet; ``solid_obj``: the thickened quad mesh; ``stl``: the
+    watertight triangulated solid for 3D printing; ``step``: the solid as STEP (needs gmsh).
+    """
+    from cabbage.cad.nurbs import write_3dm
+
+    timings: dict[str, float] = {}
+    if out_3dm is not None:
+        t0 = time.perf_counter()
+        write_3dm(str(out_3dm), result.brep, (result.sheet.V, result.sheet.Q))
+        timings["3dm"] = time.perf_counter() - t0
+    if quads_obj is not None:
+        write_obj(quads_obj, result.sheet.V, result.sheet.Q)
+    if solid_obj is not None:
+        write_obj(solid_obj, result.solid.V, result.solid.Q)
+    if stl is not None:
+        t0 = time.perf_counter()
+        write_stl(stl, result.solid.V, result.solid.triangles())
+        timings["stl"] = time.perf_counter() - t0
+    if step is not None:
+        from cabbage.cad.step import write_step
+
+        t0 = time.perf_counter()
+        write_step(str(step), result.solid.V, result.solid.Q)
+        timings["step"] = time.perf_counter() - t0
+    return timings

@@ -1,0 +1,116 @@
+"""Closest points on a triangle mesh and on its boundary polyline (numba kernels).
+
+Used to put quad-mesh vertices back onto the grown surface and its rim after remeshing.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+from cabbage.mesh.adjacency import csr_vertex_faces
+
+
+@njit(cache=True)
+def closest_point_triangle(p, a, b, c):  # pragma: no cover - compiled
+    """Closest point to ``p`` on triangle ``(a, b, c)``, all (3,) float64.
+
+    Region test of Ericson, *Real-Time Collision Detection*, section 5.1.5.
+    """
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = ab @ ap
+    d2 = ac @ ap
+    if d1 <= 0.0 and d2 <= 0.0:
+        return a.copy()
+    bp = p - b
+    d3 = ab @ bp
+    d4 = ac @ bp
+    if d3 >= 0.0 and d4 <= d3:
+        return b.copy()
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        return a + (d1 / (d1 - d3)) * ab
+    cp = p - c
+    d5 = ab @ cp
+    d6 = ac @ cp
+    if d6 >= 0.0 and d5 <= d6:
+        return c.copy()
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        return a + (d2 / (d2 - d6)) * ac
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
+    denom = 1.0 / (va + vb + vc)
+    return a + ab * (vb * denom) + ac * (vc * denom)
+
+
+@njit(cache=True)
+def _closest_on_candidates(Pq, V, F, knn, fptr, fidx, out):  # pragma: no cover - compiled
+    # Pq (p,3) queries; V (n,3), F (m,3); knn (p,K) nearest mesh vertices; fptr/fidx vertex-face
+    # CSR; out (p,3) closest points among faces incident to the K nearest vertices.
+    for q in range(Pq.shape[0]):
+        best = np.inf
+        p = Pq[q]
+        for t in range(knn.shape[1]):
+            v = knn[q, t]
+            for j in range(fptr[v], fptr[v + 1]):
+                f = fidx[j]
+                x = closest_point_triangle(p, V[F[f, 0]], V[F[f, 1]], V[F[f, 2]])
+                d = (x[0] - p[0]) ** 2 + (x[1] - p[1]) ** 2 + (x[2] - p[2]) ** 2
+                if d < best:
+                    best = d
+                    out[q] = x
+
+
+def closest_points_on_mesh(
+    points: np.ndarray, V: np.ndarray, F: np.ndarray, k: int = 8
+) -> np.ndarray:
+    """Closest points on the triangle mesh ``(V, F)`` to ``points`` (p, 3).
+
+    Searches the faces around the ``k`` nearest mesh vertices of each point, which finds the
+    true closest point on nearly isotropic meshes whenever the point lies within about one edge
+    length of the surface (the case after remeshing).
+
+    Returns
+    -------
+    (p, 3) float64
+    """
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    k = min(k, V.shape[0])
+    _, knn = cKDTree(V).query(points, k=k)
+    knn = np.ascontiguousarray(np.asarray(knn).reshape(points.shape[0], k), dtype=np.int64)
+    fptr, fidx = csr_vertex_faces(F, np.int64(V.shape[0]))
+    out = points.copy()
+    _closest_on_candidates(points, V, F, knn, fptr, fidx, out)
+    return out
+
+
+@njit(cache=True)
+def closest_points_on_segments(Pq, A, B):  # pragma: no cover - compiled
+    """Closest points to ``Pq`` (p, 3) on the segments ``A[i] -> B[i]`` (s, 3), brute force.
+
+    Returns (p, 3) float64 points and (p,) float64 distances.
+    """
+    out = np.empty_like(Pq)
+    dist = np.empty(Pq.shape[0])
+    for q in range(Pq.shape[0]):
+        best = np.inf
+        for s in range(A.shape[0]):
+            d = B[s] - A[s]
+            L2 = d @ d
+            t = 0.0
+            if L2 > 0.0:
+                t = min(max((Pq[q] - A[s]) @ d / L2, 0.0), 1.0)
+            x = A[s] + t * d
+            e = (x[0] - Pq[q, 0]) ** 2 + (x[1] - Pq[q, 1]) ** 2 + (x[2] - Pq[q, 2]) ** 2
+            if e < best:
+                best = e
+                out[q] = x
+        dist[q] = np.sqrt(best)
+    return out, dist
