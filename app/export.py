@@ -1,0 +1,95 @@
+"""Files the panel's download buttons produce from a snapshot.
+
+* PLY (binary, little endian): positions as doubles plus per-vertex ``growth`` (float),
+  ``source`` and ``picked`` (0/1 bytes) and the persistent vertex ``id`` (int);
+* OBJ: positions and 1-based faces, nothing else;
+* GLB: the mesh as the browser shows it (vertex colours of the chosen colouring, normals);
+* PNG: a screenshot image array encoded with Pillow.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from app.view import (
+    COLOURINGS,
+    apply_colormap,
+    colour_values,
+    display_mesh,
+    encode_glb,
+    srgb_to_linear,
+)
+
+__all__ = ["glb_bytes", "obj_bytes", "ply_bytes", "png_bytes"]
+
+
+def ply_bytes(snapshot) -> bytes:
+    """A binary PLY of the snapshot with its growth factors, sources, picks and vertex ids.
+
+    Parameters
+    ----------
+    snapshot : cabbage.simulation.Snapshot
+
+    Returns
+    -------
+    bytes
+        ``element vertex`` with ``double x, y, z``, ``float growth``, ``uchar source``,
+        ``uchar picked``, ``int id``; ``element face`` with ``list uchar int vertex_indices``.
+    """
+    V = np.asarray(snapshot.V, dtype=np.float64)
+    F = np.asarray(snapshot.F, dtype=np.int64)
+    n, m = len(V), len(F)
+    vdt = np.dtype(
+        [("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("growth", "<f4"),
+         ("source", "u1"), ("picked", "u1"), ("id", "<i4")]
+    )
+    verts = np.empty(n, dtype=vdt)
+    verts["x"], verts["y"], verts["z"] = V[:, 0], V[:, 1], V[:, 2]
+    verts["growth"] = snapshot.growth
+    verts["source"] = np.asarray(snapshot.sources, dtype=bool)
+    verts["picked"] = np.asarray(snapshot.picked, dtype=bool)
+    verts["id"] = snapshot.ids
+    fdt = np.dtype([("count", "u1"), ("idx", "<i4", (3,))])
+    faces = np.empty(m, dtype=fdt)
+    faces["count"] = 3
+    faces["idx"] = F
+    header = (
+        "ply\nformat binary_little_endian 1.0\n"
+        f"comment cabbage differential growth, step {int(snapshot.step)}\n"
+        f"element vertex {n}\n"
+        "property double x\nproperty double y\nproperty double z\n"
+        "property float growth\nproperty uchar source\nproperty uchar picked\nproperty int id\n"
+        f"element face {m}\nproperty list uchar int vertex_indices\nend_header\n"
+    )
+    return header.encode("ascii") + verts.tobytes() + faces.tobytes()
+
+
+def obj_bytes(snapshot) -> bytes:
+    """A Wavefront OBJ of the snapshot (``v x y z`` lines, 1-based ``f a b c`` lines)."""
+    buf = io.StringIO()
+    buf.write(f"# cabbage differential growth, step {int(snapshot.step)}\n")
+    np.savetxt(buf, np.asarray(snapshot.V, dtype=np.float64), fmt="v %.17g %.17g %.17g")
+    np.savetxt(buf, np.asarray(snapshot.F, dtype=np.int64) + 1, fmt="f %d %d %d")
+    return buf.getvalue().encode("ascii")
+
+
+def glb_bytes(snapshot, colouring: str = "growth factor") -> bytes:
+    """A GLB of the snapshot coloured like the browser's view (``colouring``: see COLOURINGS)."""
+    V = np.asarray(snapshot.V, dtype=np.float64)
+    boundary = np.zeros(len(V), dtype=bool)
+    boundary[np.asarray(snapshot.boundary_edges, dtype=np.int64).ravel()] = True
+    values, lo, hi = colour_values(V, snapshot.F, snapshot.growth, boundary, colouring)
+    rgba = srgb_to_linear(apply_colormap(values, lo, hi, COLOURINGS[colouring].anchors))
+    Fo, N = display_mesh(V, snapshot.F)
+    return encode_glb(V, Fo, rgba, N)
+
+
+def png_bytes(image: np.ndarray) -> bytes:
+    """Encode an (h, w, 3) or (h, w, 4) uint8 image as PNG."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()

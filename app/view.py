@@ -1,0 +1,574 @@
+"""Turn simulation snapshots into what the browser shows, and push it.
+
+One persistent scene node per thing shown, updated in place (never re-created, so click
+bindings survive):
+
+* ``/cabbage/mesh``      the surface as a GLB with per-vertex colours and normals,
+* ``/cabbage/boundary``  boundary edges as line segments,
+* ``/cabbage/sources``   growth sources as a point cloud,
+* ``/cabbage/picked``    the user's picked sources, larger and red.
+
+The engine keeps no consistent face orientation (the Möbius band has none), but the browser
+shades by winding, so :func:`orient_faces` re-winds the faces of every orientable component
+consistently for display only, and the vertex normals are computed from those windings.
+
+Building a :class:`Frame` (:func:`build_frame`) is pure and testable; :class:`MeshView` only
+assigns the frame's buffers to the scene handles.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import struct
+
+import numpy as np
+from numba import njit
+
+from cabbage.mesh.adjacency import EdgeTable, csr_vertex_faces, edge_table, vertex_normals
+from cabbage.metrics import dihedral_angles, face_quality
+
+__all__ = [
+    "COLOURINGS",
+    "Colouring",
+    "Frame",
+    "MeshView",
+    "apply_colormap",
+    "build_frame",
+    "colour_values",
+    "display_mesh",
+    "encode_glb",
+    "gaussian_curvature",
+    "legend_html",
+    "orient_faces",
+    "srgb_to_linear",
+]
+
+# Colormap anchors (RGB 0..255, evenly spaced), interpolated linearly.
+# Sequential blue-green-yellow (samples of the viridis map) and a blue-grey-red diverging map.
+_SEQUENTIAL = np.array(
+    [[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]], dtype=np.float64
+)
+_DIVERGING = np.array([[59, 76, 192], [221, 221, 221], [180, 4, 38]], dtype=np.float64)
+# Dark red through orange to pale yellow, for quality (bad faces stand out dark).
+_QUALITY = np.array(
+    [[60, 10, 10], [180, 40, 30], [240, 140, 40], [250, 230, 150]], dtype=np.float64
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class Colouring:
+    """One way of colouring the mesh: a name, a colormap and how the value range is chosen."""
+
+    name: str
+    anchors: np.ndarray  # (k, 3) float64 RGB 0..255
+    doc: str
+
+
+COLOURINGS: dict[str, Colouring] = {
+    c.name: c
+    for c in (
+        Colouring("growth factor", _SEQUENTIAL, "g(v) in [0, 1]; 1 at the growth sources"),
+        Colouring(
+            "curvature",
+            _DIVERGING,
+            "Gaussian curvature (angle defect per area, 1/length²); 0 on the boundary",
+        ),
+        Colouring(
+            "face quality", _QUALITY, "2 r_in / r_circ of the incident faces (1 = equilateral)"
+        ),
+    )
+}
+
+
+def apply_colormap(values: np.ndarray, lo: float, hi: float, anchors: np.ndarray) -> np.ndarray:
+    """Map scalars to RGBA colours.
+
+    Parameters
+    ----------
+    values : (n,) float array
+        Values to colour; NaN is drawn grey.
+    lo, hi : float
+        Values mapped to the first and last anchor; values outside are clamped.
+    anchors : (k, 3) float array
+        RGB colours (0..255) at evenly spaced positions of ``[lo, hi]``.
+
+    Returns
+    -------
+    (n, 4) uint8 array
+        RGBA colours, alpha 255.
+    """
+    values = np.asarray(values, dtype=np.float64)
+    span = hi - lo if hi > lo else 1.0
+    x = np.clip((values - lo) / span, 0.0, 1.0)
+    x = np.where(np.isfinite(x), x, 0.0)
+    pos = np.linspace(0.0, 1.0, len(anchors))
+    out = np.empty((len(values), 4), dtype=np.uint8)
+    for k in range(3):
+        out[:, k] = np.rint(np.interp(x, pos, anchors[:, k])).astype(np.uint8)
+    out[~np.isfinite(values), :3] = 128
+    out[:, 3] = 255
+    return out
+
+
+def srgb_to_linear(rgba: np.ndarray) -> np.ndarray:
+    """Convert sRGB-encoded RGBA bytes to linear-light bytes (glTF vertex colours are linear).
+
+    Parameters
+    ----------
+    rgba : (n, 4) uint8 array
+
+    Returns
+    -------
+    (n, 4) uint8 array
+        RGB through the sRGB transfer function's inverse; alpha unchanged.
+    """
+    c = rgba[:, :3].astype(np.float64) / 255.0
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    out = rgba.copy()
+    out[:, :3] = np.rint(lin * 255.0).astype(np.uint8)
+    return out
+
+
+def gaussian_curvature(V: np.ndarray, F: np.ndarray, boundary: np.ndarray) -> np.ndarray:
+    """Discrete Gaussian curvature: angle defect over a third of the incident area.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+    F : (m, 3) int64 array
+    boundary : (n,) bool array
+        Boundary vertices, where the interior angle defect is meaningless; they get 0.
+
+    Returns
+    -------
+    (n,) float64 array
+        ``(2 pi - sum of incident angles) / (sum of incident areas / 3)``, unit 1/length².
+    """
+    n = len(V)
+    P = V[F]  # (m, 3, 3)
+    angles = np.empty((len(F), 3))
+    for k in range(3):
+        u = P[:, (k + 1) % 3] - P[:, k]
+        w = P[:, (k + 2) % 3] - P[:, k]
+        cross = np.linalg.norm(np.cross(u, w), axis=1)
+        angles[:, k] = np.arctan2(cross, np.einsum("ij,ij->i", u, w))
+    area = 0.5 * np.linalg.norm(np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0]), axis=1)
+    angle_sum = np.bincount(F.ravel(), weights=angles.ravel(), minlength=n)
+    area_sum = np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=n)
+    K = np.divide(2.0 * np.pi - angle_sum, area_sum, out=np.zeros(n), where=area_sum > 0)
+    K[boundary] = 0.0
+    return K
+
+
+def colour_values(
+    V: np.ndarray, F: np.ndarray, growth: np.ndarray, boundary: np.ndarray, kind: str
+) -> tuple[np.ndarray, float, float]:
+    """The per-vertex scalar a colouring shows and the range its legend spans.
+
+    Parameters
+    ----------
+    V : (n, 3) float64, F : (m, 3) int64, growth : (n,) float64, boundary : (n,) bool
+    kind : str
+        A key of :data:`COLOURINGS`.
+
+    Returns
+    -------
+    values : (n,) float64 array
+    lo, hi : float
+        Legend range: ``[0, 1]`` for growth and quality, symmetric about 0 (98th percentile of
+        ``|K|``) for curvature.
+    """
+    if kind == "growth factor":
+        return np.asarray(growth, dtype=np.float64), 0.0, 1.0
+    if kind == "face quality":
+        q = face_quality(V, F)
+        n = len(V)
+        s = np.bincount(F.ravel(), weights=np.repeat(q, 3), minlength=n)
+        c = np.bincount(F.ravel(), minlength=n)
+        return np.divide(s, c, out=np.zeros(n), where=c > 0), 0.0, 1.0
+    if kind == "curvature":
+        K = gaussian_curvature(V, F, boundary)
+        interior = K[~boundary]
+        r = float(np.percentile(np.abs(interior), 98)) if interior.size else 0.0
+        r = r if r > 0 else 1.0
+        return K, -r, r
+    raise ValueError(f"unknown colouring {kind!r}; allowed: {', '.join(COLOURINGS)}")
+
+
+def legend_html(kind: str, lo: float, hi: float) -> str:
+    """An HTML colour bar for the panel: the colouring's name, gradient and range labels."""
+    anchors = COLOURINGS[kind].anchors
+    stops = ", ".join(f"rgb({int(r)},{int(g)},{int(b)})" for r, g, b in anchors)
+    mid = 0.5 * (lo + hi)
+
+    def fmt(x: float) -> str:
+        return f"{x:.3g}"
+
+    return (
+        '<div style="font-size:0.8em;padding:0 0.2em">'
+        f'<div style="margin-bottom:2px">{kind}</div>'
+        f'<div class="cabbage-legend" style="height:12px;border-radius:3px;'
+        f'background:linear-gradient(to right, {stops})"></div>'
+        '<div style="display:flex;justify-content:space-between">'
+        f"<span>{fmt(lo)}</span><span>{fmt(mid)}</span><span>{fmt(hi)}</span></div></div>"
+    )
+
+
+@njit(cache=True)
+def _orient_faces(F, EF, E):  # pragma: no cover - compiled
+    # F: (m, 3) int64 faces; E, EF: (e, 2) edge endpoints and incident faces.
+    # Returns a copy of F in which faces of each component sharing an edge traverse it in
+    # opposite directions wherever the component is orientable (breadth first from the lowest
+    # face index; on a Möbius band one seam of edges stays inconsistent).
+    m = F.shape[0]
+    out = F.copy()
+    FE = np.full((m, 3), -1, dtype=np.int64)
+    cnt = np.zeros(m, dtype=np.int64)
+    for i in range(E.shape[0]):
+        for t in range(2):
+            f = EF[i, t]
+            if f >= 0 and cnt[f] < 3:
+                FE[f, cnt[f]] = i
+                cnt[f] += 1
+    seen = np.zeros(m, dtype=np.bool_)
+    stack = np.empty(m, dtype=np.int64)
+    for seed in range(m):
+        if seen[seed]:
+            continue
+        seen[seed] = True
+        top = 0
+        stack[top] = seed
+        top += 1
+        while top > 0:
+            top -= 1
+            f = stack[top]
+            for k in range(3):
+                e = FE[f, k]
+                if e < 0:
+                    continue
+                g = EF[e, 0] if EF[e, 1] == f else EF[e, 1]
+                if g < 0 or g == f or seen[g]:
+                    continue
+                a = E[e, 0]
+                b = E[e, 1]
+                # +1 when the face runs a -> b, -1 when b -> a
+                df = 0
+                dg = 0
+                for j in range(3):
+                    if out[f, j] == a and out[f, (j + 1) % 3] == b:
+                        df = 1
+                    if out[f, j] == b and out[f, (j + 1) % 3] == a:
+                        df = -1
+                    if out[g, j] == a and out[g, (j + 1) % 3] == b:
+                        dg = 1
+                    if out[g, j] == b and out[g, (j + 1) % 3] == a:
+                        dg = -1
+                if df == dg:
+                    tmp = out[g, 1]
+                    out[g, 1] = out[g, 2]
+                    out[g, 2] = tmp
+                seen[g] = True
+                stack[top] = g
+                top += 1
+    return out
+
+
+def orient_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Re-wind faces consistently per connected component (for display only).
+
+    Parameters
+    ----------
+    F : (m, 3) int64 array
+    n_vertices : int
+
+    Returns
+    -------
+    (m, 3) int64 array
+        The same triangles, some with two corners swapped, so that on an orientable component
+        every interior edge is traversed in opposite directions by its two faces.
+    """
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if len(F) == 0:
+        return F.copy()
+    E, EF, _, _ = edge_table(F, n_vertices)
+    return _orient_faces(F, EF, E)
+
+
+def display_mesh(
+    V: np.ndarray, F: np.ndarray, et: EdgeTable | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Faces re-wound for display and the matching unit vertex normals.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+    F : (m, 3) int64 array
+    et : EdgeTable, optional
+        ``edge_table(F, n)`` if already built.
+
+    Returns
+    -------
+    Fo : (m, 3) int64 array
+        :func:`orient_faces` of ``F``.
+    N : (n, 3) float64 array
+        Area-weighted vertex normals agreeing with the winding of ``Fo``.
+    """
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    n = len(V)
+    if len(F) == 0:
+        return F.copy(), np.tile([0.0, 0.0, 1.0], (n, 1))
+    et = et or edge_table(F, n)
+    Fo = _orient_faces(F, et.EF, et.E)
+    fptr, fidx = csr_vertex_faces(Fo, np.int64(n))
+    return Fo, vertex_normals(V, Fo, fptr, fidx)
+
+
+def _pad4(b: bytes, fill: bytes) -> bytes:
+    return b + fill * (-len(b) % 4)
+
+
+def encode_glb(
+    V: np.ndarray, F: np.ndarray, rgba: np.ndarray, normals: np.ndarray | None = None
+) -> bytes:
+    """A binary glTF 2.0 (GLB) of one double-sided triangle mesh with vertex colours.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        Positions, stored as float32.
+    F : (m, 3) int array
+        Triangles, stored as uint32.
+    rgba : (n, 4) uint8 array
+        Vertex colours (``COLOR_0``, normalised unsigned bytes).
+    normals : (n, 3) float array, optional
+        Unit vertex normals; without them viewers shade flat.
+
+    Returns
+    -------
+    bytes
+        The GLB file.
+    """
+    pos = np.ascontiguousarray(V, dtype=np.float32)
+    idx = np.ascontiguousarray(F, dtype=np.uint32)
+    col = np.ascontiguousarray(rgba, dtype=np.uint8)
+    if pos.ndim != 2 or pos.shape[1] != 3 or col.shape != (len(pos), 4):
+        raise ValueError("encode_glb: V must be (n, 3) and rgba (n, 4) uint8")
+    blobs = [idx.tobytes(), pos.tobytes(), col.tobytes()]
+    attributes = {"POSITION": 1, "COLOR_0": 2}
+    accessors = [
+        {"bufferView": 0, "componentType": 5125, "count": int(idx.size), "type": "SCALAR"},
+        {
+            "bufferView": 1,
+            "componentType": 5126,
+            "count": len(pos),
+            "type": "VEC3",
+            "min": pos.min(axis=0).tolist() if len(pos) else [0, 0, 0],
+            "max": pos.max(axis=0).tolist() if len(pos) else [0, 0, 0],
+        },
+        {
+            "bufferView": 2,
+            "componentType": 5121,
+            "normalized": True,
+            "count": len(col),
+            "type": "VEC4",
+        },
+    ]
+    if normals is not None:
+        nrm = np.ascontiguousarray(normals, dtype=np.float32)
+        blobs.append(nrm.tobytes())
+        attributes["NORMAL"] = 3
+        accessors.append(
+            {"bufferView": 3, "componentType": 5126, "count": len(nrm), "type": "VEC3"}
+        )
+    views = []
+    offset = 0
+    for i, blob in enumerate(blobs):
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(blob)}
+        view["target"] = 34963 if i == 0 else 34962
+        views.append(view)
+        offset += len(blob) + (-len(blob) % 4)
+    gltf = {
+        "asset": {"version": "2.0", "generator": "cabbage"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": "cabbage"}],
+        "meshes": [
+            {"primitives": [{"attributes": attributes, "indices": 0, "material": 0, "mode": 4}]}
+        ],
+        "materials": [
+            {
+                "pbrMetallicRoughness": {
+                    "baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+                    "metallicFactor": 0.0,
+                    "roughnessFactor": 0.8,
+                },
+                "doubleSided": True,
+            }
+        ],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": offset}],
+    }
+    js = _pad4(json.dumps(gltf, separators=(",", ":")).encode(), b" ")
+    binary = b"".join(_pad4(b, b"\0") for b in blobs)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return b"".join(
+        [
+            struct.pack("<III", 0x46546C67, 2, total),
+            struct.pack("<II", len(js), 0x4E4F534A),
+            js,
+            struct.pack("<II", len(binary), 0x004E4942),
+            binary,
+        ]
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Frame:
+    """Everything the browser shows for one snapshot, ready to assign to scene handles."""
+
+    step: int
+    n_vertices: int
+    n_faces: int
+    n_sources: int  # growth sources, picked ones included
+    n_picked: int
+    glb: bytes  # the coloured mesh
+    boundary: np.ndarray  # (b, 2, 3) float32 boundary edge segments
+    sources: np.ndarray  # (s, 3) float32 growth sources that were not picked
+    picked: np.ndarray  # (p, 3) float32 picked sources
+    marker_size: float  # world-space point size, about half the mean edge length
+    legend: str  # HTML colour bar
+    colouring: str
+    mean_face_quality: float  # 2 r_in / r_circ averaged over faces
+    mean_dihedral_sq: float  # mean of theta^2 over interior edges, rad^2
+    mean_valence: float  # mean number of edges per vertex
+    bbox: np.ndarray  # (2, 3) float64 min and max corner
+
+
+def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
+    """Build the display data of a simulation snapshot.
+
+    Parameters
+    ----------
+    snapshot : cabbage.simulation.Snapshot
+        Needs ``V`` (n, 3), ``F`` (m, 3), ``growth`` (n,), ``sources`` (n,) bool, ``picked``
+        (n,) bool, ``boundary_edges`` (b, 2) and ``step``.
+    colouring : str
+        A key of :data:`COLOURINGS`.
+
+    Returns
+    -------
+    Frame
+    """
+    V = np.ascontiguousarray(snapshot.V, dtype=np.float64)
+    F = np.ascontiguousarray(snapshot.F, dtype=np.int64)
+    n = len(V)
+    BE = np.asarray(snapshot.boundary_edges, dtype=np.int64).reshape(-1, 2)
+    boundary = np.zeros(n, dtype=bool)
+    boundary[BE.ravel()] = True
+    values, lo, hi = colour_values(V, F, snapshot.growth, boundary, colouring)
+    rgba = apply_colormap(values, lo, hi, COLOURINGS[colouring].anchors)
+    et = edge_table(F, n)
+    Fo, N = display_mesh(V, F, et)
+    glb = encode_glb(V, Fo, srgb_to_linear(rgba), N)
+    quality = face_quality(V, F)
+    theta = dihedral_angles(V, F, et.E, et.EO)
+    used = np.count_nonzero(np.bincount(F.ravel(), minlength=n))
+    lengths = np.linalg.norm(V[et.E[:, 0]] - V[et.E[:, 1]], axis=1)
+    mean_edge = float(lengths.mean()) if len(lengths) else 1.0
+    picked = np.asarray(snapshot.picked, dtype=bool)
+    sources = np.asarray(snapshot.sources, dtype=bool) & ~picked
+    return Frame(
+        step=int(snapshot.step),
+        n_vertices=n,
+        n_faces=len(F),
+        n_sources=int(np.count_nonzero(snapshot.sources)),
+        n_picked=int(np.count_nonzero(picked)),
+        glb=glb,
+        boundary=V[BE].astype(np.float32).reshape(-1, 2, 3),
+        sources=V[sources].astype(np.float32),
+        picked=V[picked].astype(np.float32),
+        marker_size=0.5 * mean_edge,
+        legend=legend_html(colouring, lo, hi),
+        colouring=colouring,
+        mean_face_quality=float(quality.mean()) if len(quality) else float("nan"),
+        mean_dihedral_sq=float(np.mean(theta**2)) if len(theta) else float("nan"),
+        mean_valence=2.0 * len(et.E) / used if used else float("nan"),
+        bbox=np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3)),
+    )
+
+
+_BOUNDARY_RGB = (255, 120, 30)
+_SOURCE_RGB = (250, 250, 250)
+_PICKED_RGB = (230, 20, 60)
+_EMPTY_POINTS = np.zeros((1, 3), dtype=np.float32)
+_EMPTY_SEGMENTS = np.zeros((1, 2, 3), dtype=np.float32)
+
+
+class MeshView:
+    """The persistent scene nodes that show the growing mesh.
+
+    Parameters
+    ----------
+    server : viser.ViserServer
+    """
+
+    def __init__(self, server) -> None:
+        self.server = server
+        self.show_boundary = True
+        self.show_sources = True
+        empty = encode_glb(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 4), np.uint8))
+        scene = server.scene
+        # Shadows and an environment map make software WebGL (no GPU) take seconds a frame and
+        # add nothing to reading the shape; plain lights are enough.
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(enabled=True, cast_shadow=False)
+        self.mesh = scene.add_glb(
+            "/cabbage/mesh", empty, visible=False, cast_shadow=False, receive_shadow=False
+        )
+        self.boundary = scene.add_line_segments(
+            "/cabbage/boundary", _EMPTY_SEGMENTS, _BOUNDARY_RGB, thickness=0.01, visible=False
+        )
+        self.sources = scene.add_point_cloud(
+            "/cabbage/sources",
+            _EMPTY_POINTS,
+            _SOURCE_RGB,
+            point_size=0.05,
+            point_shape="circle",
+            precision="float32",
+            visible=False,
+        )
+        self.picked = scene.add_point_cloud(
+            "/cabbage/picked",
+            _EMPTY_POINTS,
+            _PICKED_RGB,
+            point_size=0.1,
+            point_shape="circle",
+            precision="float32",
+            visible=False,
+        )
+        self.frame: Frame | None = None
+
+    def show(self, frame: Frame) -> None:
+        """Assign a frame's buffers to the scene nodes, grouped so clients apply them at once."""
+        with self.server.atomic():
+            self.mesh.glb_data = frame.glb
+            self.mesh.visible = True
+            has_b = self.show_boundary and len(frame.boundary) > 0
+            if has_b:
+                self.boundary.points = frame.boundary
+                self.boundary.thickness = 0.25 * frame.marker_size
+            self.boundary.visible = has_b
+            has_s = self.show_sources and len(frame.sources) > 0
+            if has_s:
+                self.sources.points = frame.sources
+                self.sources.point_size = frame.marker_size
+            self.sources.visible = has_s
+            has_p = len(frame.picked) > 0
+            if has_p:
+                self.picked.points = frame.picked
+                self.picked.point_size = 2.0 * frame.marker_size
+            self.picked.visible = has_p
+        self.frame = frame

@@ -1,0 +1,414 @@
+"""The app without a browser: controller commands on the real Simulation, display data, files."""
+
+from __future__ import annotations
+
+import io
+import re
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.controller import Controller, status_line
+from app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
+from app.main import History
+from app.view import (
+    COLOURINGS,
+    apply_colormap,
+    build_frame,
+    colour_values,
+    display_mesh,
+    encode_glb,
+    gaussian_curvature,
+    orient_faces,
+    srgb_to_linear,
+)
+from cabbage.errors import ParameterError
+from cabbage.mesh.adjacency import edge_table
+from cabbage.mesh.shapes import make_shape
+from cabbage.params import Params
+from cabbage.scene import Scene
+from cabbage.simulation import Snapshot
+
+STATUS = re.compile(r"^step [\d,]+ · [\d,]+ vertices · [\d,]+ sources · [\d,]+ picked$")
+
+
+@pytest.fixture
+def paused():
+    """A controller on the canonical disk, not playing."""
+    return Controller(Scene(shape="disk"), playing=False)
+
+
+def _interior_vertex(snap: Snapshot) -> int:
+    boundary = np.zeros(snap.n_vertices, dtype=bool)
+    boundary[snap.boundary_edges.ravel()] = True
+    centre = snap.V.mean(axis=0)
+    d = np.linalg.norm(snap.V - centre, axis=1)
+    d[boundary] = np.inf
+    return int(np.argmin(d))
+
+
+# ---------------------------------------------------------------- play, pause, step, reset
+
+
+def test_paused_controller_does_nothing_until_asked(paused):
+    assert paused.advance() is False
+    assert paused.sim.step_count == 0
+    paused.request_step()
+    assert paused.advance() is True
+    assert paused.sim.step_count == 1 and paused.snapshot.step == 1
+    assert paused.advance() is False  # one request, one step
+
+
+def test_playing_runs_steps_per_frame_and_pauses_at_the_vertex_limit(paused):
+    events = []
+    paused.subscribe(events.append)
+    paused.set_steps_per_frame(3)
+    paused.play()
+    assert paused.advance() and paused.sim.step_count == 3
+    paused.set_max_vertices(paused.sim.n_vertices)  # already reached
+    paused.advance()
+    assert not paused.playing and paused.sim.step_count == 3
+    assert any(e.kind == "message" and "paused at" in e.text for e in events)
+    with pytest.raises(ParameterError, match="steps per frame"):
+        paused.set_steps_per_frame(0)
+    with pytest.raises(ParameterError, match="stop-at"):
+        paused.set_max_vertices(2)
+
+
+def test_reset_starts_over_with_the_current_parameters(paused):
+    paused.set_param("bending_stiffness", 0.02)
+    paused.request_step()
+    paused.advance()
+    first = paused.sim
+    paused.reset()
+    paused.advance()
+    assert paused.sim is not first and paused.sim.step_count == 0
+    assert paused.sim.params.bending_stiffness == 0.02
+    np.testing.assert_allclose(paused.snapshot.V, Scene(shape="disk").build().snapshot().V)
+    # another shape: an annulus has two boundary loops, the disk one
+    paused.reset(Scene(shape="annulus", params=paused.params))
+    paused.advance()
+    loops = _boundary_loops(paused.snapshot)
+    assert loops == 2 and paused.label == "annulus"
+
+
+def _boundary_loops(snap: Snapshot) -> int:
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    be = snap.boundary_edges
+    g = coo_matrix((np.ones(len(be)), (be[:, 0], be[:, 1])), shape=(snap.n_vertices,) * 2)
+    _, labels = connected_components(g, directed=False)
+    return len(np.unique(labels[np.unique(be)]))
+
+
+# ---------------------------------------------------------------- parameters
+
+
+def test_a_slider_change_reaches_the_running_simulation_without_restart(paused):
+    paused.play()
+    paused.advance()
+    sim, steps = paused.sim, paused.sim.step_count
+    new = paused.set_param("cutoff", 0.3)
+    assert new.cutoff == 0.3 and paused.params.cutoff == 0.3  # what the slider shows at once
+    assert sim.params.cutoff == 0.5  # the engine gets it before its next step
+    paused.advance()
+    assert paused.sim is sim and sim.step_count > steps
+    assert sim.params.cutoff == 0.3
+    assert {"step": steps, "set": {"cutoff": 0.3}} in sim.events  # recorded for the scene file
+
+
+def test_a_refused_parameter_changes_nothing(paused):
+    with pytest.raises(ParameterError, match="cutoff"):
+        paused.set_param("cutoff", 1.5)
+    with pytest.raises(ParameterError, match="bending_stiffness"):
+        paused.set_params(bending_stiffness=-1.0)
+    with pytest.raises(ParameterError, match="stretch_stiffness \\* dt"):
+        paused.set_params(stretch_stiffness=8.0, dt=0.05)  # coupled stability limit
+    assert paused.params == Params()
+    paused.advance()
+    assert paused.sim.params == Params()
+
+
+def test_commands_do_not_wait_for_a_running_step(paused):
+    """A slider callback must return at once even while the engine holds its lock."""
+    release = threading.Event()
+    entered = threading.Event()
+
+    def hold() -> None:
+        with paused.sim.lock:
+            entered.set()
+            release.wait(5)
+
+    t = threading.Thread(target=hold)
+    t.start()
+    entered.wait(5)
+    t0 = time.perf_counter()
+    paused.set_param("steepness", 0.2)
+    paused.toggle_pick(0)
+    paused.request_step()
+    elapsed = time.perf_counter() - t0
+    release.set()
+    t.join()
+    assert elapsed < 0.5
+    paused.advance()
+    assert paused.sim.params.steepness == 0.2 and 0 in paused.sim.picked_ids
+
+
+# ---------------------------------------------------------------- picking
+
+
+def test_clicking_a_vertex_toggles_it_as_a_picked_source(paused):
+    snap = paused.snapshot
+    k = _interior_vertex(snap)
+    origin = snap.V[k] + np.array([0.05, -0.02, 2.0])
+    vid = paused.pick_ray(origin, snap.V[k] - origin)
+    assert vid == int(snap.ids[k])
+    paused.advance()
+    s = paused.snapshot
+    assert s.picked.sum() == 1 and s.picked[np.flatnonzero(s.ids == vid)[0]]
+    assert paused.sim.params.sources == "both"  # so that the pick grows at once
+    assert status_line(s).endswith("1 picked")
+    # the same click again unpicks it
+    assert paused.pick_ray(origin, snap.V[k] - origin) == vid
+    paused.advance()
+    assert paused.snapshot.picked.sum() == 0
+    # a ray beside the mesh picks nothing
+    assert paused.pick_ray(np.array([10.0, 10.0, 2.0]), np.array([0.0, 0.0, -1.0])) is None
+
+
+def test_picked_sources_survive_remeshing_and_grow(paused):
+    snap = paused.snapshot
+    k = _interior_vertex(snap)
+    paused.set_param("sources", "picked")
+    paused.toggle_pick(int(snap.ids[k]))
+    paused.set_steps_per_frame(8)
+    paused.play()
+    paused.advance()
+    s = paused.snapshot
+    assert s.n_vertices > 2 * snap.n_vertices  # the refinement burst split edges around it
+    assert len(paused.sim.picked_ids) == 1 and s.picked.sum() == 1
+    i = int(np.flatnonzero(s.picked)[0])
+    assert s.growth[i] == pytest.approx(1.0)  # it is a source: g = 1
+    assert s.sources[i] and s.sources.sum() == 1  # mode "picked": the boundary does not grow
+    boundary = np.unique(s.boundary_edges)
+    assert not s.sources[boundary].any()
+
+
+def test_a_failing_step_pauses_and_keeps_the_last_good_mesh(paused):
+    events = []
+    paused.subscribe(events.append)
+    paused.request_step()
+    paused.advance()
+    good = paused.snapshot
+    paused.sim._force_params(Params.unchecked(dt=50.0))  # far beyond the stability limit
+    paused.play()
+    paused.advance()
+    assert not paused.playing
+    errors = [e for e in events if e.kind == "message" and e.level == "error"]
+    assert errors and "rolled back" in errors[-1].text
+    s = paused.snapshot
+    assert s.step == good.step and np.isfinite(s.V).all()
+    np.testing.assert_array_equal(s.F, good.F)
+
+
+def test_wait_for_snapshot_returns_only_newer_versions(paused):
+    v = paused.version
+    assert paused.wait_for_snapshot(v, timeout=0.01) is None
+    paused.request_step()
+    paused.advance()
+    snap, v2 = paused.wait_for_snapshot(v, timeout=0.01)
+    assert v2 > v and snap.step == 1
+
+
+def test_status_line_format():
+    n = 2431
+    snap = Snapshot(
+        V=np.zeros((n, 3)), F=np.zeros((1, 3), dtype=np.int64), growth=np.zeros(n),
+        sources=np.arange(n) < 48, picked=np.arange(n) == 7, ids=np.arange(n),
+        boundary_edges=np.zeros((0, 2), dtype=np.int64), step=1200,
+    )
+    line = status_line(snap)
+    assert line == "step 1,200 · 2,431 vertices · 48 sources · 1 picked"
+    assert STATUS.match(line)
+
+
+# ---------------------------------------------------------------- display data
+
+
+def test_glb_round_trips_through_trimesh():
+    V, F = make_shape("annulus")
+    rng = np.random.default_rng(0)
+    rgba = rng.integers(0, 256, size=(len(V), 4), dtype=np.uint8)
+    Fo, N = display_mesh(V, F)
+    data = encode_glb(V, Fo, rgba, N)
+    assert data[:4] == b"glTF" and struct.unpack("<I", data[8:12])[0] == len(data)
+    mesh = trimesh.load(io.BytesIO(data), file_type="glb", force="mesh", process=False)
+    np.testing.assert_allclose(mesh.vertices, V.astype(np.float32), rtol=0, atol=0)
+    np.testing.assert_array_equal(mesh.faces, Fo)
+    np.testing.assert_array_equal(_glb_attribute(data, "COLOR_0"), rgba)
+    np.testing.assert_array_equal(_glb_attribute(data, "NORMAL"), N.astype(np.float32))
+    np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0)
+
+
+def _glb_attribute(data: bytes, name: str) -> np.ndarray:
+    """Read one vertex attribute of the first primitive straight from the GLB's chunks."""
+    import json
+
+    n_json = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20 : 20 + n_json])
+    binary = data[20 + n_json + 8 :]
+    acc = gltf["accessors"][gltf["meshes"][0]["primitives"][0]["attributes"][name]]
+    view = gltf["bufferViews"][acc["bufferView"]]
+    dtype = {5121: np.uint8, 5126: np.float32}[acc["componentType"]]
+    width = {"VEC3": 3, "VEC4": 4}[acc["type"]]
+    raw = binary[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
+    return np.frombuffer(raw, dtype=dtype).reshape(acc["count"], width)
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "punctured-torus", "mobius"])
+def test_orient_faces_winds_orientable_shapes_consistently(kind):
+    V, F = make_shape(kind)
+    rng = np.random.default_rng(1)
+    flip = rng.random(len(F)) < 0.5
+    scrambled = F.copy()
+    scrambled[flip] = scrambled[flip][:, [0, 2, 1]]
+    Fo = orient_faces(scrambled, len(V))
+    np.testing.assert_array_equal(np.sort(Fo, axis=1), np.sort(F, axis=1))  # same triangles
+    bad = _inconsistent_edges(Fo, len(V))
+    if kind == "mobius":
+        assert bad > 0  # no orientation exists: a seam of edges stays inconsistent
+    else:
+        assert bad == 0
+
+
+def _inconsistent_edges(F, n):
+    """Interior edges that both faces traverse in the same direction (brute force)."""
+    seen = {}
+    bad = 0
+    for f in F:
+        for k in range(3):
+            a, b = int(f[k]), int(f[(k + 1) % 3])
+            key = (min(a, b), max(a, b))
+            if key in seen:
+                bad += seen[key] == (a < b)
+            else:
+                seen[key] = a < b
+    return bad
+
+
+def test_normals_agree_with_the_display_winding():
+    V, F = make_shape("disk")
+    V = V.copy()
+    V[:, 2] = 0.3 * V[:, 0] ** 2  # a curved sheet
+    Fo, N = display_mesh(V, F[:, [0, 2, 1]])
+    a, b, c = V[Fo[:, 0]], V[Fo[:, 1]], V[Fo[:, 2]]
+    fn = np.cross(b - a, c - a)
+    assert (np.einsum("ij,ij->i", fn, N[Fo].mean(axis=1)) > 0).all()
+
+
+def test_gaussian_curvature_obeys_gauss_bonnet_on_a_sphere():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=2.0)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces, dtype=np.int64)
+    K = gaussian_curvature(V, F, np.zeros(len(V), dtype=bool))
+    area = np.bincount(F.ravel(), weights=np.repeat(sphere.area_faces / 3, 3), minlength=len(V))
+    assert (K * area).sum() == pytest.approx(4 * np.pi, rel=1e-9)
+    assert np.median(K) == pytest.approx(0.25, rel=0.05)  # 1 / r^2
+
+
+def test_colormap_ends_clamping_and_nan():
+    anchors = COLOURINGS["growth factor"].anchors
+    c = apply_colormap(np.array([0.0, 1.0, -5.0, 9.0, np.nan]), 0.0, 1.0, anchors)
+    np.testing.assert_array_equal(c[0, :3], anchors[0])
+    np.testing.assert_array_equal(c[1, :3], anchors[-1])
+    np.testing.assert_array_equal(c[2], c[0])
+    np.testing.assert_array_equal(c[3], c[1])
+    np.testing.assert_array_equal(c[4, :3], [128, 128, 128])
+    assert (c[:, 3] == 255).all()
+
+
+def test_srgb_to_linear_transfer_function():
+    x = np.array([[0, 10, 128, 255]] * 4, dtype=np.uint8).T.copy()
+    lin = srgb_to_linear(x)
+    c = np.array([0, 10, 128, 255]) / 255.0
+    expect = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4) * 255
+    np.testing.assert_array_equal(lin[:, 0], np.rint(expect))
+    np.testing.assert_array_equal(lin[:, 3], x[:, 3])
+
+
+def test_colour_values_ranges():
+    V, F = make_shape("disk")
+    E, EF, _, _ = edge_table(F, len(V))
+    boundary = np.zeros(len(V), dtype=bool)
+    boundary[E[EF[:, 1] < 0].ravel()] = True
+    g = np.linspace(0, 1, len(V))
+    vals, lo, hi = colour_values(V, F, g, boundary, "growth factor")
+    assert (lo, hi) == (0.0, 1.0) and vals is not None
+    q, lo, hi = colour_values(V, F, g, boundary, "face quality")
+    assert ((q > 0.5) & (q <= 1.0)).all() and (lo, hi) == (0.0, 1.0)
+    K, lo, hi = colour_values(V, F, g, boundary, "curvature")
+    assert lo == -hi and hi > 0 and (K[boundary] == 0).all()
+    with pytest.raises(ValueError, match="allowed"):
+        colour_values(V, F, g, boundary, "rainbow")
+
+
+def test_frame_of_a_real_snapshot(paused):
+    paused.toggle_pick(int(paused.snapshot.ids[_interior_vertex(paused.snapshot)]))
+    paused.request_step()
+    paused.advance()
+    s = paused.snapshot
+    fr = build_frame(s)
+    assert (fr.n_vertices, fr.n_faces, fr.step) == (s.n_vertices, s.n_faces, s.step)
+    assert fr.boundary.shape == (len(s.boundary_edges), 2, 3)
+    assert len(fr.picked) == 1 and len(fr.sources) == int(s.sources.sum()) - 1
+    assert fr.n_sources == int(s.sources.sum()) and fr.n_picked == 1
+    assert 0.5 < fr.mean_face_quality <= 1.0 and 5.0 < fr.mean_valence < 6.5
+    np.testing.assert_allclose(fr.bbox, [s.V.min(axis=0), s.V.max(axis=0)])
+    mesh = trimesh.load(io.BytesIO(fr.glb), file_type="glb", force="mesh", process=False)
+    assert len(mesh.vertices) == s.n_vertices
+    hist = History(max_points=4)
+    for step in range(10):
+        hist.add(fr.__class__(**{**fr.__dict__, "step": step}))
+    x, nv, q, th = hist.arrays()
+    assert len(x) <= 4 and x[0] == 0 and x[-1] == 9 and (nv == s.n_vertices).all()
+
+
+# ---------------------------------------------------------------- downloads
+
+
+def test_ply_and_obj_load_back_with_growth(paused):
+    paused.request_step()
+    paused.advance()
+    s = paused.snapshot
+    ply = trimesh.load(io.BytesIO(ply_bytes(s)), file_type="ply", process=False)
+    np.testing.assert_allclose(ply.vertices, s.V)
+    np.testing.assert_array_equal(ply.faces, s.F)
+    raw = ply.metadata["_ply_raw"]["vertex"]["data"]
+    np.testing.assert_allclose(raw["growth"], s.growth.astype(np.float32))
+    np.testing.assert_array_equal(raw["id"], s.ids)
+    obj = trimesh.load(io.BytesIO(obj_bytes(s)), file_type="obj", process=False)
+    np.testing.assert_allclose(obj.vertices, s.V, rtol=1e-15)
+    np.testing.assert_array_equal(obj.faces, s.F)
+    glb = trimesh.load(io.BytesIO(glb_bytes(s)), file_type="glb", force="mesh", process=False)
+    assert len(glb.faces) == s.n_faces
+
+
+def test_png_and_scene_download(paused):
+    from PIL import Image
+
+    img = np.zeros((8, 12, 3), dtype=np.uint8)
+    img[2:5, 3:9] = (200, 30, 40)
+    back = np.asarray(Image.open(io.BytesIO(png_bytes(img))))
+    np.testing.assert_array_equal(back, img)
+    from app.controller import reproducing_scene
+
+    paused.set_param("bending_stiffness", 0.015)
+    paused.request_step()
+    paused.advance()
+    scene = Scene.from_toml(reproducing_scene(paused.sim, paused.snapshot.step).to_toml())
+    assert scene.max_steps == 1 and scene.shape == "disk"
+    assert {"step": 0, "set": {"bending_stiffness": 0.015}} in scene.schedule
