@@ -209,7 +209,6 @@ def solid_defects(solid: Solid, sheet_V: np.ndarray) -> tuple[int, int]:
     intersecting : int
         Triangles that cross another triangle of the solid.
     """
-    n = sheet_V.shape[0]
     T = solid.triangles()
     nsheet = 2 * (2 * solid.n_front)
     Ts = T[:nsheet]
@@ -220,7 +219,6 @@ def solid_defects(solid: Solid, sheet_V: np.ndarray) -> tuple[int, int]:
     no = tri_n(solid.V, Ts)
     # a sheet side with zero displacement is the sheet itself: only inversions count
     inverted = int(np.count_nonzero(np.einsum("ij,ij->i", nb, no) <= 0.0))
-    del n
     intersecting = int(np.count_nonzero(self_intersecting_faces(solid.V, T)))
     return inverted, intersecting
 
