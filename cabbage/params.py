@@ -88,10 +88,10 @@ class Params:
     collision_stiffness: float = _f(0.5, 0.1, 1.0, "L0", "collision response k", (0.1, 1.0))
     rn_factor: float = _f(0.25, 0.05, 1.0, "L0", "normal radius of the collision ellipsoids",
                           (0.1, 0.5))
-    rt_factor: float = _f(0.9, 0.3, 2.0, "", "tangent radius / median incident edge length",
+    rt_factor: float = _f(0.9, 0.3, 1.5, "", "tangent radius / median incident edge length",
                           (0.5, 1.5))
     # remeshing (SPEC 1.8)
-    k_collapse: float = _f(0.2, 0.0, 0.45, "L0", "collapse edges shorter than this", (0.1, 0.3))
+    k_collapse: float = _f(0.2, 0.0, 0.3, "L0", "collapse edges shorter than this", (0.1, 0.3))
     flip_fold_cos: float = _f(0.0, -1.0, 1.0, "", "refuse flips whose new faces meet at a "
                               "dihedral angle with cosine below this (no folding flips)")
     # symmetry breaking

@@ -169,6 +169,7 @@ class Simulation:
         self._params = (params or Params()).validate()
         m = mesh.copy()
         m.compact()
+        self._initial_arrays = (m.V[: m.nv].copy(), m.F[: m.nf].copy())
         V = m.V[: m.nv]
         E, _, _ = edges_from_corners(m.F, m.O, np.int64(m.nf))
         lengths = np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1)
@@ -205,8 +206,14 @@ class Simulation:
         self._topology_changes = 0
         #: False for a closed surface: growth then needs picked sources
         self.has_boundary = bool(_Tables(m).vb.any())
+        #: scheduled events by step (see :mod:`cabbage.scene`), and the commands received so far
+        self.schedule: dict[int, list[dict[str, Any]]] = {}
+        self.events: list[dict[str, Any]] = []
+        self.origin: Any = None  # the Scene this simulation was built from, if any
+        self._initial_params = self._params
+        self._initial_picked = [int(v) for v in picked]
         for vid in picked:
-            self.pick(int(vid))
+            self._set_pick(int(vid), True)
         self._good = self._save()
         self._snapshot = self._make_snapshot(np.zeros(m.nv, dtype=bool))
 
@@ -225,18 +232,22 @@ class Simulation:
         return self._params
 
     def set_params(self, **changes: Any) -> Params:
-        """Change parameters (validated; :class:`ParameterError` names field and range)."""
+        """Change parameters (validated; :class:`ParameterError` names field and range).
+
+        Takes effect from the next step and is recorded in :attr:`events`.
+        """
         new = self._params.replace(**changes)
         with self.lock:
-            if new.sources != self._params.sources:
-                self._sources_changed = True
-            if (new.geodesic_refresh, new.geodesic_growth_tol) != (
-                self._params.geodesic_refresh, self._params.geodesic_growth_tol
-            ):
-                self._geo.geodesic_refresh = new.geodesic_refresh
-                self._geo.geodesic_growth_tol = new.geodesic_growth_tol
-            self._params = new
+            self._install(new)
+            self.events.append({"step": self.step_count, "set": dict(changes)})
         return new
+
+    def _install(self, new: Params) -> None:
+        if new.sources != self._params.sources:
+            self._sources_changed = True
+        self._geo.geodesic_refresh = new.geodesic_refresh
+        self._geo.geodesic_growth_tol = new.geodesic_growth_tol
+        self._params = new
 
     def _force_params(self, params: Params) -> None:
         """Install parameters WITHOUT validation (tests that force an instability)."""
@@ -249,36 +260,81 @@ class Simulation:
             raise ParameterError(f"no vertex with id {vertex_id} (it may have been removed)")
         return slot
 
+    def _set_pick(self, vertex_id: int, on: bool) -> None:
+        self.mesh.attr[self._slot(vertex_id), self._col["picked"]] = 1.0 if on else 0.0
+        self._sources_changed = True
+
     def pick(self, vertex_id: int) -> None:
         """Mark the vertex with persistent id ``vertex_id`` as a growth source."""
         with self.lock:
-            self.mesh.attr[self._slot(vertex_id), self._col["picked"]] = 1.0
-            self._sources_changed = True
+            self._set_pick(vertex_id, True)
+            self.events.append({"step": self.step_count, "pick": [int(vertex_id)]})
             self._refresh_snapshot_flags()
 
     def unpick(self, vertex_id: int) -> None:
         """Remove the vertex with id ``vertex_id`` from the picked sources."""
         with self.lock:
-            self.mesh.attr[self._slot(vertex_id), self._col["picked"]] = 0.0
-            self._sources_changed = True
+            self._set_pick(vertex_id, False)
+            self.events.append({"step": self.step_count, "unpick": [int(vertex_id)]})
             self._refresh_snapshot_flags()
 
     def toggle_pick(self, vertex_id: int) -> bool:
         """Toggle the pick of ``vertex_id``; returns whether it is now picked."""
         with self.lock:
-            slot = self._slot(vertex_id)
-            now = self.mesh.attr[slot, self._col["picked"]] < 0.5
-            self.mesh.attr[slot, self._col["picked"]] = 1.0 if now else 0.0
-            self._sources_changed = True
-            self._refresh_snapshot_flags()
+            now = self.mesh.attr[self._slot(vertex_id), self._col["picked"]] < 0.5
+            if now:
+                self.pick(vertex_id)
+            else:
+                self.unpick(vertex_id)
             return bool(now)
 
     def clear_picks(self) -> None:
         """Drop every picked source."""
         with self.lock:
-            self.mesh.attr[: self.mesh.nv, self._col["picked"]] = 0.0
-            self._sources_changed = True
+            ids = sorted(self.picked_ids)
+            for vid in ids:
+                self._set_pick(vid, False)
+            if ids:
+                self.events.append({"step": self.step_count, "unpick": ids})
             self._refresh_snapshot_flags()
+
+    def schedule_events(self, events: list[dict[str, Any]]) -> None:
+        """Queue scene events (``{"step": N, "set"|"pick"|"unpick": ...}``), applied before
+        step ``N + 1`` runs."""
+        with self.lock:
+            for e in events:
+                self.schedule.setdefault(int(e["step"]), []).append(e)
+
+    def _apply_scheduled(self) -> None:
+        for e in self.schedule.get(self.step_count, ()):
+            if "set" in e:
+                self._install(self._params.replace(**e["set"]))
+            for vid in e.get("pick", ()):
+                self._set_pick(int(vid), True)
+            for vid in e.get("unpick", ()):
+                self._set_pick(int(vid), False)
+
+    def scene(self) -> Any:
+        """A :class:`~cabbage.scene.Scene` that reproduces this run up to now.
+
+        The initial surface, parameters and picks, plus every scheduled event and every
+        command received (:attr:`events`) at the step it took effect.
+        """
+        from cabbage.scene import Scene
+
+        with self.lock:
+            base = self.origin
+            if base is None:
+                base = Scene(shape=None, mesh_data=self._initial_arrays)
+            sched = [e for step in sorted(self.schedule) for e in self.schedule[step]]
+            merged = sorted(sched + list(self.events), key=lambda e: e["step"])
+            return Scene(
+                shape=base.shape, shape_seed=base.shape_seed, vertices=base.vertices,
+                mesh=base.mesh, mesh_data=base.mesh_data, params=self._initial_params,
+                picked=list(self._initial_picked), schedule=merged,
+                max_vertices=base.max_vertices, max_steps=base.max_steps,
+                base_dir=base.base_dir,
+            )
 
     @property
     def picked_ids(self) -> frozenset[int]:
@@ -359,6 +415,7 @@ class Simulation:
             names the step, the check and the likely cause.
         """
         with self.lock:
+            self._apply_scheduled()
             params = self._params
             saved = self._good
             dt = params.dt

@@ -1,0 +1,192 @@
+"""``cabbage grow``: run a growth simulation from a shape, a mesh file or a scene."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from cabbage.errors import ParameterError, SimulationError
+from cabbage.params import Params, coerce
+
+#: keys ``--set`` documents first (any Params field is accepted)
+MAIN_KEYS = ("bending_stiffness", "stretch_stiffness", "collision_stiffness", "dt", "steepness",
+             "cutoff")
+
+
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "grow",
+        help="grow a surface and write the result",
+        description="Grow a surface by differential growth (Cabbage-Shell) and write the result "
+        "(.ply keeps the growth factor and source flags as vertex properties).",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--init", metavar="SHAPE",
+                     help="built-in initial shape: disk, annulus, mobius, punctured-torus")
+    src.add_argument("--mesh", metavar="FILE", help="initial mesh file (.obj .ply .stl .off .glb)")
+    src.add_argument("--scene", metavar="FILE.toml", help="scene file with the whole setup")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random variation of the --init shape and seed of the initial jitter")
+    p.add_argument("--vertices", type=int, default=None,
+                   help="approximate vertex count of the --init shape")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help=f"set a parameter, e.g. {', '.join(MAIN_KEYS)} (repeatable)")
+    p.add_argument("--max-vertices", type=int, default=None,
+                   help="stop at this many vertices (default 3000 unless --max-steps is given)")
+    p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
+    p.add_argument("--out", required=True, metavar="FILE", help="output mesh (.ply .obj .glb)")
+    p.add_argument("--save-scene", metavar="FILE.toml", default=None,
+                   help="also write the scene that reproduces the result")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.set_defaults(func=run)
+    return p
+
+
+def parse_sets(items: list[str]) -> dict[str, object]:
+    """``["k=v", ...]`` -> validated-type dict; unknown keys name what is allowed."""
+    out: dict[str, object] = {}
+    names = Params.names()
+    for item in items:
+        if "=" not in item:
+            raise ParameterError(f"--set expects KEY=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        key = key.strip().replace("-", "_")
+        if key not in names:
+            raise ParameterError(f"unknown parameter {key!r} in --set; allowed: {', '.join(names)}")
+        out[key] = coerce(key, value)
+    return out
+
+
+def _check_out(path: str) -> Path:
+    out = Path(path)
+    if out.suffix.lower() not in (".ply", ".obj", ".glb"):
+        raise ParameterError(f"--out '{path}': unsupported format; allowed: .ply, .obj, .glb")
+    if not out.resolve().parent.is_dir():
+        raise ParameterError(f"--out '{path}': folder {out.resolve().parent} does not exist")
+    return out
+
+
+def build_simulation(args: argparse.Namespace):
+    """The Simulation the arguments describe (validated)."""
+    from cabbage.scene import Scene
+
+    changes = parse_sets(args.set)
+    if args.seed is not None and args.seed < 0:
+        raise ParameterError(f"--seed must be >= 0, got {args.seed}")
+    if args.scene:
+        if args.seed is not None or args.vertices is not None:
+            raise ParameterError("--seed and --vertices go with --init, not --scene")
+        scene = Scene.load(args.scene)
+        if changes:
+            scene.params = scene.params.replace(**changes)
+    elif args.mesh:
+        if args.vertices is not None:
+            raise ParameterError("--vertices goes with --init, not --mesh")
+        scene = Scene(shape=None, mesh=str(Path(args.mesh).resolve()))
+        if args.seed is not None:
+            changes.setdefault("seed", args.seed)
+        scene.params = Params().replace(**changes)
+    else:
+        from cabbage.mesh.shapes import SHAPES
+
+        if args.init not in SHAPES:
+            raise ParameterError(f"--init {args.init!r}: allowed shapes {', '.join(SHAPES)}")
+        if args.vertices is not None and args.vertices < 20:
+            raise ParameterError(f"--vertices must be at least 20, got {args.vertices}")
+        scene = Scene(shape=args.init, shape_seed=args.seed, vertices=args.vertices)
+        if args.seed is not None:
+            changes.setdefault("seed", args.seed)
+        scene.params = Params().replace(**changes)
+    max_vertices = args.max_vertices if args.max_vertices is not None else scene.max_vertices
+    max_steps = args.max_steps if args.max_steps is not None else scene.max_steps
+    if max_vertices is None and max_steps is None:
+        max_vertices = 3000
+    if max_vertices is not None and max_vertices < 4:
+        raise ParameterError(f"--max-vertices must be at least 4, got {max_vertices}")
+    if max_steps is not None and max_steps < 0:
+        raise ParameterError(f"--max-steps must be >= 0, got {max_steps}")
+    return scene.build(), max_vertices, max_steps
+
+
+def write_result(sim, out: Path) -> None:
+    """Write the simulation's current snapshot to ``out`` (atomic)."""
+    from cabbage.mesh.io import write_mesh
+
+    snap = sim.snapshot()
+    write_mesh(out, snap.V, snap.F, growth=snap.growth, sources=snap.sources | snap.picked)
+
+
+def run(args: argparse.Namespace) -> int:
+    out = _check_out(args.out)
+    sim, max_vertices, max_steps = build_simulation(args)
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        total = max_vertices if max_vertices is not None else max_steps
+        unit = "vertices" if max_vertices is not None else "steps"
+        bar = tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True,
+                   initial=sim.n_vertices if max_vertices else 0)
+
+    def progress(stats) -> None:
+        if bar is None:
+            return
+        target = stats.n_vertices if max_vertices is not None else stats.step
+        bar.n = min(target, bar.total)
+        bar.set_postfix_str(f"step {stats.step}", refresh=False)
+        bar.refresh()
+
+    start = time.perf_counter()
+    status = 0
+    message = ""
+    try:
+        sim.run(max_vertices=max_vertices, max_steps=max_steps, callback=progress)
+    except SimulationError as err:
+        status = 1
+        message = str(err)
+    except KeyboardInterrupt:
+        status = 130
+        message = f"interrupted at step {sim.step_count}"
+    finally:
+        if bar is not None:
+            bar.close()
+    seconds = time.perf_counter() - start
+    write_result(sim, out)
+    if args.save_scene:
+        sim.scene().save(args.save_scene)
+    if message:
+        print(f"cabbage grow: {message}; wrote the last good state to {out}", file=sys.stderr)
+    if not args.quiet:
+        print(summary(sim, seconds, out))
+    return status
+
+
+def summary(sim, seconds: float, out: Path) -> str:
+    """The one-screen summary printed after a run."""
+    from cabbage.metrics import mesh_metrics
+
+    snap = sim.snapshot()
+    m = mesh_metrics(snap.V, snap.F)
+    hist = sim.history
+    stage: dict[str, float] = {}
+    for s in hist:
+        for k, v in s.stage_seconds.items():
+            stage[k] = stage.get(k, 0.0) + v
+    total = sum(stage.values()) or 1.0
+    lines = [
+        f"wrote {out}",
+        f"  steps            {sim.step_count}   ({seconds:.2f} s, "
+        f"{sim.step_count / max(seconds, 1e-9):.0f} steps/s)",
+        f"  vertices, faces  {m['vertices']:,}, {m['faces']:,}",
+        f"  topology         euler {m['euler']}, {m['boundary_loops']} boundary loop(s)",
+        f"  face quality     mean {m['face_quality_mean']:.3f}, min {m['face_quality_min']:.3f}",
+        f"  dihedral^2 mean  {m['dihedral_sq_mean']:.4f} rad^2",
+        f"  valence mean     {m['valence_mean']:.2f}",
+        f"  self-intersecting faces {m['self_intersecting_faces']}",
+        "  time per stage   " + ", ".join(
+            f"{k} {100 * v / total:.0f}%" for k, v in sorted(stage.items(), key=lambda kv: -kv[1])
+        ),
+    ]
+    return "\n".join(lines)

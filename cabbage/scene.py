@@ -1,0 +1,293 @@
+"""Scene files: a whole growth setup in TOML, reproducible bit for bit.
+
+A scene names the initial surface (a built-in shape with its seed, a mesh file, or the mesh
+inline), the parameters, the picked sources and a schedule of changes at given steps (parameter
+changes, picks and unpicks).  The same scene on the same machine gives the same mesh, bit for bit:
+every stage is deterministic and every random choice is seeded.
+
+Example::
+
+    [scene]
+    shape = "disk"          # disk | annulus | mobius | punctured-torus
+    shape_seed = 7          # random variation of the shape (omit for the canonical one)
+    max_vertices = 3000
+
+    [params]
+    bending_stiffness = 0.01
+    cutoff = 0.5
+
+    picked = [0, 17]        # persistent vertex ids (initially the vertex indices)
+
+    [[schedule]]
+    step = 100
+    set = { bending_stiffness = 0.02 }
+
+    [[schedule]]
+    step = 150
+    pick = [812]
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from cabbage.errors import MeshError, ParameterError
+from cabbage.params import Params
+
+SCENE_KEYS = ("shape", "shape_seed", "vertices", "mesh", "max_vertices", "max_steps")
+EVENT_KEYS = ("step", "set", "pick", "unpick")
+
+
+@dataclass
+class Scene:
+    """A reproducible growth setup.
+
+    Attributes
+    ----------
+    shape : str or None
+        Built-in initial shape (``cabbage.mesh.shapes.SHAPES``); ignored when a mesh is given.
+    shape_seed : int or None
+        Seed of the shape's random variation (None: the canonical shape).
+    vertices : int or None
+        Approximate vertex count of the built-in shape (None: its coarse default).
+    mesh : str or None
+        Path of an initial mesh file (relative paths are relative to the scene file).
+    mesh_data : tuple of arrays or None
+        The initial mesh inline, ``(V, F)`` (used for uploads, written into the TOML).
+    params : Params
+    picked : list of int
+        Persistent vertex ids picked as sources from the start.
+    schedule : list of dict
+        Events ``{"step": N, "set": {...}}``, ``{"step": N, "pick": [...]}``,
+        ``{"step": N, "unpick": [...]}``, applied before step ``N + 1`` runs.
+    max_vertices, max_steps : int or None
+        Stop criteria used by ``cabbage grow --scene``.
+    """
+
+    shape: str | None = "disk"
+    shape_seed: int | None = None
+    vertices: int | None = None
+    mesh: str | None = None
+    mesh_data: tuple[np.ndarray, np.ndarray] | None = None
+    params: Params = field(default_factory=Params)
+    picked: list[int] = field(default_factory=list)
+    schedule: list[dict[str, Any]] = field(default_factory=list)
+    max_vertices: int | None = None
+    max_steps: int | None = None
+    base_dir: Path | None = None
+
+    # ------------------------------------------------------------------ TOML
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form of the scene (what :meth:`to_toml` writes)."""
+        head: dict[str, Any] = {}
+        if self.mesh_data is not None:
+            V, F = self.mesh_data
+            head["mesh_vertices"] = np.asarray(V, dtype=float).tolist()
+            head["mesh_faces"] = np.asarray(F, dtype=np.int64).tolist()
+        elif self.mesh is not None:
+            head["mesh"] = self.mesh
+        else:
+            head["shape"] = self.shape
+            if self.shape_seed is not None:
+                head["shape_seed"] = int(self.shape_seed)
+            if self.vertices is not None:
+                head["vertices"] = int(self.vertices)
+        if self.max_vertices is not None:
+            head["max_vertices"] = int(self.max_vertices)
+        if self.max_steps is not None:
+            head["max_steps"] = int(self.max_steps)
+        out: dict[str, Any] = {"scene": head, "params": self.params.to_dict()}
+        if self.picked:
+            out["picked"] = [int(i) for i in self.picked]
+        if self.schedule:
+            out["schedule"] = [_plain_event(e) for e in self.schedule]
+        return out
+
+    def to_toml(self) -> str:
+        """The scene as TOML text."""
+        return tomli_w.dumps(self.to_dict())
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], base_dir: Path | None = None) -> Scene:
+        """Validated scene from plain data; :class:`ParameterError` names what is wrong."""
+        unknown = sorted(set(data) - {"scene", "params", "picked", "schedule"})
+        if unknown:
+            raise ParameterError(
+                f"unknown scene table {unknown[0]!r}; allowed: scene, params, picked, schedule"
+            )
+        head = dict(data.get("scene", {}))
+        bad = sorted(set(head) - set(SCENE_KEYS) - {"mesh_vertices", "mesh_faces"})
+        if bad:
+            raise ParameterError(
+                f"unknown key {bad[0]!r} in [scene]; allowed: {', '.join(SCENE_KEYS)}"
+            )
+        scene = cls(base_dir=base_dir)
+        if "mesh_vertices" in head or "mesh_faces" in head:
+            try:
+                V = np.asarray(head["mesh_vertices"], dtype=float)
+                F = np.asarray(head["mesh_faces"], dtype=np.int64)
+            except (KeyError, ValueError, TypeError):
+                raise MeshError("inline scene mesh needs mesh_vertices and mesh_faces "
+                                "as lists of 3-number rows") from None
+            scene.mesh_data = (V, F)
+            scene.shape = None
+        elif "mesh" in head:
+            scene.mesh = str(head["mesh"])
+            scene.shape = None
+        else:
+            from cabbage.mesh.shapes import SHAPES
+
+            shape = head.get("shape", "disk")
+            if shape not in SHAPES:
+                raise ParameterError(f"shape = {shape!r}; allowed: {', '.join(SHAPES)}")
+            scene.shape = shape
+            scene.shape_seed = _opt_int(head, "shape_seed", 0)
+            scene.vertices = _opt_int(head, "vertices", 4)
+        scene.max_vertices = _opt_int(head, "max_vertices", 4)
+        scene.max_steps = _opt_int(head, "max_steps", 0)
+        params = data.get("params", {})
+        if not isinstance(params, dict):
+            raise ParameterError("[params] must be a table of parameter = value")
+        scene.params = Params.from_dict(params)
+        picked = data.get("picked", [])
+        if not isinstance(picked, list) or not all(_is_int(i) for i in picked):
+            raise ParameterError("picked must be a list of vertex ids (whole numbers)")
+        scene.picked = [int(i) for i in picked]
+        schedule = data.get("schedule", [])
+        if not isinstance(schedule, list):
+            raise ParameterError("schedule must be an array of tables ([[schedule]])")
+        scene.schedule = [_check_event(e) for e in schedule]
+        return scene
+
+    @classmethod
+    def from_toml(cls, text: str, base_dir: Path | None = None) -> Scene:
+        """Parse TOML text; malformed TOML is a :class:`ParameterError` naming line and column."""
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as err:
+            raise ParameterError(f"scene is not valid TOML: {err}") from None
+        return cls.from_dict(data, base_dir=base_dir)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Scene:
+        """Read a scene file."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as err:
+            raise ParameterError(f"cannot read scene '{p}': {err.strerror or err}") from None
+        return cls.from_toml(text, base_dir=p.resolve().parent)
+
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write the scene atomically (temporary file in the same folder, then rename)."""
+        write_text_atomic(Path(path), self.to_toml())
+
+    # ------------------------------------------------------------------ building
+    def initial_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The initial surface ``(V, F)`` the scene describes."""
+        if self.mesh_data is not None:
+            from cabbage.mesh.check import check_mesh
+
+            V, F = self.mesh_data
+            check_mesh(V, F)
+            return np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64)
+        if self.mesh is not None:
+            from cabbage.mesh.check import check_mesh
+            from cabbage.mesh.io import read_mesh
+
+            p = Path(self.mesh)
+            if not p.is_absolute() and self.base_dir is not None:
+                p = self.base_dir / p
+            data = read_mesh(p)
+            check_mesh(data.V, data.F)
+            return data.V, data.F
+        from cabbage.mesh.shapes import make_shape
+
+        return make_shape(self.shape or "disk", seed=self.shape_seed, vertices=self.vertices)
+
+    def build(self):  # -> Simulation (import cycle kept lazy)
+        """A :class:`~cabbage.simulation.Simulation` at step 0 of this scene."""
+        from cabbage.simulation import Simulation
+
+        V, F = self.initial_arrays()
+        sim = Simulation.from_arrays(V, F, params=self.params, picked=self.picked)
+        sim.schedule_events(self.schedule)
+        sim.origin = self
+        return sim
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _opt_int(d: dict[str, Any], key: str, low: int) -> int | None:
+    if key not in d:
+        return None
+    v = d[key]
+    if not _is_int(v) or v < low:
+        raise ParameterError(f"{key} must be a whole number >= {low}, got {v!r}")
+    return int(v)
+
+
+def _check_event(e: Any) -> dict[str, Any]:
+    if not isinstance(e, dict):
+        raise ParameterError("each [[schedule]] entry must be a table")
+    bad = sorted(set(e) - set(EVENT_KEYS))
+    if bad:
+        raise ParameterError(
+            f"unknown key {bad[0]!r} in [[schedule]]; allowed: {', '.join(EVENT_KEYS)}"
+        )
+    step = e.get("step")
+    if not _is_int(step) or step < 0:
+        raise ParameterError(f"[[schedule]] step must be a whole number >= 0, got {step!r}")
+    out: dict[str, Any] = {"step": int(step)}
+    if "set" in e:
+        if not isinstance(e["set"], dict):
+            raise ParameterError("[[schedule]] set must be a table of parameter = value")
+        Params().replace(**e["set"])  # validates names and values
+        out["set"] = dict(e["set"])
+    for key in ("pick", "unpick"):
+        if key in e:
+            ids = e[key]
+            if not isinstance(ids, list) or not all(_is_int(i) for i in ids):
+                raise ParameterError(f"[[schedule]] {key} must be a list of vertex ids")
+            out[key] = [int(i) for i in ids]
+    return out
+
+
+def _plain_event(e: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {"step": int(e["step"])}
+    if "set" in e:
+        out["set"] = {
+            k: (list(v) if isinstance(v, tuple) else v)
+            for k, v in e["set"].items()
+            if v is not None and not (isinstance(v, float) and math.isnan(v))
+        }
+    for key in ("pick", "unpick"):
+        if key in e:
+            out[key] = [int(i) for i in e[key]]
+    return out
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically: a temporary file beside it, then ``os.replace``."""
+    path = Path(path)
+    directory = path.resolve().parent
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,221 @@
+"""The growth step end to end: validity, quality, extremes, reproducibility, rollback."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from cabbage.errors import ParameterError, SimulationError
+from cabbage.intersect import self_intersecting_faces
+from cabbage.mesh.shapes import SHAPES, make_shape
+from cabbage.mesh.validate import assert_valid, topology
+from cabbage.metrics import mesh_metrics
+from cabbage.params import Params
+from cabbage.scene import Scene
+from cabbage.simulation import Simulation
+
+
+def grown(kind: str, target: int, **params) -> Simulation:
+    V, F = make_shape(kind)
+    sim = Simulation.from_arrays(V, F, params=Params().replace(**params))
+    sim.run(max_vertices=target, max_steps=1500)
+    return sim
+
+
+@pytest.mark.parametrize("kind", SHAPES)
+def test_each_shape_grows_valid_smooth_and_embedded(kind):
+    V, F = make_shape(kind)
+    t0 = topology(Simulation.from_arrays(V, F).mesh)
+    sim = grown(kind, 3000)
+    assert sim.n_vertices >= 3000
+    assert sim.step_count >= 100  # real growth, not just the first refinement burst
+    assert_valid(sim.mesh)
+    t1 = topology(sim.mesh)
+    assert (t1.euler, t1.boundary_loops, t1.orientable) == (
+        t0.euler, t0.boundary_loops, t0.orientable)
+    snap = sim.snapshot()
+    assert np.isfinite(snap.V).all()
+    m = mesh_metrics(snap.V, snap.F)
+    assert m["self_intersecting_faces"] == 0
+    assert m["face_quality_mean"] > 0.92  # paper: 0.95
+    assert 5.5 < m["valence_mean"] < 6.1  # paper: 5.9
+    assert m["dihedral_sq_mean"] > 1e-4  # it left the plane (buckling started)
+    assert m["dihedral_sq_mean"] < 0.2
+
+
+def test_growth_concentrates_near_sources():
+    sim = grown("disk", 1500)
+    snap = sim.snapshot()
+    r = np.linalg.norm(snap.V[:, :2] - snap.V[:, :2].mean(axis=0), axis=1)
+    # vertices are densest where g is large: the rim (boundary sources)
+    assert snap.growth[r > np.quantile(r, 0.9)].mean() > snap.growth[r < np.quantile(r, 0.3)].mean()
+    assert snap.sources.sum() == len(snap.boundary_edges)  # one source per boundary vertex
+
+
+def test_same_scene_same_mesh_bit_for_bit():
+    scene = Scene(shape="annulus", shape_seed=3, params=Params(seed=3, bending_stiffness=0.02),
+                  schedule=[{"step": 20, "set": {"cutoff": 0.6}}])
+    a = Scene.from_toml(scene.to_toml()).build()
+    b = Scene.from_toml(scene.to_toml()).build()
+    a.run(max_steps=60)
+    b.run(max_steps=60)
+    sa, sb = a.snapshot(), b.snapshot()
+    assert np.array_equal(sa.V, sb.V) and np.array_equal(sa.F, sb.F)
+    assert np.array_equal(sa.ids, sb.ids) and np.array_equal(sa.growth, sb.growth)
+    # a different seed gives a different mesh
+    c = Scene(shape="annulus", shape_seed=3, params=Params(seed=4, bending_stiffness=0.02)).build()
+    c.run(max_steps=60)
+    assert not (c.snapshot().V.shape == sa.V.shape and np.array_equal(c.snapshot().V, sa.V))
+
+
+def test_recorded_commands_replay_from_the_scene():
+    sim = Scene(shape="disk").build()
+    sim.run(max_steps=15)
+    vid = int(sim.snapshot().ids[5])
+    sim.set_params(bending_stiffness=0.02, sources="both")
+    sim.pick(vid)
+    sim.run(max_steps=25)
+    replay = Scene.from_toml(sim.scene().to_toml()).build()
+    replay.run(max_steps=sim.step_count)
+    a, b = sim.snapshot(), replay.snapshot()
+    assert np.array_equal(a.V, b.V) and np.array_equal(a.picked, b.picked)
+
+
+def test_forced_instability_rolls_back_and_raises():
+    sim = grown("disk", 600)
+    before = sim.snapshot()
+    step = sim.step_count
+    sim._force_params(Params.unchecked(dt=50.0))
+    with pytest.raises(SimulationError) as info:
+        sim.step()
+    err = info.value
+    assert err.step == step + 1 and err.check and err.cause == "dt"
+    assert "rolled back" in str(err)
+    after = sim.snapshot()
+    assert sim.step_count == step
+    assert np.array_equal(after.V, before.V) and np.array_equal(after.F, before.F)
+    assert_valid(sim.mesh)
+    # the simulation goes on with sane parameters
+    sim._force_params(Params())
+    sim.step()
+    assert sim.step_count == step + 1
+
+
+def _extremes():
+    out = []
+    for name, spec in Params.field_specs().items():
+        if isinstance(spec.default, bool) or spec.low is None or name.startswith("strict"):
+            continue
+        if name in ("seed", "monitor_interval", "bending_ramp_steps", "max_edge",
+                    "min_face_quality", "geodesic_growth_tol"):
+            continue
+        for value in (spec.low, spec.high):
+            out.append((name, value))
+    return out
+
+
+@pytest.mark.parametrize("name,value", _extremes())
+def test_every_parameter_at_both_ends_runs_or_is_refused(name, value):
+    if isinstance(Params.field_specs()[name].default, int):
+        value = int(value)
+    try:
+        params = Params().replace(**{name: value})
+    except ParameterError as err:
+        assert name in str(err)  # refused with a message naming the field
+        return
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=params)
+    sim.run(max_vertices=1200, max_steps=60)
+    snap = sim.snapshot()
+    assert np.isfinite(snap.V).all()
+    assert_valid(sim.mesh)
+    assert not self_intersecting_faces(snap.V, snap.F).any()
+
+
+@pytest.mark.parametrize("bad", [{"dt": -0.01}, {"bending_stiffness": float("nan")},
+                                 {"stretch_stiffness": -1.0}, {"cutoff": 1.0},
+                                 {"sources": "everywhere"}, {"no_such": 1}])
+def test_bad_parameters_refused_with_field_named(bad):
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    with pytest.raises(ParameterError) as info:
+        sim.set_params(**bad)
+    assert next(iter(bad)) in str(info.value)
+
+
+def test_picked_source_survives_remeshing_and_drives_growth():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(sources="picked"))
+    centre = int(np.argmin(np.linalg.norm(V - V.mean(axis=0), axis=1)))
+    vid = int(sim.snapshot().ids[centre])
+    sim.pick(vid)
+    sim.run(max_vertices=1500, max_steps=300)
+    assert len(sim.picked_ids) == 1  # kept through splits, flips and collapses
+    snap = sim.snapshot()
+    pk = np.flatnonzero(snap.picked)[0]
+    d = np.linalg.norm(snap.V - snap.V[pk], axis=1)
+    assert snap.growth[d < np.quantile(d, 0.1)].mean() > snap.growth[d > np.quantile(d, 0.9)].mean()
+
+
+def test_picked_mode_without_picks_does_not_grow():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(sources="picked"))
+    sim.run(max_steps=30)  # long edges (> L0) still split once: g = 0 is no growth, not none
+    n1 = sim.n_vertices
+    sim.run(max_steps=60)
+    assert sim.n_vertices <= 1.05 * n1
+    assert np.all(sim.snapshot().growth == 0.0)
+
+
+def test_snapshot_is_consistent_while_stepping():
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    stop = threading.Event()
+    seen = []
+
+    def reader():
+        while not stop.is_set():
+            s = sim.snapshot()
+            n = s.V.shape[0]
+            seen.append(s.F.max() < n and s.growth.shape[0] == n == s.ids.shape[0]
+                        and s.sources.shape[0] == n)
+
+    th = threading.Thread(target=reader)
+    th.start()
+    sim.run(max_vertices=2000)
+    stop.set()
+    th.join()
+    assert seen and all(seen)
+
+
+def test_run_needs_a_stop_criterion():
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    with pytest.raises(ParameterError):
+        sim.run()
+
+
+def test_switched_off_terms_are_not_evaluated(monkeypatch):
+    import cabbage.simulation as simmod
+
+    def boom(*a, **k):
+        raise AssertionError("evaluated a term that is off")
+
+    monkeypatch.setattr(simmod, "add_gravity", boom)
+    monkeypatch.setattr(simmod, "add_torque", boom)
+    monkeypatch.setattr(simmod, "corrective_collision", boom)
+    sim = Simulation.from_arrays(*make_shape("disk"), params=Params(collision=False))
+    sim.run(max_steps=5)
+    sim.set_params(gravity=0.1)
+    monkeypatch.setattr(simmod, "add_gravity", lambda *a, **k: None)
+    sim.run(max_steps=1)
+
+
+def test_gravity_pulls_low_growth_regions_down():
+    V, F = make_shape("disk")
+    flat = Simulation.from_arrays(V, F, params=Params(jitter=0.0))
+    heavy = Simulation.from_arrays(V, F, params=Params(jitter=0.0, gravity=0.5))
+    flat.run(max_steps=20)
+    heavy.run(max_steps=20)
+    zf = flat.snapshot().V[:, 2].mean()
+    zh = heavy.snapshot().V[:, 2].mean()
+    assert zh < zf - 1e-3
