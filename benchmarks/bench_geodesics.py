@@ -11,7 +11,10 @@ Prints, for meshes of about 3k, 10k, 30k and 100k vertices:
   polyhedral geodesic distance of ``pygeodesic`` (MMP algorithm) when it is installed.
   ``pygeodesic`` is a benchmark-only extra: ``pip install pygeodesic``.
 
-Errors are given as a fraction of the largest true distance.  Run from the repository root::
+Errors are given as a fraction of the largest true distance; "refresh" is build plus one
+solve, what the simulation pays each time it recomputes (the mesh changes between refreshes).
+
+Run from the repository root::
 
     python benchmarks/bench_geodesics.py            # all sizes (a few minutes)
     python benchmarks/bench_geodesics.py --quick    # 3k and 10k only
@@ -22,6 +25,7 @@ The machine is shared: times are the best of a few repeats.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -93,15 +97,24 @@ def run_backends(V, F, src, reference, repeats):
 
 def print_rows(title, rows):
     print(title)
-    print(f"  {'method':<22}{'build s':>10}{'solve s':>10}{'max err':>10}{'mean err':>10}")
+    head = ["build s", "solve s", "refresh s", "max err", "mean err"]
+    print(f"  {'method':<22}" + "".join(f"{h:>11}" for h in head))
     for name, build, solve, emax, emean in rows:
-        print(f"  {name:<22}{build:>10.3f}{solve:>10.4f}{emax:>10.2%}{emean:>10.3%}")
+        print(
+            f"  {name:<22}{build:>11.3f}{solve:>11.4f}{build + solve:>11.3f}"
+            f"{emax:>11.2%}{emean:>11.3%}"
+        )
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="only the 3k and 10k meshes")
+    parser.add_argument(
+        "--exact-max", type=int, default=30_000,
+        help="largest Moebius band for the exact reference (30k takes about a minute)",
+    )
     args = parser.parse_args()
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     sizes = [3_000, 10_000] if args.quick else [3_000, 10_000, 30_000, 100_000]
     try:
         from pygeodesic.geodesic import PyGeodesicAlgorithmExact
@@ -117,7 +130,7 @@ def main() -> None:
         rows = run_backends(V, F, src, R - r, repeats)
         print_rows(f"flat disk, {len(V)} vertices, {len(src)} boundary sources, vs R - r", rows)
 
-        if PyGeodesicAlgorithmExact is None:
+        if PyGeodesicAlgorithmExact is None or n > args.exact_max:
             continue
         V, F = mobius(n)
         et = edge_table(F, len(V))

@@ -23,22 +23,19 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from scipy.sparse.csgraph import connected_components, dijkstra
+from scipy.sparse.csgraph import connected_components
 
 from cabbage.errors import MeshError, ParameterError
-from cabbage.mesh.adjacency import edge_table
 
 Backend = Literal["auto", "potpourri3d", "scipy"]
 
 # Largest distance from the sources, in units of sqrt(t), that each backend resolves in float64.
 # The backward-Euler heat kernel decays like exp(-d / sqrt(t)).  potpourri3d normalises the raw
-# gradient, whose squared norm underflows near 350 sqrt(t) (and its Poisson solve drifts on
-# long meshes before that); the own solver rescales each face first and lasts until u itself
-# underflows near 720 sqrt(t) (docs/geodesics.md).  Past these limits the diffusion time is
-# raised so that the intrinsic diameter fits.
+# gradient, whose squared norm underflows near 350 sqrt(t) (its Poisson solve also drifts
+# slowly on long meshes); the own solver rescales each face first and lasts until u itself
+# underflows near 720 sqrt(t) (docs/geodesics.md).  A result reaching past these limits is
+# solved again with a larger t.
 _MAX_SQRT_T = {"potpourri3d": 250.0, "scipy": 600.0}
-# What "auto" picks (docs/geodesics.md gives the measurements behind the choice).
-_DEFAULT_BACKEND = "potpourri3d"
 # Faces are given at least this area, as a fraction of the sum of their squared edge lengths
 # (an equilateral triangle has 0.144): caps |cot| near 2.5e5, so no NaN or inf on degenerate faces.
 _AREA_FLOOR = 1e-6
@@ -268,6 +265,14 @@ def lumped_mass(V: np.ndarray, F: np.ndarray, n_vertices: int | None = None) -> 
     return np.bincount(F.ravel(), weights=np.repeat(area / 3.0, 3), minlength=n)
 
 
+def _factor_spd(A: sp.csc_matrix):
+    """SuperLU of a symmetric positive definite matrix: minimum degree on A + A^T, no pivoting
+    (half the time of the default partial pivoting, docs/geodesics.md)."""
+    return spla.splu(
+        A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
+    )
+
+
 class _ScipyHeat:
     """The heat method on sparse matrices (Crane et al. 2013, Algorithm 1, Neumann boundary).
 
@@ -289,14 +294,14 @@ class _ScipyHeat:
         mass = np.bincount(F.ravel(), weights=np.repeat(self.area / 3.0, 3), minlength=n)
         unused = mass <= 0.0
         heat = (sp.diags(mass + unused) + t * L).tocsc()
-        self._heat = spla.splu(heat, permc_spec="MMD_AT_PLUS_A")
+        self._heat = _factor_spd(heat)
         _, first = np.unique(labels, return_index=True)
         pin = np.zeros(n)
         diag = L.diagonal()
         pin[first] = diag.mean() if n and diag.mean() > 0 else 1.0
         shift = 1e-12 * (mass + unused) / t
         poisson = (L + sp.diags(pin + shift)).tocsc()
-        self._poisson = spla.splu(poisson, permc_spec="MMD_AT_PLUS_A")
+        self._poisson = _factor_spd(poisson)
 
     def solve(self, src):
         F = self.F
@@ -347,22 +352,25 @@ class GeodesicSolver:
         ``"potpourri3d"``: geometry-central's solver on an intrinsic Delaunay triangulation
         (``use_robust=True``), as the paper used.  ``"scipy"``: this module's own
         implementation on the mesh as given (cotangent weights, SuperLU).  ``"auto"``
-        (default): potpourri3d, falling back to scipy if potpourri3d is missing, refuses the
-        mesh or returns a non-finite value.  docs/geodesics.md compares the two.
+        (default): potpourri3d, and the own solver where potpourri3d is missing, refuses the
+        mesh, returns a non-finite value or is asked to reach farther than 250 ``sqrt(t)``
+        from the sources (see ``t_coef``).  docs/geodesics.md compares the two.
     t_coef : float
-        Diffusion time ``t = t_coef * h^2`` with ``h`` the mean edge length; default 1 (the
-        heat method's standard choice).  Raised automatically on meshes whose intrinsic
-        diameter exceeds about 350 ``sqrt(t)``, where float64 would no longer resolve the heat
-        kernel's gradient.
+        Diffusion time ``t = t_coef * h^2`` with ``h`` the mean length of the face sides;
+        default 1 (the heat method's standard choice).  float64 resolves the heat kernel only
+        to a limited distance from the sources (250 ``sqrt(t)`` with potpourri3d, 600 with the
+        own solver); a :meth:`distance` whose result reaches farther is solved again with a
+        larger ``t`` (and the solver keeps it), so the distance is never cut short.
 
     Attributes
     ----------
     n_vertices : int
     backend : str
-        The backend actually in use (``"potpourri3d"`` or ``"scipy"``).
+        The backend in use (``"potpourri3d"`` or ``"scipy"``).
     t : float
-        The diffusion time used (length^2).
+        The diffusion time in use (length^2).
     mean_edge_length : float
+        ``h`` (length).
     build_seconds : float
         Wall time of the construction (assembly and factorisation).
     """
@@ -390,51 +398,50 @@ class GeodesicSolver:
         self._V = V[self._used]
         self._F = remap[F]
         nu = self._used.size
-
-        # Edge graph of the used vertices: components, mean edge length, diameter estimate.
         if nu:
-            E = edge_table(self._F, nu).E
-            w = np.linalg.norm(self._V[E[:, 0]] - self._V[E[:, 1]], axis=1)
-            graph = sp.csr_matrix((np.maximum(w, 1e-300), (E[:, 0], E[:, 1])), shape=(nu, nu))
+            a, b = self._F.ravel(), np.roll(self._F, -1, axis=1).ravel()
+            graph = sp.csr_matrix((np.ones(a.size), (a, b)), shape=(nu, nu))
             self._n_comp, self._labels = connected_components(graph, directed=False)
-            h = float(w.mean())
+            sides = np.linalg.norm(self._V[a] - self._V[b], axis=1)
+            h = float(sides.mean())
+            if not h > 0.0:
+                raise MeshError("every edge has zero length; the mesh has no extent")
         else:
-            graph = None
             self._n_comp, self._labels = 0, np.zeros(0, dtype=np.int64)
             h = 1.0
         self.mean_edge_length = h
-        if h <= 0.0:
-            raise MeshError("every edge has zero length; the mesh has no extent")
-        # Diameter of the edge graph in units of sqrt(t) at the requested t_coef.
-        reach = 0.0
-        if nu:
-            reach = _diameter_estimate(graph, self._labels, self._n_comp) / (h * math.sqrt(t_coef))
-        chosen = _DEFAULT_BACKEND if backend == "auto" else backend
-        if backend == "auto" and reach > _MAX_SQRT_T["potpourri3d"]:
-            chosen = "scipy"
-        if chosen == "potpourri3d" and _potpourri3d() is None:
-            if backend == "potpourri3d":
-                raise ParameterError("geodesic backend 'potpourri3d' is not installed")
-            chosen = "scipy"  # pragma: no cover - potpourri3d is a declared dependency
-        self._t_coef = t_coef * max(1.0, (reach / _MAX_SQRT_T[chosen]) ** 2)
-        self.t = self._t_coef * h * h
-
+        self._auto = backend == "auto"
+        self._strict = backend == "potpourri3d"
+        if self._strict and _potpourri3d() is None:  # pragma: no cover - declared dependency
+            raise ParameterError("geodesic backend 'potpourri3d' is not installed")
         self._pp3d = None
         self._own: _ScipyHeat | None = None
-        self.backend = "scipy"
-        if nu and chosen == "potpourri3d":
-            try:
-                self._pp3d = _potpourri3d().MeshHeatMethodDistanceSolver(
-                    self._V, self._F, t_coef=self._t_coef, use_robust=True
-                )
-                self.backend = "potpourri3d"
-            except (RuntimeError, ValueError) as err:
-                if backend == "potpourri3d":
-                    raise MeshError(f"potpourri3d refused the mesh: {err}") from err
-        if nu and self._pp3d is None:
-            self._own = _ScipyHeat(self._V, self._F, self.t, self._labels, self._n_comp)
-        self._backend_request = backend
+        self.backend = "scipy" if backend == "scipy" else "potpourri3d"
+        self._build(t_coef)
         self.build_seconds = time.perf_counter() - start
+
+    def _build(self, t_coef: float) -> None:
+        """Factorise for diffusion time ``t_coef * h^2`` with the current backend."""
+        self._t_coef = t_coef
+        self.t = t_coef * self.mean_edge_length**2
+        self._pp3d = None
+        self._own = None
+        if not self._used.size:
+            return
+        if self.backend == "potpourri3d":
+            pp3d = _potpourri3d()
+            try:
+                if pp3d is None:  # pragma: no cover - potpourri3d is a declared dependency
+                    raise RuntimeError("potpourri3d is not installed")
+                self._pp3d = pp3d.MeshHeatMethodDistanceSolver(
+                    self._V, self._F, t_coef=t_coef, use_robust=True
+                )
+                return
+            except (RuntimeError, ValueError) as err:
+                if self._strict:
+                    raise MeshError(f"potpourri3d refused the mesh: {err}") from err
+                self.backend = "scipy"
+        self._own = _ScipyHeat(self._V, self._F, self.t, self._labels, self._n_comp)
 
     def distance(self, sources: np.ndarray) -> np.ndarray:
         """Geodesic distance from every vertex to its nearest source.
@@ -459,17 +466,7 @@ class GeodesicSolver:
         src_used = self._remap[src]
         src_used = src_used[src_used >= 0]
         if src_used.size:
-            phi = self._solve(src_used)
-            labels = self._labels
-            counts = np.bincount(labels[src_used], minlength=self._n_comp)
-            sums = np.bincount(labels[src_used], weights=phi[src_used], minlength=self._n_comp)
-            has_source = counts > 0
-            # The Poisson solution is defined up to a constant per component (potpourri3d
-            # shifts all components by one constant): make the sources' mean zero in each.
-            offset = sums / np.maximum(counts, 1)
-            d_used = np.maximum(phi - offset[labels], 0.0)
-            d_used[src_used] = 0.0
-            ok = has_source[labels]
+            d_used, ok = self._solve_within_reach(src_used)
             out[self._used[ok]] = d_used[ok]
             reached[self._used[ok]] = True
         if not reached.all():
@@ -477,38 +474,49 @@ class GeodesicSolver:
         out[src] = 0.0
         return out
 
+    def _solve_within_reach(self, src_used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # Where the true distance exceeds what float64 resolves, the computed one levels off
+        # at about 350 sqrt(t) (potpourri3d) or 720 sqrt(t) (own solver), above the limits
+        # checked here; each retry widens sqrt(t) by at least 1.5 times.
+        for _ in range(12):
+            d, ok = self._shifted(src_used)
+            reach = float(d[ok].max()) / math.sqrt(self.t)
+            limit = _MAX_SQRT_T[self.backend]
+            if reach <= limit:
+                break
+            if self._auto and self.backend == "potpourri3d":
+                self.backend = "scipy"
+                self._build(self._t_coef)
+            else:
+                self._build(self._t_coef * (1.5 * reach / limit) ** 2)
+        return d, ok
+
+    def _shifted(self, src_used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance on the used vertices and the mask of those a source reaches."""
+        phi = self._solve(src_used)
+        labels = self._labels
+        counts = np.bincount(labels[src_used], minlength=self._n_comp)
+        sums = np.bincount(labels[src_used], weights=phi[src_used], minlength=self._n_comp)
+        # The Poisson solution is defined up to a constant per component (potpourri3d shifts
+        # all components by one constant): make the sources' mean zero in each.
+        offset = sums / np.maximum(counts, 1)
+        d = np.maximum(phi - offset[labels], 0.0)
+        d[src_used] = 0.0
+        return d, (counts > 0)[labels]
+
     def _solve(self, src_used: np.ndarray) -> np.ndarray:
         if self._pp3d is not None:
             phi = np.asarray(self._pp3d.compute_distance_multisource(src_used), dtype=np.float64)
             if np.all(np.isfinite(phi)):
                 return phi
-            if self._backend_request == "potpourri3d":
+            if self._strict:
                 raise MeshError("potpourri3d returned non-finite distances on this mesh")
-            self._pp3d = None
             self.backend = "scipy"
-        if self._own is None:
-            self._own = _ScipyHeat(self._V, self._F, self.t, self._labels, self._n_comp)
+            self._build(self._t_coef)
         phi = self._own.solve(src_used)
         if not np.all(np.isfinite(phi)):  # pragma: no cover - guarded by the area floor
             raise MeshError("the heat method produced non-finite distances on this mesh")
         return phi
-
-
-def _diameter_estimate(graph: sp.csr_matrix, labels: np.ndarray, n_comp: int) -> float:
-    """Largest edge-path eccentricity found by a double Dijkstra sweep per component.
-
-    The second sweep starts from the vertex farthest from the first, which gives at least half
-    the diameter of the edge graph and usually nearly all of it; edge paths are never shorter
-    than geodesics, so this does not underestimate distances on the surface by much.
-    """
-    _, first = np.unique(labels, return_index=True)
-    d0 = dijkstra(graph, directed=False, indices=first, min_only=True)
-    far = np.full(n_comp, -1, dtype=np.int64)
-    order = np.lexsort((d0, labels))  # within each component, increasing distance
-    last = np.r_[np.flatnonzero(np.diff(labels[order])), order.size - 1]
-    far[labels[order[last]]] = order[last]
-    d1 = dijkstra(graph, directed=False, indices=far, min_only=True)
-    return float(d1.max()) if d1.size else 0.0
 
 
 # --------------------------------------------------------------------------- amortisation

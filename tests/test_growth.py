@@ -248,6 +248,51 @@ def test_face_gradient_of_linear_function_is_exact_and_winding_free():
     np.testing.assert_allclose(flipped, grad[:, ::-1], atol=1e-12)
 
 
+def heat_method_reference(V, F, src):
+    """Crane et al. 2013, Algorithm 1, dense and face by face, on one connected mesh.
+
+    Gradients use each face's own unit normal N and its sides e_k (opposite vertex k, in the
+    face's winding): grad phi_k = N x e_k / (2 A) -- a different formula from the module's
+    normal-free Gram form, and correct on a non-orientable mesh because N and e_k flip together.
+    """
+    n = len(V)
+    L = cotan_reference(V, F)
+    mass = np.zeros(n)
+    grads, areas = [], []
+    for f in F:
+        p = V[f]
+        N = np.cross(p[1] - p[0], p[2] - p[0])
+        A = np.linalg.norm(N) / 2
+        N /= 2 * A
+        grads.append([np.cross(N, p[(k + 2) % 3] - p[(k + 1) % 3]) / (2 * A) for k in range(3)])
+        areas.append(A)
+        mass[f] += A / 3
+    sides = np.concatenate([np.linalg.norm(V[F[:, k]] - V[F[:, (k + 1) % 3]], axis=1)
+                            for k in range(3)])
+    t = sides.mean() ** 2
+    delta = np.zeros(n)
+    delta[src] = 1
+    u = np.linalg.solve(np.diag(mass) + t * L, delta)
+    div = np.zeros(n)
+    for f, g, A in zip(F, grads, areas, strict=True):
+        grad_u = sum(u[f[k]] * g[k] for k in range(3))
+        X = -grad_u / np.linalg.norm(grad_u)
+        for k in range(3):
+            div[f[k]] += A * np.dot(g[k], X)
+    phi = np.linalg.lstsq(L, div, rcond=None)[0]
+    d = np.maximum(phi - phi[src].mean(), 0)
+    d[src] = 0
+    return d
+
+
+@pytest.mark.parametrize("mesh", ["surface", "mobius"])
+def test_own_heat_method_matches_dense_reference(mesh):
+    V, F = random_surface() if mesh == "surface" else mobius(30, 5)
+    src = np.array([0, 17])
+    d = GeodesicSolver(V, F, backend="scipy").distance(src)
+    np.testing.assert_allclose(d, heat_method_reference(V, F, src), atol=1e-8 * d.max())
+
+
 def test_degenerate_faces_stay_finite():
     V, F = random_surface()
     V[F[5, 0]] = V[F[5, 1]]  # two vertices on top of each other: zero-area faces
