@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from cabbage.collision.corrective import corrective_collision
 from cabbage.errors import MeshError, ParameterError, SimulationError
@@ -602,23 +603,15 @@ class Simulation:
         """Stability guards; returns (check, detail, likely cause) or None when all pass."""
         t0 = time.perf_counter()
         m = self.mesh
-        V = m.V[: m.nv]
-        if not np.isfinite(V).all():
-            bad = int((~np.isfinite(V).all(axis=1)).sum())
+        bad, shortest, longest, worst = _guard_scan(m.V, m.F, np.int64(m.nv), np.int64(m.nf))
+        if bad:
             return ("non-finite", f"{bad} vertices have NaN or infinite positions", "dt")
-        E, EF, _ = edges_from_corners(m.F, m.O, np.int64(m.nf))
-        d = V[E[:, 0]] - V[E[:, 1]]
-        lengths = np.sqrt(np.einsum("ij,ij->i", d, d))
-        longest = float(lengths.max())
         if longest > p.max_edge:
             return ("exploding-edge",
                     f"an edge is {longest:.3g} L0 long, the limit is {p.max_edge}", "dt")
-        shortest = float(lengths.min())
         if shortest < 1e-6:
             return ("vanishing-edge", f"an edge is {shortest:.2g} L0 long",
                     "collision_stiffness")
-        q = _face_quality(V, m.F[: m.nf])
-        worst = float(q.min())
         if not worst >= p.min_face_quality:
             return ("degenerate-face", f"a face has quality {worst:.2g} (2r/R)", "dt")
         # publish
@@ -636,11 +629,26 @@ class Simulation:
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
 
 
-def _face_quality(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """(m,) 2 r_in / r_circ of each face (1 for equilateral, 0 for degenerate)."""
-    a = np.linalg.norm(V[F[:, 1]] - V[F[:, 2]], axis=1)
-    b = np.linalg.norm(V[F[:, 2]] - V[F[:, 0]], axis=1)
-    c = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = (b + c - a) * (c + a - b) * (a + b - c) / (a * b * c)
-    return np.nan_to_num(q, nan=0.0)
+@njit(cache=True)
+def _guard_scan(V, F, nv, nf):  # pragma: no cover - compiled
+    """(non-finite vertex count, shortest edge, longest edge, worst face quality 2r/R)."""
+    bad = 0
+    for v in range(nv):
+        if not (np.isfinite(V[v, 0]) and np.isfinite(V[v, 1]) and np.isfinite(V[v, 2])):
+            bad += 1
+    shortest = np.inf
+    longest = 0.0
+    worst = 1.0
+    if bad:
+        return bad, shortest, longest, worst
+    for f in range(nf):
+        i, j, k = F[f, 0], F[f, 1], F[f, 2]
+        a = np.sqrt((V[j, 0] - V[k, 0]) ** 2 + (V[j, 1] - V[k, 1]) ** 2 + (V[j, 2] - V[k, 2]) ** 2)
+        b = np.sqrt((V[k, 0] - V[i, 0]) ** 2 + (V[k, 1] - V[i, 1]) ** 2 + (V[k, 2] - V[i, 2]) ** 2)
+        c = np.sqrt((V[i, 0] - V[j, 0]) ** 2 + (V[i, 1] - V[j, 1]) ** 2 + (V[i, 2] - V[j, 2]) ** 2)
+        shortest = min(shortest, a, b, c)
+        longest = max(longest, a, b, c)
+        den = a * b * c
+        q = (b + c - a) * (c + a - b) * (a + b - c) / den if den > 0 else 0.0
+        worst = min(worst, q)
+    return bad, shortest, longest, worst
