@@ -267,7 +267,7 @@ def lumped_mass(V: np.ndarray, F: np.ndarray, n_vertices: int | None = None) -> 
 
 def _factor_spd(A: sp.csc_matrix):
     """SuperLU of a symmetric positive definite matrix: minimum degree on A + A^T, no pivoting
-    (half the time of the default partial pivoting, docs/geodesics.md)."""
+    (about half the time of the default partial pivoting, docs/geodesics.md)."""
     return spla.splu(
         A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True}
     )
@@ -286,7 +286,7 @@ class _ScipyHeat:
     ``1e-12`` relative mass shift that keeps the factorisation regular whatever the weights.
     """
 
-    def __init__(self, V, F, t, labels, n_components):
+    def __init__(self, V, F, t, labels):
         n = V.shape[0]
         self.F = F
         self.grad, self.area = face_gradients(V, F)
@@ -441,7 +441,7 @@ class GeodesicSolver:
                 if self._strict:
                     raise MeshError(f"potpourri3d refused the mesh: {err}") from err
                 self.backend = "scipy"
-        self._own = _ScipyHeat(self._V, self._F, self.t, self._labels, self._n_comp)
+        self._own = _ScipyHeat(self._V, self._F, self.t, self._labels)
 
     def distance(self, sources: np.ndarray) -> np.ndarray:
         """Geodesic distance from every vertex to its nearest source.
