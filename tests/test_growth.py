@@ -457,6 +457,12 @@ def test_components_unreachable_and_isolated_vertices(backend):
     assert np.all(d == 0)
 
 
+def test_mesh_without_faces():
+    V = np.random.default_rng(0).random((4, 3))
+    solver = GeodesicSolver(V, np.zeros((0, 3), dtype=np.int64))
+    np.testing.assert_array_equal(solver.distance(np.array([2])), np.zeros(4))
+
+
 def test_long_mesh_is_not_cut_short():
     """Beyond ~350 sqrt(t) float64 loses the heat kernel's gradient; t is raised instead."""
     nx, ny = 900, 2
