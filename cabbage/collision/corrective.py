@@ -1,0 +1,546 @@
+"""Corrective collision (SPEC section 1, stage 7; the paper's section "Preventing
+Self-Intersection", equations (10)-(11)).
+
+Runs after every position update of a step, in units of ``L0``.  Each vertex ``i`` carries an
+ellipsoid with its axis along the vertex normal ``n_i``: normal radius ``rn = rn_factor * L0``
+and tangent radius ``rt_i = rt_factor * median(lengths of the edges at i)``.  Only vertices
+that share no edge interact.  For ``d = v_j - v_i``::
+
+    dn = (d . n_i) n_i,   dt = d - dn,
+    p_ij = |dn|^2 / max(rn_i, rn_j)^2 + |dt|^2 / max(rt_i, rt_j)^2,          (eq. 10)
+    f_i += -k (1 - p_ij) d / |d|      for every j with p_ij < 1.             (eq. 11)
+
+``p_ij`` uses the normal of ``i`` only, so ``p_ij != p_ji`` when ``n_i`` and ``n_j`` are not
+parallel: each pair force is central (along ``d``) and repulsive, and the two are equal and
+opposite exactly when ``p_ij == p_ji`` (parallel sheets, whatever their edge lengths, thanks
+to the max of the radii).  Momentum is therefore not conserved in general.  The sign of a
+normal never matters (``dn`` is quadratic in ``n_i``), so the orientation-agnostic normals of
+``cabbage.mesh.adjacency.vertex_normals`` serve the Möbius band as they are.  A collision
+*event* joins ``i`` and ``j`` when ``p_ij < 1`` or ``p_ji < 1``; a vertex in at least one event
+is *colliding*.
+
+Response, in this order (the paper's text after eq. 11):
+
+1. **Force smoothing.**  ``g_i = (1 - b) f_i + b mean_{j in N(i)} f_j`` with
+   ``b = force_smoothing`` (default 0.5; Jacobi: every ``g`` is built from the raw ``f``), so a
+   lone vertex's push is shared with its one-ring instead of moving it alone.
+2. **Apply as a displacement.**  ``v_i <- v_i + g_i``, not scaled by ``dt``: corrective
+   collision is a position correction after the step's integration and its reach per pass is
+   set by ``k`` in ``L0`` units (SPEC's ``dt`` pitfall relies on this: with a larger ``dt`` the
+   other stages move vertices further than one correction undoes).  The displacement of one
+   vertex is capped at ``max_displacement`` (default ``rn``, the clearance the colliders aim
+   for): a vertex caught between several layers sums many forces of size up to ``k``, and
+   uncapped at ``k = 1`` two sheets 0.1 apart are thrown about 0.6 ``L0`` apart in one pass.
+   For two such sheets the cap is not reached at ``k <= 0.3`` (``tests/test_collision.py``).
+3. **Neighbour smoothing.**  A vertex in no event but with a colliding neighbour moves its
+   collision displacement ``u = v_after_2 - v_before`` a fraction ``neighbour_smoothing``
+   (default 0.5) toward the mean displacement of its one-ring (an umbrella step on the
+   displacement field).  Colliding vertices are not smoothed, so smoothing does not undo the
+   separation; their uncolliding neighbours follow them, so no spike is left behind.
+   Smoothing the displacement rather than the position leaves the shape alone where the
+   collision moved nothing: an umbrella step on positions shrinks the rim and rounds corners
+   on every pass in which a neighbour collides (on two staggered sheets, edges at a corner of
+   the top sheet fell to half their length in 25 passes), which is stage 6's business.
+
+Broad phase: the uniform spatial hash of ``cabbage.collision.spatial_hash``.  ``p_ij < 1``
+implies ``|d| < max(rn, rt_i, rt_j) <= reach = max(rn, max_i rt_i)`` (the condition is linear
+in ``|dn|^2`` and ``|dt|^2``), so each vertex scans the cells that meet the box of half-width
+``reach`` around it; with the cell side ``2 reach`` that is at most 8 cells.
+
+Everything is deterministic: each vertex gathers its own force in the hash's fixed visiting
+order and writes only its own row (the kernels are serial; they would parallelise over
+vertices unchanged).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs
+from cabbage.errors import MeshError, ParameterError
+from cabbage.mesh.adjacency import vertex_normals
+
+__all__ = [
+    "CollisionForces",
+    "CollisionResult",
+    "collision_forces",
+    "corrective_collision",
+    "tangent_radii",
+]
+
+
+#: Hash cell side over the largest interaction radius.  A query box of half-width ``reach``
+#: then meets at most 2 cells per axis; 2 balances cells visited against points scanned
+#: (``benchmarks/bench_collision.py``).
+CELL_PER_REACH = 2.0
+
+
+class CollisionResult(NamedTuple):
+    """Outcome of one corrective-collision pass."""
+
+    V_new: np.ndarray  # (n, 3) float64, units of L0
+    n_colliding_vertices: int  # vertices in at least one collision event
+    n_pairs: int  # unordered non-adjacent pairs {i, j} with p_ij < 1 or p_ji < 1
+
+
+class CollisionForces(NamedTuple):
+    """Raw (unsmoothed) collision forces and the events behind them."""
+
+    forces: np.ndarray  # (n, 3) float64: f_i = sum_j -k (1 - p_ij) unit(v_j - v_i)
+    events: np.ndarray  # (n,) int64: number of j with p_ij < 1 or p_ji < 1
+    n_pairs: int  # unordered pairs {i, j} with p_ij < 1 or p_ji < 1
+
+
+# ----------------------------------------------------------------------------------------------
+# kernels
+
+
+@njit(cache=True)
+def _tangent_radii(V, ptr, idx, rt_factor, fallback, buf, out):  # pragma: no cover - compiled
+    # V: (n, 3); ptr: (n + 1,), idx: (2 e,) one-ring CSR; buf: (max valence,) workspace;
+    # out: (n,) receives rt_factor * median of incident edge lengths (the mean of the two middle
+    # values for an even count, as numpy.median), or ``fallback`` for an isolated vertex.
+    n = V.shape[0]
+    for i in range(n):
+        c = ptr[i + 1] - ptr[i]
+        if c == 0:
+            out[i] = fallback
+            continue
+        for t in range(c):
+            j = idx[ptr[i] + t]
+            dx = V[j, 0] - V[i, 0]
+            dy = V[j, 1] - V[i, 1]
+            dz = V[j, 2] - V[i, 2]
+            x = math.sqrt(dx * dx + dy * dy + dz * dz)
+            s = t  # insertion sort, valences are small
+            while s > 0 and buf[s - 1] > x:
+                buf[s] = buf[s - 1]
+                s -= 1
+            buf[s] = x
+        h = c // 2
+        if c % 2 == 1:
+            med = buf[h]
+        else:
+            med = 0.5 * (buf[h - 1] + buf[h])
+        out[i] = rt_factor * med
+
+
+@njit(cache=True)
+def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, mask, start, order, ijk, Ps, Ns, rts,
+            f, events, up):  # fmt: skip
+    # pragma: no cover - compiled
+    # V, N: (n, 3) positions and unit normals; rt: (n,) tangent radii; rn: normal radius;
+    # k: stiffness; ptr, idx: one-ring CSR.  reach >= max(rn, max rt) bounds every interaction
+    # distance.  cell .. Ps: a SpatialHash of V; Ns, rts: N and rt in its slot order.
+    # Writes f (n, 3) raw forces (eq. 11), events (n,) and up (n,) = events with j > i.
+    # Vertex i only writes row i (gather), in the hash's fixed visiting order.
+    n = V.shape[0]
+    rn2 = rn * rn
+    reach2 = reach * reach
+    inv = 1.0 / cell
+    for i in range(n):
+        xi = V[i, 0]
+        yi = V[i, 1]
+        zi = V[i, 2]
+        ilo = np.int64(math.floor((xi - reach - origin[0]) * inv))
+        ihi = np.int64(math.floor((xi + reach - origin[0]) * inv))
+        jlo = np.int64(math.floor((yi - reach - origin[1]) * inv))
+        jhi = np.int64(math.floor((yi + reach - origin[1]) * inv))
+        klo = np.int64(math.floor((zi - reach - origin[2]) * inv))
+        khi = np.int64(math.floor((zi + reach - origin[2]) * inv))
+        nxi = N[i, 0]
+        nyi = N[i, 1]
+        nzi = N[i, 2]
+        rti = rt[i]
+        fx = 0.0
+        fy = 0.0
+        fz = 0.0
+        ev = 0
+        ev_up = 0
+        for ci in range(ilo, ihi + 1):
+            for cj in range(jlo, jhi + 1):
+                a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, mask, start)
+                for part in range(2):
+                    lo = a0 if part == 0 else b0
+                    hi = a1 if part == 0 else b1
+                    for t in range(lo, hi):
+                        dx = Ps[t, 0] - xi
+                        dy = Ps[t, 1] - yi
+                        dz = Ps[t, 2] - zi
+                        d2 = dx * dx + dy * dy + dz * dz
+                        if d2 >= reach2:  # the common case: keep this branch predictable
+                            continue
+                        # a point this close lies in the query box; accept it only from its
+                        # own cell's column (bucket collisions would report it twice)
+                        ck = ijk[t, 2]
+                        if ijk[t, 0] != ci or ijk[t, 1] != cj or ck < klo or ck > khi:
+                            continue
+                        Rt = max(rti, rts[t])
+                        R = max(rn, Rt)
+                        if d2 >= R * R:
+                            continue
+                        j = order[t]
+                        if j == i:
+                            continue
+                        adjacent = False
+                        for s in range(ptr[i], ptr[i + 1]):
+                            if idx[s] == j:
+                                adjacent = True
+                                break
+                        if adjacent:
+                            continue
+                        Rt2 = Rt * Rt
+                        a = dx * nxi + dy * nyi + dz * nzi  # |dn| with the normal of i
+                        p_ij = a * a / rn2 + (d2 - a * a) / Rt2
+                        c = dx * Ns[t, 0] + dy * Ns[t, 1] + dz * Ns[t, 2]  # normal of j
+                        p_ji = c * c / rn2 + (d2 - c * c) / Rt2
+                        if p_ij < 1.0 or p_ji < 1.0:
+                            ev += 1
+                            if j > i:
+                                ev_up += 1
+                        if p_ij < 1.0 and d2 > 0.0:
+                            w = k * (1.0 - p_ij) / math.sqrt(d2)
+                            fx -= w * dx
+                            fy -= w * dy
+                            fz -= w * dz
+        f[i, 0] = fx
+        f[i, 1] = fy
+        f[i, 2] = fz
+        events[i] = ev
+        up[i] = ev_up
+
+
+@njit(cache=True)
+def _apply_smoothed_forces(V, f, ptr, idx, beta, cap, out):  # pragma: no cover - compiled
+    # out_i = V_i + clamp(g_i, cap), g_i = (1 - beta) f_i + beta * mean_{N(i)} f_j.
+    n = V.shape[0]
+    cap2 = cap * cap
+    for i in range(n):
+        gx = f[i, 0]
+        gy = f[i, 1]
+        gz = f[i, 2]
+        c = ptr[i + 1] - ptr[i]
+        if c > 0:
+            mx = 0.0
+            my = 0.0
+            mz = 0.0
+            for s in range(ptr[i], ptr[i + 1]):
+                j = idx[s]
+                mx += f[j, 0]
+                my += f[j, 1]
+                mz += f[j, 2]
+            gx = (1.0 - beta) * gx + beta * mx / c
+            gy = (1.0 - beta) * gy + beta * my / c
+            gz = (1.0 - beta) * gz + beta * mz / c
+        g2 = gx * gx + gy * gy + gz * gz
+        if g2 > cap2:
+            sc = cap / math.sqrt(g2)
+            gx *= sc
+            gy *= sc
+            gz *= sc
+        out[i, 0] = V[i, 0] + gx
+        out[i, 1] = V[i, 1] + gy
+        out[i, 2] = V[i, 2] + gz
+
+
+@njit(cache=True)
+def _smooth_neighbours(V, V1, events, ptr, idx, gamma, out):  # pragma: no cover - compiled
+    # V, V1: (n, 3) positions before and after the collision displacement; events: (n,).
+    # Every vertex with events == 0 that has a neighbour with events > 0 moves its displacement
+    # u = V1 - V a fraction gamma toward the mean displacement of its one-ring (Jacobi: reads
+    # V, V1, writes out, which the caller initialises to V1).  Returns the number moved.
+    n = V.shape[0]
+    moved = 0
+    for v in range(n):
+        if events[v] > 0:
+            continue
+        near = False
+        for s in range(ptr[v], ptr[v + 1]):
+            if events[idx[s]] > 0:
+                near = True
+                break
+        if not near:
+            continue
+        c = ptr[v + 1] - ptr[v]
+        for a in range(3):
+            m = 0.0
+            for s in range(ptr[v], ptr[v + 1]):
+                w = idx[s]
+                m += V1[w, a] - V[w, a]
+            u = V1[v, a] - V[v, a]
+            out[v, a] = V[v, a] + (u + gamma * (m / c - u))
+        moved += 1
+    return moved
+
+
+# ----------------------------------------------------------------------------------------------
+# launchers
+
+
+def _as_index(a: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(a)
+    if a.dtype.kind not in "iu":
+        raise MeshError(f"{name} must be an integer array, got dtype {a.dtype}")
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def _check_positions(V: np.ndarray) -> np.ndarray:
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    if V.ndim != 2 or V.shape[1] != 3:
+        raise MeshError(f"V must be an (n, 3) array of positions, got shape {V.shape}")
+    if not np.isfinite(V).all():
+        raise MeshError("V contains NaN or infinite coordinates")
+    return V
+
+
+def _check_one_ring(ptr: np.ndarray, idx: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    ptr = _as_index(ptr, "ptr")
+    idx = _as_index(idx, "idx")
+    if ptr.shape != (n + 1,) or ptr[0] != 0 or ptr[-1] != idx.shape[0]:
+        raise MeshError(
+            f"one-ring CSR does not match {n} vertices: ptr must have shape ({n + 1},), start at "
+            f"0 and end at len(idx) = {idx.shape[0]} (use cabbage.mesh.adjacency.csr_one_ring)"
+        )
+    if idx.size and (idx.min() < 0 or idx.max() >= n):
+        raise MeshError(f"one-ring idx holds vertex ids outside [0, {n})")
+    return ptr, idx
+
+
+def _sort_buffer(ptr: np.ndarray) -> np.ndarray:
+    """Workspace for the median of incident edge lengths: (max valence,) float64."""
+    return np.empty(max(int(np.diff(ptr).max(initial=0)), 1))
+
+
+def _check_positive(value: float, name: str) -> float:
+    value = float(value)
+    if not (math.isfinite(value) and value > 0.0):
+        raise ParameterError(f"{name} must be a finite number > 0, got {value}")
+    return value
+
+
+def tangent_radii(
+    V: np.ndarray, ptr: np.ndarray, idx: np.ndarray, rt_factor: float = 0.9, L0: float = 1.0
+) -> np.ndarray:
+    """Tangent radii of the vertex ellipsoids.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+        Positions, units of ``L0``.
+    ptr, idx : (n + 1,), (2 e,) int64 arrays
+        One-ring CSR from ``cabbage.mesh.adjacency.csr_one_ring``.
+    rt_factor : float
+        Scale of the median incident edge length, > 0 (SPEC: 0.9).
+    L0 : float
+        Rest edge length (1 in simulation units); an isolated vertex gets ``rt_factor * L0``.
+
+    Returns
+    -------
+    (n,) float64 array
+        ``rt_i = rt_factor * median(|v_j - v_i|, j in N(i))``, units of ``L0``.
+    """
+    V = _check_positions(V)
+    ptr, idx = _check_one_ring(ptr, idx, V.shape[0])
+    rt_factor = _check_positive(rt_factor, "rt_factor")
+    L0 = _check_positive(L0, "L0")
+    out = np.empty(V.shape[0])
+    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _sort_buffer(ptr), out)
+    return out
+
+
+def collision_forces(
+    V: np.ndarray,
+    normals: np.ndarray,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    rn: float,
+    rt: np.ndarray,
+    k: float,
+    grid: SpatialHash | None = None,
+) -> CollisionForces:
+    """Raw corrective-collision forces (eq. 11), before any smoothing.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+        Positions, units of ``L0``.
+    normals : (n, 3) float64 array
+        Unit vertex normals (their sign is irrelevant).
+    ptr, idx : (n + 1,), (2 e,) int64 arrays
+        One-ring CSR; vertices that share an edge never interact.
+    rn : float
+        Normal radius of every ellipsoid, units of ``L0``, > 0.
+    rt : (n,) float64 array
+        Tangent radii, units of ``L0``, > 0 (see ``tangent_radii``).
+    k : float
+        Stiffness, > 0; a force has magnitude at most ``k`` (units of ``L0``).
+    grid : SpatialHash, optional
+        A hash of ``V`` with ``cell >= max(rn, rt.max())``; built when omitted.
+
+    Returns
+    -------
+    CollisionForces
+        ``forces`` (n, 3): ``f_i = sum_j -k (1 - p_ij) unit(v_j - v_i)`` over non-adjacent ``j``
+        with ``p_ij < 1`` (a coincident pair, ``v_j == v_i``, counts as an event but adds no
+        force: its direction is undefined); ``events`` (n,) the number of ``j`` with
+        ``p_ij < 1`` or ``p_ji < 1``; ``n_pairs`` the number of such unordered pairs.
+    """
+    V = _check_positions(V)
+    n = V.shape[0]
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    if N.shape != (n, 3):
+        raise MeshError(f"normals must have shape ({n}, 3), got {N.shape}")
+    if not np.isfinite(N).all():
+        raise MeshError("normals contain NaN or infinite values")
+    ptr, idx = _check_one_ring(ptr, idx, n)
+    rn = _check_positive(rn, "rn")
+    k = _check_positive(k, "k")
+    rt = np.ascontiguousarray(rt, dtype=np.float64)
+    if rt.shape != (n,) or (n and not (np.isfinite(rt).all() and rt.min() > 0.0)):
+        raise ParameterError(f"rt must be {n} finite tangent radii > 0")
+    f = np.zeros((n, 3))
+    events = np.zeros(n, dtype=np.int64)
+    if n == 0:
+        return CollisionForces(f, events, 0)
+    reach = max(rn, float(rt.max()))
+    if grid is None:
+        grid = build_hash(V, CELL_PER_REACH * reach)
+    elif grid.order.shape[0] != n:
+        raise ParameterError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
+    up = np.zeros(n, dtype=np.int64)
+    order = grid.order
+    _forces(
+        V, N, rt, rn, k, ptr, idx, reach,
+        grid.cell, grid.origin, np.int64(grid.mask), grid.start, order, grid.ijk, grid.P,
+        N[order], rt[order], f, events, up,
+    )  # fmt: skip
+    return CollisionForces(f, events, int(up.sum()))
+
+
+def corrective_collision(
+    V: np.ndarray,
+    F: np.ndarray,
+    E: np.ndarray,
+    ptr: np.ndarray,
+    idx: np.ndarray,
+    fptr: np.ndarray,
+    fidx: np.ndarray,
+    rn_factor: float = 0.25,
+    rt_factor: float = 0.9,
+    k: float = 0.3,
+    *,
+    force_smoothing: float = 0.5,
+    neighbour_smoothing: float = 0.5,
+    max_displacement: float | None = None,
+    normals: np.ndarray | None = None,
+    L0: float = 1.0,
+) -> CollisionResult:
+    """One corrective-collision pass (SPEC section 1, stage 7); see the module docstring.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+        Positions after all of the step's position updates, units of ``L0``.
+    F : (m, 3) int64 array
+        Faces (any orientation; a Möbius band is fine).
+    E : (e, 2) int64 array
+        Edges from ``cabbage.mesh.adjacency.edge_table``.
+    ptr, idx : (n + 1,), (2 e,) int64 arrays
+        One-ring CSR of ``E`` (``csr_one_ring``).
+    fptr, fidx : (n + 1,), (3 m,) int64 arrays
+        Vertex-face CSR of ``F`` (``csr_vertex_faces``).
+    rn_factor : float
+        Normal radius ``rn = rn_factor * L0``, > 0 (SPEC: 0.25).
+    rt_factor : float
+        Tangent radius ``rt_i = rt_factor * median incident edge length``, > 0 (SPEC: 0.9).
+    k : float
+        Collision stiffness in [0.1, 1] (units of ``L0`` per pass).  The default 0.3 parts two
+        sheets 0.1 ``L0`` apart in one pass without reaching the displacement cap.
+    force_smoothing : float
+        Weight in [0, 1] of the one-ring mean force in the smoothed force (0 = no smoothing).
+    neighbour_smoothing : float
+        Fraction in [0, 1] by which uncolliding neighbours of colliding vertices move toward
+        their one-ring mean (0 = off).
+    max_displacement : float, optional
+        Cap on one vertex's collision displacement, units of ``L0``, > 0; default ``rn``.
+    normals : (n, 3) float64 array, optional
+        Unit vertex normals of ``V``; computed with ``vertex_normals`` when omitted.
+    L0 : float
+        Rest edge length, 1 in simulation units.
+
+    Returns
+    -------
+    CollisionResult
+        ``V_new`` (n, 3) float64, a new array (equal to ``V`` bit for bit when no pair
+        collides), ``n_colliding_vertices`` and ``n_pairs``.
+
+    Raises
+    ------
+    MeshError
+        On arrays of the wrong shape or dtype, or indices out of range.
+    ParameterError
+        On a parameter outside its range.
+    """
+    V = _check_positions(V)
+    n = V.shape[0]
+    F = _as_index(F, "F")
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise MeshError(f"F must be an (m, 3) array of vertex ids, got shape {F.shape}")
+    if F.size and (F.min() < 0 or F.max() >= n):
+        raise MeshError(f"F holds vertex ids outside [0, {n})")
+    E = _as_index(E, "E")
+    if E.ndim != 2 or E.shape[1] != 2:
+        raise MeshError(f"E must be an (e, 2) array of vertex ids, got shape {E.shape}")
+    ptr, idx = _check_one_ring(ptr, idx, n)
+    if idx.shape[0] != 2 * E.shape[0]:
+        raise MeshError(f"one-ring idx has {idx.shape[0]} entries, expected 2 * {E.shape[0]}")
+    fptr = _as_index(fptr, "fptr")
+    fidx = _as_index(fidx, "fidx")
+    if fptr.shape != (n + 1,) or fptr[-1] != fidx.shape[0] or fidx.shape[0] != 3 * F.shape[0]:
+        raise MeshError(
+            "vertex-face CSR does not match F (use cabbage.mesh.adjacency.csr_vertex_faces)"
+        )
+    L0 = _check_positive(L0, "L0")
+    rn = _check_positive(rn_factor, "rn_factor") * L0
+    rt_factor = _check_positive(rt_factor, "rt_factor")
+    k = float(k)
+    if not 0.1 <= k <= 1.0:
+        raise ParameterError(f"collision stiffness k must be in [0.1, 1], got {k}")
+    beta = float(force_smoothing)
+    if not 0.0 <= beta <= 1.0:
+        raise ParameterError(f"force_smoothing must be in [0, 1], got {beta}")
+    gamma = float(neighbour_smoothing)
+    if not 0.0 <= gamma <= 1.0:
+        raise ParameterError(f"neighbour_smoothing must be in [0, 1], got {gamma}")
+    cap = rn if max_displacement is None else _check_positive(max_displacement, "max_displacement")
+
+    if normals is None:
+        N = vertex_normals(V, F, fptr, fidx)
+    else:
+        N = np.ascontiguousarray(normals, dtype=np.float64)
+        if N.shape != (n, 3) or not np.isfinite(N).all():
+            raise MeshError(f"normals must be a finite ({n}, 3) array, got shape {N.shape}")
+    if n == 0:
+        return CollisionResult(V.copy(), 0, 0)
+    rt = np.empty(n)
+    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _sort_buffer(ptr), rt)
+
+    # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
+    grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
+    raw = collision_forces(V, N, ptr, idx, rn, rt, k, grid)
+    if raw.n_pairs == 0:
+        return CollisionResult(V.copy(), 0, 0)
+
+    # response: smoothed force as a displacement, then the uncolliding neighbours follow
+    V1 = np.empty_like(V)
+    _apply_smoothed_forces(V, raw.forces, ptr, idx, beta, cap, V1)
+    if gamma > 0.0:
+        V2 = V1.copy()
+        _smooth_neighbours(V, V1, raw.events, ptr, idx, gamma, V2)
+    else:
+        V2 = V1
+    return CollisionResult(V2, int(np.count_nonzero(raw.events)), raw.n_pairs)

@@ -1,0 +1,336 @@
+"""Uniform spatial hash: the broad phase of every proximity query in Cabbage.
+
+Space is cut into cubes of side ``cell``.  A point ``x`` lies in the integer cell
+``c = floor((x - origin) / cell)``.  Cells are hashed into a table of ``2**b >= 2 n`` buckets and
+the points are counting-sorted by bucket, so the structure is a handful of flat arrays.  The
+hash of cell ``(i, j, k)`` is ``(h(i, j) + k) mod 2**b``: the cells of one column ``(i, j)``
+lie in consecutive buckets, so a query reads one contiguous run of slots per column of its
+bounding box (``column_runs``).  Different cells may share a bucket; every slot keeps the
+integer cell of its point, and a query accepts a point only from its own cell's column, so a
+point is never reported twice and a bucket collision costs a comparison, not a wrong answer.
+
+A ball query of radius ``r`` visits the cells that meet the ball's bounding box: at most
+``2**3`` when ``r <= cell / 2`` (the fastest choice, used by the corrective collision), at most
+``3**3`` when ``r <= cell``, more for larger ``r`` (still correct).
+
+Layout (``SpatialHash``; "slot" = position in the sorted order):
+
+* ``cell``   float -- cell side, in the units of the points.
+* ``origin`` (3,) float64 -- the lower corner of the bounding box of the points.
+* ``mask``   int -- ``n_buckets - 1`` (``n_buckets`` a power of two).
+* ``start``  (n_buckets + 1,) int64 -- bucket ``b`` holds the slots ``start[b]:start[b + 1]``.
+* ``order``  (n,) int64 -- the point id in each slot; stable, ids ascend inside a bucket.
+* ``ijk``    (n, 3) int64 -- the integer cell of each slot.
+* ``P``      (n, 3) float64 -- the position of each slot (``points[order]``), so the inner loop
+  of a query reads memory in order.
+
+Everything is deterministic: the same points and ``cell`` give the same arrays, and every query
+visits candidates in the same order.  The kernels are serial; a caller may run one query kernel
+per point inside its own ``prange`` (they only read the hash).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from cabbage.errors import MeshError, ParameterError
+
+__all__ = [
+    "SpatialHash",
+    "build_hash",
+    "cell_bucket",
+    "query_ball",
+    "neighbour_lists",
+    "pairs_within",
+]
+
+# Large primes of the classic 3D spatial-hash function (Teschner et al. 2003).
+_H1 = 73856093
+_H2 = 19349663
+_H3 = 83492791
+
+
+class SpatialHash(NamedTuple):
+    """A uniform grid over a point set, hashed and counting-sorted (see the module docstring)."""
+
+    cell: float
+    origin: np.ndarray  # (3,) float64
+    mask: int
+    start: np.ndarray  # (n_buckets + 1,) int64
+    order: np.ndarray  # (n,) int64 point id of each slot
+    ijk: np.ndarray  # (n, 3) int64 integer cell of each slot
+    P: np.ndarray  # (n, 3) float64 position of each slot (P[order])
+
+
+@njit(cache=True, inline="always")
+def cell_bucket(ci, cj, ck, mask):  # pragma: no cover - compiled
+    """Bucket of integer cell ``(ci, cj, ck)`` in a table of ``mask + 1`` buckets.
+
+    The column ``(ci, cj)`` is hashed and ``ck`` added, so the cells ``ck - s .. ck + s`` of a
+    column sit in consecutive buckets (one contiguous run of slots, unless it wraps).
+    """
+    return (((ci * _H1) ^ (cj * _H2)) + ck) & mask
+
+
+@njit(cache=True, inline="always")
+def column_runs(ci, cj, klo, khi, mask, start):  # pragma: no cover - compiled
+    """Slot ranges ``[a0, a1)`` and ``[b0, b1)`` holding the cells ``(ci, cj, klo .. khi)``.
+
+    The second range is empty unless the run of buckets wraps around the end of the table.
+    The ranges may also hold points of other cells (bucket collisions): filter on ``ijk``.
+    """
+    if khi - klo >= mask:  # the run covers the whole table
+        return start[0], start[mask + 1], 0, 0
+    lo = cell_bucket(ci, cj, klo, mask)
+    hi = lo + (khi - klo)  # last bucket of the run, before wrapping
+    if hi <= mask:
+        return start[lo], start[hi + 1], 0, 0
+    return start[lo], start[mask + 1], start[0], start[hi - mask]
+
+
+@njit(cache=True)
+def _extent(P, lo, hi):  # pragma: no cover - compiled
+    # P: (n, 3), n >= 1.  Writes the bounding box into lo, hi (3,); returns False on a
+    # non-finite coordinate (NaN fails every comparison, so it is tested explicitly).
+    for c in range(3):
+        lo[c] = P[0, c]
+        hi[c] = P[0, c]
+    for i in range(P.shape[0]):
+        for c in range(3):
+            x = P[i, c]
+            if not math.isfinite(x):
+                return False
+            if x < lo[c]:
+                lo[c] = x
+            if x > hi[c]:
+                hi[c] = x
+    return True
+
+
+@njit(cache=True)
+def _build(P, cell, origin, mask, start, order, ijk, Ps, bucket):  # pragma: no cover - compiled
+    # P: (n, 3) float64; origin: (3,); start: (mask + 2,) int64 zeroed; order: (n,) int64;
+    # ijk, Ps: (n, 3) slot-ordered outputs; bucket: (n,) int64 workspace.
+    # Counting sort of the points by bucket (stable: ids ascend inside a bucket).
+    n = P.shape[0]
+    inv = 1.0 / cell
+    for i in range(n):
+        ci = np.int64(math.floor((P[i, 0] - origin[0]) * inv))
+        cj = np.int64(math.floor((P[i, 1] - origin[1]) * inv))
+        ck = np.int64(math.floor((P[i, 2] - origin[2]) * inv))
+        b = cell_bucket(ci, cj, ck, mask)
+        bucket[i] = b
+        start[b + 1] += 1
+    for b in range(mask + 1):
+        start[b + 1] += start[b]
+    # scatter with start[b] as the fill pointer of bucket b, then shift it back
+    for i in range(n):
+        b = bucket[i]
+        order[start[b]] = i
+        start[b] += 1
+    for b in range(mask, -1, -1):
+        start[b + 1] = start[b]
+    start[0] = 0
+    # gather the slot-ordered copies (sequential writes)
+    for t in range(n):
+        i = order[t]
+        for c in range(3):
+            x = P[i, c]
+            Ps[t, c] = x
+            ijk[t, c] = np.int64(math.floor((x - origin[c]) * inv))
+
+
+def build_hash(P: np.ndarray, cell: float) -> SpatialHash:
+    """Hash the points ``P`` into a uniform grid of cubes of side ``cell``.
+
+    Parameters
+    ----------
+    P : (n, 3) float64 array
+        Points (any units; in the simulation, units of ``L0``).  Must be finite.  The hash keeps
+        its own slot-ordered copy, so it describes ``P`` as it was when built.
+    cell : float
+        Cell side, same units as ``P``, > 0.  A ball query of radius ``r`` visits at most 8
+        cells when ``r <= cell / 2`` and at most 27 when ``r <= cell``.
+
+    Returns
+    -------
+    SpatialHash
+        The grid arrays (see the module docstring).  ``n_buckets`` is the smallest power of two
+        that is at least ``2 n`` (and at least 16).
+
+    Raises
+    ------
+    MeshError
+        If ``P`` is not an (n, 3) array of finite numbers.
+    ParameterError
+        If ``cell`` is not a finite positive number, or so small that cell indices overflow.
+    """
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise MeshError(f"points must be an (n, 3) array, got shape {P.shape}")
+    cell = float(cell)
+    if not (math.isfinite(cell) and cell > 0.0):
+        raise ParameterError(f"spatial hash cell size must be a finite number > 0, got {cell}")
+    n = P.shape[0]
+    origin = np.zeros(3)
+    if n:
+        top = np.empty(3)
+        if not _extent(P, origin, top):
+            raise MeshError("points contain NaN or infinite coordinates")
+        extent = float((top - origin).max())
+        if extent / cell > 2.0**30:
+            raise ParameterError(
+                f"spatial hash cell size {cell} is too small for a point set of extent {extent}"
+            )
+    n_buckets = 16
+    while n_buckets < 2 * n:
+        n_buckets *= 2
+    mask = n_buckets - 1
+    start = np.zeros(n_buckets + 1, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    ijk = np.empty((n, 3), dtype=np.int64)
+    Ps = np.empty((n, 3))
+    if n:
+        bucket = np.empty(n, dtype=np.int64)
+        _build(P, cell, origin, np.int64(mask), start, order, ijk, Ps, bucket)
+    return SpatialHash(cell, origin, mask, start, order, ijk, Ps)
+
+
+@njit(cache=True)
+def query_ball(q, r, cell, origin, mask, start, order, ijk, Ps, out):  # pragma: no cover
+    """Hashed points strictly within distance ``r`` of ``q``; a compiled kernel.
+
+    Visits the cells that meet the bounding box of the ball: at most ``2**3`` when
+    ``r <= cell / 2`` (the fastest setting), at most ``3**3`` when ``r <= cell``.
+
+    Parameters
+    ----------
+    q : (3,) float64 -- the query point.
+    r : float -- radius (same units as the points), > 0.
+    cell, origin, mask, start, order, ijk, Ps -- the fields of a ``SpatialHash``.
+    out : (cap,) int64 -- receives the ids of the points found, in visiting order.
+
+    Returns
+    -------
+    int
+        The number of points found.  If it exceeds ``cap`` only the first ``cap`` are written;
+        call again with a larger ``out``.
+    """
+    inv = 1.0 / cell
+    ilo = np.int64(math.floor((q[0] - r - origin[0]) * inv))
+    ihi = np.int64(math.floor((q[0] + r - origin[0]) * inv))
+    jlo = np.int64(math.floor((q[1] - r - origin[1]) * inv))
+    jhi = np.int64(math.floor((q[1] + r - origin[1]) * inv))
+    klo = np.int64(math.floor((q[2] - r - origin[2]) * inv))
+    khi = np.int64(math.floor((q[2] + r - origin[2]) * inv))
+    r2 = r * r
+    cnt = 0
+    cap = out.shape[0]
+    for ci in range(ilo, ihi + 1):
+        for cj in range(jlo, jhi + 1):
+            a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, mask, start)
+            for part in range(2):
+                lo = a0 if part == 0 else b0
+                hi = a1 if part == 0 else b1
+                for t in range(lo, hi):
+                    dx = Ps[t, 0] - q[0]
+                    dy = Ps[t, 1] - q[1]
+                    dz = Ps[t, 2] - q[2]
+                    if dx * dx + dy * dy + dz * dz >= r2:
+                        continue
+                    # a point this close lies in the query box; accept it only from its own
+                    # cell's column (a bucket collision would report it twice)
+                    ck = ijk[t, 2]
+                    if ijk[t, 0] != ci or ijk[t, 1] != cj or ck < klo or ck > khi:
+                        continue
+                    if cnt < cap:
+                        out[cnt] = order[t]
+                    cnt += 1
+    return cnt
+
+
+@njit(cache=True)
+def _within_pass(P, r, cell, origin, mask, start, order, ijk, Ps, ptr, out, fill):
+    # pragma: no cover - compiled
+    # P: (n, 3) query points.  First pass (fill=False): ptr[i + 1] = number of hashed points
+    # within r of P[i].  Second pass (fill=True): write them into out[ptr[i]:ptr[i + 1]].
+    n = P.shape[0]
+    empty = np.empty(0, dtype=np.int64)
+    for i in range(n):
+        if fill:
+            query_ball(P[i], r, cell, origin, mask, start, order, ijk, Ps, out[ptr[i] : ptr[i + 1]])
+        else:
+            ptr[i + 1] = query_ball(P[i], r, cell, origin, mask, start, order, ijk, Ps, empty)
+
+
+def neighbour_lists(
+    P: np.ndarray, r: float, grid: SpatialHash | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """All points within distance ``r`` of each point, as CSR lists.
+
+    Parameters
+    ----------
+    P : (n, 3) float64 array
+        Points.
+    r : float
+        Radius (same units as ``P``), > 0; pairs at distance exactly ``r`` are excluded.
+    grid : SpatialHash, optional
+        The hash of exactly these points (any cell size); built with ``cell = r`` if omitted.
+
+    Returns
+    -------
+    nptr : (n + 1,) int64
+    nidx : (nptr[n],) int64
+        The neighbours of ``i`` (excluding ``i``) are ``nidx[nptr[i]:nptr[i + 1]]``, in the
+        hash's deterministic visiting order (not sorted).
+    """
+    r = float(r)
+    if not (math.isfinite(r) and r > 0.0):
+        raise ParameterError(f"query radius must be a finite number > 0, got {r}")
+    if grid is None:
+        grid = build_hash(P, r)
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    n = P.shape[0]
+    if grid.order.shape[0] != n:
+        raise MeshError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
+    args = (grid.cell, grid.origin, np.int64(grid.mask), grid.start, grid.order, grid.ijk, grid.P)
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    _within_pass(P, r, *args, ptr, np.empty(0, dtype=np.int64), False)
+    np.cumsum(ptr, out=ptr)
+    found = np.empty(ptr[n], dtype=np.int64)
+    _within_pass(P, r, *args, ptr, found, True)
+    # every point finds itself (distance 0); drop it
+    src = np.repeat(np.arange(n, dtype=np.int64), np.diff(ptr))
+    keep = found != src
+    nptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(src[keep], minlength=n), out=nptr[1:])
+    return nptr, found[keep]
+
+
+def pairs_within(P: np.ndarray, r: float, grid: SpatialHash | None = None) -> np.ndarray:
+    """Unordered pairs of points closer than ``r``.
+
+    Parameters
+    ----------
+    P : (n, 3) float64 array
+        Points.
+    r : float
+        Radius (same units as ``P``), > 0.
+    grid : SpatialHash, optional
+        A hash of ``P``; built with ``cell = r`` when omitted.
+
+    Returns
+    -------
+    (k, 2) int64 array
+        Pairs ``(i, j)`` with ``i < j`` and ``|P[j] - P[i]| < r``, sorted lexicographically.
+    """
+    nptr, nidx = neighbour_lists(P, r, grid)
+    n = nptr.shape[0] - 1
+    src = np.repeat(np.arange(n, dtype=np.int64), np.diff(nptr))
+    keep = src < nidx
+    pairs = np.stack([src[keep], nidx[keep]], axis=1)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
