@@ -1,0 +1,102 @@
+"""Benchmark of exact self-intersection detection (``cabbage.intersect``).
+
+Prints the time per call of ``self_intersecting_faces`` and ``any_self_intersection`` at about
+5k, 50k and 150k faces on three scenes, none of which self-intersects:
+
+* ``ruffled``: the typical grown sheet -- a jittered triangular lattice of edge 1 cut to a disk,
+  buckled out of plane with ruffles whose amplitude grows toward the rim;
+* ``layers``: two copies of the ruffled sheet 0.15 apart (every face has close neighbours from
+  the other sheet, so the broad phase passes many more pairs to the exact test);
+* ``tilted-flat``: a flat lattice rotated off the coordinate axes, so that adjacent faces are
+  coplanar only up to rounding and their orientation tests fall through the floating-point
+  filter to exact expansion arithmetic (the worst case of the predicates).
+
+Run from the repository root: ``python benchmarks/bench_intersect.py``.  Each number is the
+fastest of several calls after a warm-up call (numba compile excluded); the minimum is robust
+to other load on the machine.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from cabbage.intersect import any_self_intersection, self_intersecting_faces
+
+
+def lattice_disk(n_faces: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A jittered triangular lattice of edge 1 cut to a disk of about ``n_faces`` faces."""
+    rng = np.random.default_rng(seed)
+    radius = np.sqrt(n_faces * np.sqrt(3) / 4 / np.pi)  # face area sqrt(3)/4
+    side = int(2 * radius) + 3
+    j, i = np.meshgrid(np.arange(side), np.arange(side), indexing="ij")
+    x = (i + 0.5 * (j % 2)).ravel() - side / 2
+    y = (j * np.sqrt(3) / 2).ravel() - side * np.sqrt(3) / 4
+    V = np.stack([x, y, np.zeros_like(x)], axis=1)
+    V[:, :2] += rng.uniform(-0.1, 0.1, (V.shape[0], 2))
+    jj, ii = np.meshgrid(np.arange(side - 1), np.arange(side - 1), indexing="ij")
+    a = (jj * side + ii).ravel()
+    b, c = a + 1, a + side
+    d = c + 1
+    even = (jj.ravel() % 2) == 0
+    F1 = np.where(even[:, None], np.stack([a, b, c], 1), np.stack([a, b, d], 1))
+    F2 = np.where(even[:, None], np.stack([b, d, c], 1), np.stack([a, d, c], 1))
+    F = np.vstack([F1, F2])
+    keep = np.linalg.norm(V[F, :2].mean(axis=1), axis=1) < radius
+    F = F[keep]
+    used = np.unique(F)
+    remap = np.full(V.shape[0], -1)
+    remap[used] = np.arange(used.size)
+    return V[used], remap[F].astype(np.int64)
+
+
+def ruffled(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    V, F = lattice_disk(n_faces)
+    r = np.linalg.norm(V[:, :2], axis=1)
+    t = np.arctan2(V[:, 1], V[:, 0])
+    R = r.max()
+    V[:, 2] = 0.12 * r * (r / R) * np.sin(7 * t + 0.3 * r) + 0.02 * r**1.5 / np.sqrt(R)
+    return V, F
+
+
+def layers(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    V, F = ruffled(n_faces // 2)
+    return np.vstack([V, V + [0, 0, 0.15]]), np.vstack([F, F + V.shape[0]])
+
+
+def tilted_flat(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    V, F = lattice_disk(n_faces)
+    c, s = np.cos(0.7), np.sin(0.7)
+    R = np.array([[1, 0, 0], [0, c, -s], [0, s, c]]) @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    return V @ R.T + [0.1, 0.2, 0.3], F
+
+
+SCENES = {"ruffled": ruffled, "layers": layers, "tilted-flat": tilted_flat}
+
+
+def best_time(fn, repeats: int) -> float:
+    """Fastest of ``repeats`` calls after a warm-up, in milliseconds."""
+    fn()
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best
+
+
+def main() -> None:
+    print(f"{'scene':12s} {'faces':>8s} {'crossing':>8s} {'faces_ms':>9s} {'any_ms':>8s}")
+    for name, make in SCENES.items():
+        for target in (5_000, 50_000, 150_000):
+            V, F = make(target)
+            crossing = int(self_intersecting_faces(V, F).sum())
+            repeats = 7 if target <= 50_000 else 3
+            t_faces = best_time(lambda V=V, F=F: self_intersecting_faces(V, F), repeats)
+            t_any = best_time(lambda V=V, F=F: any_self_intersection(V, F), repeats)
+            print(f"{name:12s} {F.shape[0]:8d} {crossing:8d} {t_faces:9.1f} {t_any:8.1f}")
+
+
+if __name__ == "__main__":
+    main()
