@@ -201,3 +201,58 @@ def test_bad_arguments(kwargs, fragment):
     kind = kwargs.pop("kind")
     with pytest.raises(ParameterError, match=fragment):
         make_shape(kind, **kwargs)
+
+
+# --------------------------------------------------------------------------------------------
+# the ``cabbage shape`` command
+# --------------------------------------------------------------------------------------------
+
+
+def _run_cli(capsys, argv):
+    from cabbage.cli import main
+
+    status = main(argv)
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+@pytest.mark.parametrize(
+    "kind, ext",
+    [("disk", ".obj"), ("mobius", ".ply"), ("punctured-torus", ".glb"), ("annulus", ".off")],
+)
+def test_shape_command_writes_the_shape(tmp_path, capsys, kind, ext):
+    from cabbage.mesh.io import read_mesh
+
+    out_path = tmp_path / f"s{ext}"
+    status, out, err = _run_cli(capsys, ["shape", kind, "--seed", "3", "--out", str(out_path)])
+    V, F = make_shape(kind, seed=3)
+    assert status == 0 and err == ""
+    assert out == f"{kind}: {V.shape[0]} vertices, {F.shape[0]} faces -> {out_path}\n"
+    data = read_mesh(out_path)
+    assert np.array_equal(data.F, F) and np.allclose(data.V, V, atol=1e-6)
+
+
+def test_shape_command_vertices(tmp_path, capsys):
+    out_path = tmp_path / "fine.obj"
+    status, out, _ = _run_cli(
+        capsys, ["shape", "disk", "--vertices", "1000", "--out", str(out_path)]
+    )
+    n = int(out.split(": ")[1].split()[0])
+    assert status == 0 and abs(n - 1000) <= 150
+
+
+@pytest.mark.parametrize(
+    "argv, fragment",
+    [
+        (["shape", "disk", "--vertices", "-5"], "vertices must be between"),
+        (["shape", "disk", "--vertices", "10"], "vertices must be between"),
+        (["shape", "disk", "--seed", "-2"], "seed must be a non-negative integer"),
+        (["shape", "disk"], "unsupported format"),  # --out gets an unknown extension below
+    ],
+)
+def test_shape_command_refuses_with_one_line(tmp_path, capsys, argv, fragment):
+    ext = ".foo" if fragment == "unsupported format" else ".obj"
+    status, out, err = _run_cli(capsys, [*argv, "--out", str(tmp_path / f"x{ext}")])
+    assert status == 2 and out == ""
+    assert err.count("\n") == 1 and err.startswith("cabbage shape: error: ") and fragment in err
+    assert list(tmp_path.iterdir()) == []

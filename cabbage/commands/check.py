@@ -1,0 +1,74 @@
+"""``cabbage check``: validate a mesh file and describe its topology."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``check`` subcommand to ``sub``."""
+    from cabbage.mesh.io import READ_FORMATS
+
+    p = sub.add_parser(
+        "check",
+        help="validate a mesh file: counts, Euler characteristic, boundary loops, orientability",
+        description="Read a mesh (" + ", ".join(READ_FORMATS) + ") and check that it is one "
+        "connected manifold triangle surface. Exit status 0 for a valid surface, 2 (with a "
+        "one-line reason) for anything refused.",
+    )
+    p.add_argument("file", metavar="FILE", help="mesh file")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read and check ``args.file``; print the summary; exit status 0."""
+    from cabbage.mesh.check import check_mesh
+    from cabbage.mesh.io import read_mesh
+
+    data = read_mesh(args.file)
+    summary = check_mesh(data.V, data.F)
+    if args.json:
+        out = summary.to_dict()
+        out["file"] = args.file
+        out["has_growth"] = data.growth is not None
+        out["sources"] = None if data.sources is None else int(np.count_nonzero(data.sources))
+        print(json.dumps(out))
+        return 0
+    lengths = summary.loop_lengths
+    if lengths:
+        loops = f"{len(lengths)} ({', '.join(str(n) for n in lengths)} vertices)"
+    else:
+        loops = "0"
+    if summary.orientable:
+        winding = "consistent" if summary.consistent_winding else "inconsistent, fixable"
+        orient = f"yes (face winding {winding})"
+    else:
+        orient = "no"
+    vertices = str(summary.n_vertices)
+    if summary.unreferenced:
+        vertices += f" (+{summary.unreferenced} unreferenced)"
+    lines = [
+        f"file: {args.file}",
+        f"vertices: {vertices}",
+        f"faces: {summary.n_faces}",
+        f"edges: {summary.n_edges}",
+        f"Euler characteristic: {summary.euler}",
+        f"boundary loops: {loops}",
+        f"orientable: {orient}",
+        f"components: {summary.components}",
+        f"topology: {summary.topology}",
+    ]
+    if data.growth is not None:
+        lines.append(
+            f"growth: per-vertex values in [{data.growth.min():.3g}, {data.growth.max():.3g}]"
+        )
+    if data.sources is not None:
+        lines.append(f"sources: {int(np.count_nonzero(data.sources))} vertices")
+    lines += [f"note: {note}" for note in summary.notes]
+    print("\n".join(lines))
+    return 0

@@ -1,0 +1,239 @@
+"""Mesh I/O: round trips that keep vertices, faces and winding; PLY growth/source properties;
+STL vertex merging; scenes; atomic writes; refusals."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+import trimesh
+
+import cabbage.mesh.io as mio
+from cabbage.errors import MeshError
+from cabbage.mesh.check import check_mesh
+from cabbage.mesh.io import read_mesh, write_mesh
+from cabbage.mesh.shapes import make_shape
+
+
+@pytest.fixture(scope="module")
+def band():
+    return make_shape("mobius", seed=4)  # non-orientable: winding must survive as it is
+
+
+@pytest.mark.parametrize("ext, tol", [(".obj", 0.0), (".ply", 0.0), (".off", 0.0), (".glb", 1e-6)])
+def test_round_trip_keeps_vertices_faces_and_winding(tmp_path, band, ext, tol):
+    V, F = band
+    path = tmp_path / f"band{ext}"
+    write_mesh(path, V, F)
+    data = read_mesh(path)
+    assert data.V.dtype == np.float64 and data.F.dtype == np.int64
+    assert data.V.shape == V.shape and np.array_equal(data.F, F)
+    assert np.abs(data.V - V).max() <= tol * np.abs(V).max()
+    s = check_mesh(data.V, data.F)
+    assert (s.euler, len(s.boundary_loops), s.orientable) == (0, 1, False)
+    V2, F2 = read_mesh(path)  # unpacks as the geometry
+    assert np.array_equal(F2, F)
+
+
+def test_ply_carries_growth_and_sources(tmp_path, band):
+    V, F = band
+    rng = np.random.default_rng(0)
+    growth = rng.uniform(size=V.shape[0])
+    sources = rng.uniform(size=V.shape[0]) < 0.1
+    path = tmp_path / "grown.ply"
+    write_mesh(path, V, F, growth=growth, sources=sources)
+    with open(path, "rb") as fh:
+        header = fh.read(400).split(b"end_header")[0].decode()
+    assert "format binary_little_endian 1.0" in header
+    assert "property float growth" in header and "property uchar source" in header
+    data = read_mesh(path)
+    assert np.array_equal(data.V, V) and np.array_equal(data.F, F)
+    assert data.growth.dtype == np.float64
+    np.testing.assert_allclose(data.growth, growth.astype(np.float32), rtol=0, atol=0)
+    assert data.sources.dtype == bool and np.array_equal(data.sources, sources)
+    # trimesh reads our file as an ordinary PLY too
+    plain = trimesh.load(path, process=False)
+    assert np.allclose(plain.vertices, V)
+
+
+def test_ply_without_properties_has_none(tmp_path):
+    V, F = make_shape("disk")
+    write_mesh(tmp_path / "d.ply", V, F)
+    data = read_mesh(tmp_path / "d.ply")
+    assert data.growth is None and data.sources is None
+
+
+def test_glb_colours_follow_growth(tmp_path):
+    V, F = make_shape("disk")
+    growth = np.linalg.norm(V, axis=1)
+    write_mesh(tmp_path / "d.glb", V, F, growth=growth)
+    scene = trimesh.load(tmp_path / "d.glb", process=False)
+    mesh = next(iter(scene.geometry.values()))
+    colours = np.asarray(mesh.visual.vertex_colors)[:, :3].astype(float)
+    assert np.array_equal(colours.astype(np.uint8), mio.growth_colours(growth)[:, :3])
+    # the ramp runs dark to bright: brightness grows with the growth factor
+    brightness = colours.sum(axis=1)
+    order = np.argsort(growth)
+    assert brightness[order[-5:]].mean() > brightness[order[:5]].mean() + 200
+
+
+def test_stl_is_merged_back_into_a_surface(tmp_path):
+    V, F = make_shape("annulus", seed=2)
+    path = tmp_path / "a.stl"
+    write_mesh(path, V, F)
+    raw = trimesh.load(path, process=False)
+    assert len(raw.vertices) == 3 * len(F)  # STL really has no shared vertices
+    data = read_mesh(path)
+    assert data.V.shape == V.shape and data.F.shape == F.shape
+    # same triangles, corner by corner, up to float32 rounding
+    np.testing.assert_allclose(data.V[data.F], V[F], atol=1e-6)
+    s = check_mesh(data.V, data.F)
+    assert (s.euler, len(s.boundary_loops), s.orientable) == (0, 2, True)
+
+
+def test_quads_are_triangulated(tmp_path):
+    path = tmp_path / "quad.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 4 3\n")
+    data = read_mesh(path)
+    assert data.F.shape == (2, 3)
+    assert check_mesh(data.V, data.F).topology == "disk"
+
+
+def test_obj_keeps_unreferenced_vertices_and_order(tmp_path):
+    path = tmp_path / "u.obj"
+    path.write_text("v 0 0 0\nv 5 5 5\nv 1 0 0\nv 0 1 0\nf 1 3 4\n")
+    data = read_mesh(path)
+    assert data.V.shape == (4, 3) and data.F.tolist() == [[0, 2, 3]]
+    assert check_mesh(data.V, data.F).unreferenced == 1
+
+
+def test_scene_with_several_meshes_is_concatenated(tmp_path):
+    V, F = make_shape("disk")
+    scene = trimesh.Scene()
+    shift = np.eye(4)
+    shift[:3, 3] = [5.0, 0.0, 0.0]
+    scene.add_geometry(trimesh.Trimesh(V, F, process=False), geom_name="a")
+    scene.add_geometry(trimesh.Trimesh(V, F, process=False), geom_name="b", transform=shift)
+    path = tmp_path / "two.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    data = read_mesh(path)
+    assert data.V.shape == (2 * len(V), 3) and data.F.shape == (2 * len(F), 3)
+    assert np.isclose(data.V[:, 0].max(), V[:, 0].max() + 5.0, atol=1e-6)
+    with pytest.raises(MeshError, match="2 connected components"):
+        check_mesh(data.V, data.F)
+
+
+# --------------------------------------------------------------------------------------------
+# atomic writes
+# --------------------------------------------------------------------------------------------
+
+
+def _leftovers(directory):
+    return [p for p in os.listdir(directory) if p.endswith(".tmp")]
+
+
+def test_write_leaves_no_temporary_file(tmp_path):
+    V, F = make_shape("disk")
+    for ext in mio.WRITE_FORMATS:
+        write_mesh(tmp_path / f"d{ext}", V, F)
+    assert _leftovers(tmp_path) == []
+    assert sorted(os.listdir(tmp_path)) == sorted(f"d{ext}" for ext in mio.WRITE_FORMATS)
+    assert os.stat(tmp_path / "d.obj").st_mode & 0o777 == 0o644
+
+
+def test_failed_write_keeps_the_old_file(tmp_path, monkeypatch):
+    V, F = make_shape("disk")
+    path = tmp_path / "keep.obj"
+    write_mesh(path, V, F)
+    before = path.read_bytes()
+
+    def half_then_fail(fh, V, F, growth, sources):
+        fh.write(b"v 0 0 0\n")
+        raise RuntimeError("disk full (simulated)")
+
+    monkeypatch.setitem(mio._WRITERS, ".obj", half_then_fail)
+    V2, F2 = make_shape("annulus")
+    with pytest.raises(RuntimeError, match="simulated"):
+        write_mesh(path, V2, F2)
+    assert path.read_bytes() == before
+    assert _leftovers(tmp_path) == []
+
+
+def test_failed_replace_is_a_mesh_error_and_keeps_the_old_file(tmp_path, monkeypatch):
+    V, F = make_shape("disk")
+    path = tmp_path / "keep.ply"
+    write_mesh(path, V, F)
+    before = path.read_bytes()
+
+    def refuse(src, dst):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(mio.os, "replace", refuse)
+    with pytest.raises(MeshError, match="cannot write 'keep.ply': Permission denied"):
+        write_mesh(path, *make_shape("annulus"))
+    assert path.read_bytes() == before
+    assert _leftovers(tmp_path) == []
+
+
+# --------------------------------------------------------------------------------------------
+# refusals
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "name, content, message",
+    [
+        (
+            "x.foo",
+            b"v 0 0 0\n",
+            "cannot read 'x.foo': unsupported format; allowed: .obj, .ply, .stl, .off, .glb",
+        ),
+        ("noext", b"v 0 0 0\n", "cannot read 'noext': unsupported format"),
+        ("empty.obj", b"", "cannot read 'empty.obj': the file is empty"),
+        ("bad.ply", b"hello world\n", "cannot read 'bad.ply': "),
+        ("bad.glb", b"garbage\x00\x01", "cannot read 'bad.glb': "),
+        ("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "cannot read 'points.obj': it holds no"),
+        ("empty.stl", b"solid x\nendsolid x\n", "cannot read 'empty.stl': it holds no"),
+        ("cut.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n", "cannot read 'cut.off': "),
+    ],
+)
+def test_unreadable_files(tmp_path, name, content, message):
+    path = tmp_path / name
+    path.write_bytes(content)
+    with pytest.raises(MeshError) as info:
+        read_mesh(path)
+    assert str(info.value).startswith(message)
+    assert "\n" not in str(info.value)
+
+
+def test_missing_file_and_directory(tmp_path):
+    with pytest.raises(MeshError, match="cannot read 'nope.obj': no such file"):
+        read_mesh(tmp_path / "nope.obj")
+    (tmp_path / "dir.obj").mkdir()
+    with pytest.raises(MeshError, match="it is a directory"):
+        read_mesh(tmp_path / "dir.obj")
+
+
+def test_bad_writes(tmp_path):
+    V, F = make_shape("disk")
+    with pytest.raises(MeshError, match="cannot write 'x.foo': unsupported format; allowed"):
+        write_mesh(tmp_path / "x.foo", V, F)
+    with pytest.raises(MeshError, match="directory .* does not exist"):
+        write_mesh(tmp_path / "missing" / "x.obj", V, F)
+    with pytest.raises(MeshError, match="3 growth values"):
+        write_mesh(tmp_path / "x.ply", V, F, growth=[0.1, 0.2, 0.3])
+    with pytest.raises(MeshError, match="face indices must be in"):
+        write_mesh(tmp_path / "x.obj", V, F + V.shape[0])
+    with pytest.raises(MeshError, match=r"need V \(n, 3\)"):
+        write_mesh(tmp_path / "x.obj", V[:, :2], F)
+    assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])
+def test_example_assets_are_the_canonical_shapes(kind):
+    path = os.path.join(os.path.dirname(__file__), "..", "assets", "meshes", f"{kind}.obj")
+    data = read_mesh(path)
+    V, F = make_shape(kind)
+    assert np.array_equal(data.F, F)  # regenerate with `python assets/make_assets.py`
+    np.testing.assert_allclose(data.V, V, rtol=0, atol=1e-12)
