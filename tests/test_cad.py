@@ -7,8 +7,9 @@ from collections import deque
 import numpy as np
 import pytest
 
+from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
 from cabbage.cad.checks import self_intersecting_faces, triangulate_quads
-from cabbage.cad.nurbs import _bilinear_flux, quads_to_brep, read_3dm
+from cabbage.cad.nurbs import bezier_flux, quads_to_brep, read_3dm
 from cabbage.cad.offset import (
     safe_thicken,
     sheet_area,
@@ -322,8 +323,15 @@ def test_bilinear_flux_unit_cube():
     Q = np.array([(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4),
                   (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)])
     # patch corners (i, j) = q0, q1, q3, q2 in the bilinear layout
-    total = sum(_bilinear_flux(P[[[a, d], [b, c]]]) for a, b, c, d in Q)
-    assert total == pytest.approx(1.0, rel=1e-12)
+    nets = [P[[[a, d], [b, c]]] for a, b, c, d in Q]
+    assert sum(bezier_flux(n) for n in nets) == pytest.approx(1.0, rel=1e-12)
+    # the same faces degree-elevated to bicubic (control points at thirds) enclose the same cube
+    t = np.linspace(0, 1, 4)[:, None, None]
+    s_ = t.transpose(1, 0, 2)
+    cubic = [(1 - t) * (1 - s_) * n[0, 0] + t * (1 - s_) * n[1, 0] + (1 - t) * s_ * n[0, 1]
+             + t * s_ * n[1, 1] for n in nets]
+    assert cubic[0].shape == (4, 4, 3)
+    assert sum(bezier_flux(c) for c in cubic) == pytest.approx(1.0, rel=1e-12)
     brep = quads_to_brep(P, Q)
     assert brep.IsValid and brep.IsSolid and len(brep.Faces) == 6
 
@@ -351,9 +359,91 @@ def test_3dm_reads_back_as_valid_closed_solid(converted):
     result, paths = converted
     report = read_3dm(paths["3dm"])
     assert report.n_breps == 1 and report.valid and report.solid
-    assert report.n_faces == result.solid.Q.shape[0]
-    # the patches' volume (exact for bilinear patches) against area x thickness
-    assert report.volume == pytest.approx(result.area * 0.05, rel=0.02)
+    assert report.n_faces == result.solid.Q.shape[0] and report.degree == 3
+    # the patches' exact volume against area x thickness (the smooth rim is a little inside)
+    assert report.volume == pytest.approx(result.area * 0.05, rel=0.03)
+
+
+def test_3dm_patches_close_the_solid(converted):
+    import rhino3dm
+    import trimesh
+
+    _, paths = converted
+    model = rhino3dm.File3dm.Read(str(paths["3dm"]))
+    (brep,) = [o.Geometry for o in model.Objects if isinstance(o.Geometry, rhino3dm.Brep)]
+    # sample every face of the file on a grid over its domain and weld the samples: the mesh is
+    # watertight only if neighbouring patches agree along their whole shared boundary
+    g = np.linspace(0, 1, 5)
+    nets = []
+    for face in brep.Faces:
+        s = face.UnderlyingSurface()
+        du, dv = s.Domain(0), s.Domain(1)
+        pts = [[s.PointAt(du.T0 + a * (du.T1 - du.T0), dv.T0 + b * (dv.T1 - dv.T0))
+                for b in g] for a in g]
+        grid = np.array([[(p.X, p.Y, p.Z) for p in row] for row in pts])
+        nets.append(grid[::-1] if face.OrientationIsReversed else grid)
+    samples = np.array(nets)
+    V, T = _weld_grids(samples)
+    m = trimesh.Trimesh(V, T, process=False)
+    assert m.is_watertight and m.is_winding_consistent
+    # every edge curve runs along the welded patch boundaries
+    mids = np.array([[*_pt(e.PointAt(0.5 * (e.Domain.T0 + e.Domain.T1)))] for e in brep.Edges])
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(V).query(mids)
+    assert d.max() < 1e-9
+
+
+def _pt(p):
+    return p.X, p.Y, p.Z
+
+
+def _weld_grids(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Weld (m, k, k, 3) sample grids into one triangle mesh (points within 1e-9 merged)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    m, k = G.shape[0], G.shape[1]
+    flat = G.reshape(-1, 3)
+    pairs = cKDTree(flat).query_pairs(1e-9, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(flat),) * 2)
+    _, label = connected_components(graph, directed=False)
+    idx = np.arange(k * k).reshape(k, k)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    local = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    T = (local[None] + (np.arange(m) * k * k)[:, None, None]).reshape(-1, 3)
+    V = np.zeros((label.max() + 1, 3))
+    V[label] = flat
+    return V, label[T]
+
+
+def test_bezier_nets_c1_at_regular_vertices():
+    nu, nv = 10, 9
+    x, y = np.meshgrid(np.linspace(0, 3, nu), np.linspace(0, 2.5, nv), indexing="ij")
+    V = np.c_[x.ravel(), y.ravel(), 0.3 * np.sin(x.ravel()) * np.cos(1.3 * y.ravel())]
+    Q = grid_quads(nu, nv)
+    s = thicken(V, Q, 0.05, "outer")
+    B = bezier_nets(s)
+    assert np.array_equal(s.Q[: Q.shape[0]], Q)  # front quads are the grid as given
+    checked = 0
+    for i in range(1, nu - 2):
+        for j in range(1, nv - 2):
+            f, g = i * (nv - 1) + j, (i + 1) * (nv - 1) + j  # neighbours across a constant-i edge
+            assert np.array_equal(B[f, 3, :], B[g, 0, :])  # C0: the same boundary curve
+            assert np.allclose(B[f, 3, :], 0.5 * (B[f, 2, :] + B[g, 1, :]), atol=1e-12)  # C1
+            h = i * (nv - 1) + j + 1  # across a constant-j edge
+            assert np.array_equal(B[f, :, 3], B[h, :, 0])
+            assert np.allclose(B[f, :, 3], 0.5 * (B[f, :, 2] + B[h, :, 1]), atol=1e-12)
+            checked += 1
+    assert checked > 30
+    # and the smooth solid closes: its welded samples are watertight, wound outward
+    import trimesh
+
+    Vs, Ts = bezier_solid_mesh(B, res=3)
+    m = trimesh.Trimesh(Vs, Ts, process=False)
+    assert m.is_watertight and m.is_winding_consistent and m.volume > 0
 
 
 def test_stl_is_watertight_and_clean(converted):
@@ -386,7 +476,7 @@ def test_step_export_if_installed(tmp_path):
     s = thicken(qm.V, qm.Q, 0.05, "both")
     vol = write_step(tmp_path / "s.step", s.V, s.Q)
     # OpenCASCADE's volume equals the exact volume of the bilinear patches through the quads
-    exact = sum(_bilinear_flux(s.V[[[a, d], [b, c]]]) for a, b, c, d in s.Q)
+    exact = sum(bezier_flux(s.V[[[a, d], [b, c]]]) for a, b, c, d in s.Q)
     assert vol == pytest.approx(exact, rel=1e-6)
     n, vol2 = read_step_volume(tmp_path / "s.step")
     assert n == 1 and vol2 == pytest.approx(vol, rel=1e-6)
@@ -438,5 +528,7 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
     sheet = tmp_path / "leaf.obj"
     trimesh.Trimesh(V, F, process=False).export(sheet)
     out = tmp_path / "leaf.3dm"
-    status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet"])
-    assert status == 0 and read_3dm(out).solid
+    status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet",
+                   "--flat"])
+    report = read_3dm(out)
+    assert status == 0 and report.solid and report.valid and report.degree == 1

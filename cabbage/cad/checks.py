@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -24,7 +26,14 @@ def self_intersecting_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     except (ImportError, AttributeError):
         exact = None
     if exact is not None:
-        return np.asarray(exact(V, F), dtype=bool)
+        try:
+            return np.asarray(exact(V, F), dtype=bool)
+        except Exception as exc:  # noqa: BLE001 - fall back, but say so
+            warnings.warn(
+                f"cabbage.intersect failed ({type(exc).__name__}); using pymeshlab instead",
+                RuntimeWarning,
+                stacklevel=2,
+            )
     import pymeshlab
 
     ms = pymeshlab.MeshSet()

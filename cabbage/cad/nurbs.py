@@ -1,10 +1,10 @@
 """NURBS polysurfaces from closed quad meshes, written as Rhino ``.3dm`` (rhino3dm).
 
-One bilinear NURBS patch per quad (degree 1 x 1, its four control points the quad's corners),
-assembled by openNURBS (``Brep.CreateFromMesh``) into one closed polysurface whose adjacent
-patches share their edges exactly, so Rhino opens it as a closed solid.  rhino3dm (8.x) offers
-no way to join separately made surfaces into one Brep, so smooth (bicubic) patches cannot be
-assembled into a closed solid with it; the bilinear patches follow the quad mesh exactly.
+One NURBS patch per quad, assembled into one closed polysurface whose adjacent patches share
+their edges exactly, so Rhino opens it as a closed solid.  ``quads_to_brep`` makes bilinear
+patches (degree 1 x 1 through the quad's corners) with openNURBS' ``Brep.CreateFromMesh``;
+``smooth_brep`` turns that Brep into one of bicubic patches (see the note above it), since
+rhino3dm (8.x) has no way to join separately made surfaces into one Brep.
 
 openNURBS leaves the edge tolerances of such a Brep unset, which ``Brep.IsValid`` rejects.  The
 tolerances of edges between exactly shared patch boundaries are 0, so we set them to 0 in the
@@ -172,7 +172,9 @@ class BrepReport:
     n_faces : int
         Total Brep faces (NURBS patches).
     volume : float
-        Enclosed volume, integrated over the patches' control nets (exact for bilinear patches).
+        Enclosed volume, integrated exactly over the patches (single-span, non-rational).
+    degree : int
+        Largest patch degree found.
     """
 
     n_breps: int
@@ -180,24 +182,44 @@ class BrepReport:
     solid: bool
     n_faces: int
     volume: float
+    degree: int
 
 
-def _bilinear_flux(P: np.ndarray) -> float:
-    """(1/3) * integral of x . (x_u x x_v) over a bilinear patch with corners P (2, 2, 3).
+def _bernstein(p: int, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bernstein basis of degree ``p`` and its derivative at ``t`` (k,): two (k, p+1) arrays."""
+    from math import comb
 
-    The integrand is a polynomial of degree 2 in each parameter, so 2 x 2 Gauss points on
-    [0, 1]^2 integrate it exactly.
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    i = np.arange(p + 1)[None, :]
+    c = np.array([comb(p, j) for j in range(p + 1)], dtype=np.float64)[None, :]
+    basis = c * t**i * (1.0 - t) ** (p - i)
+    if p == 0:
+        return basis, np.zeros_like(basis)
+    lower = np.concatenate(
+        [np.zeros((t.shape[0], 1)), _bernstein(p - 1, t[:, 0])[0], np.zeros((t.shape[0], 1))],
+        axis=1,
+    )
+    return basis, p * (lower[:, :-1] - lower[:, 1:])
+
+
+def bezier_flux(P: np.ndarray) -> float:
+    """(1/3) * integral of x . (x_u x x_v) over a Bézier patch with control net P (p+1, q+1, 3).
+
+    Summed over the outward-oriented patches of a closed surface this is the enclosed volume
+    (divergence theorem).  The integrand is a polynomial of degree at most 3p - 1 in u and
+    3q - 1 in v, so Gauss-Legendre with ``ceil(3p/2)`` x ``ceil(3q/2)`` points is exact.
     """
-    g = np.array([0.5 - 0.5 / np.sqrt(3.0), 0.5 + 0.5 / np.sqrt(3.0)])
-    total = 0.0
-    for u in g:
-        for v in g:
-            x = (1 - u) * (1 - v) * P[0, 0] + u * (1 - v) * P[1, 0] + (1 - u) * v * P[0, 1]
-            x = x + u * v * P[1, 1]
-            xu = (1 - v) * (P[1, 0] - P[0, 0]) + v * (P[1, 1] - P[0, 1])
-            xv = (1 - u) * (P[0, 1] - P[0, 0]) + u * (P[1, 1] - P[1, 0])
-            total += 0.25 * float(x @ np.cross(xu, xv))
-    return total / 3.0
+    p, q = P.shape[0] - 1, P.shape[1] - 1
+    gu, wu = np.polynomial.legendre.leggauss(max((3 * p + 1) // 2, 1))
+    gv, wv = np.polynomial.legendre.leggauss(max((3 * q + 1) // 2, 1))
+    u, v = 0.5 * (gu + 1.0), 0.5 * (gv + 1.0)
+    bu, du = _bernstein(p, u)
+    bv, dv = _bernstein(q, v)
+    x = np.einsum("ai,bj,ijc->abc", bu, bv, P)
+    xu = np.einsum("ai,bj,ijc->abc", du, bv, P)
+    xv = np.einsum("ai,bj,ijc->abc", bu, dv, P)
+    f = np.einsum("abc,abc->ab", x, np.cross(xu, xv))
+    return float(0.25 * np.einsum("a,b,ab->", wu, wv, f) / 3.0)
 
 
 def _xyz(p) -> tuple[float, float, float]:
@@ -212,7 +234,8 @@ def read_3dm(path: str) -> BrepReport:
     Raises
     ------
     MeshError
-        If the file cannot be read or holds a non-bilinear patch (volume not computable).
+        If the file cannot be read or holds a rational or multi-span patch (whose volume this
+        does not integrate).
     """
     import rhino3dm
 
@@ -222,21 +245,242 @@ def read_3dm(path: str) -> BrepReport:
     breps = [o.Geometry for o in model.Objects if isinstance(o.Geometry, rhino3dm.Brep)]
     volume = 0.0
     n_faces = 0
+    degree = 0
     for brep in breps:
         for face in brep.Faces:
             s = face.UnderlyingSurface().ToNurbsSurface()
-            if s.Degree(0) != 1 or s.Degree(1) != 1 or s.Points.CountU != 2:
-                raise MeshError("read_3dm only integrates bilinear patches")
+            p, q = s.Degree(0), s.Degree(1)
+            nu, nv = s.Points.CountU, s.Points.CountV
+            if s.IsRational or nu != p + 1 or nv != q + 1:
+                raise MeshError("read_3dm integrates only single-span non-rational patches")
             P = np.array(
-                [[_xyz(s.Points[i, j]) for j in range(2)] for i in range(2)], dtype=np.float64
+                [[_xyz(s.Points[i, j]) for j in range(nv)] for i in range(nu)], dtype=np.float64
             )
-            flux = _bilinear_flux(P)
+            flux = bezier_flux(P)
             volume += -flux if face.OrientationIsReversed else flux
             n_faces += 1
+            degree = max(degree, p, q)
     return BrepReport(
         n_breps=len(breps),
         valid=all(b.IsValid for b in breps),
         solid=all(b.IsSolid for b in breps),
         n_faces=n_faces,
         volume=abs(volume),
+        degree=degree,
     )
+
+
+# ----------------------------------------------------------------------------- smooth patches
+#
+# rhino3dm cannot join surfaces, so a closed Brep of bicubic patches is made by taking the
+# closed bilinear Brep openNURBS builds from the quad mesh (its vertices, edges, trims, loops and
+# faces are right) and replacing, in its serialised form, each bilinear surface by the bicubic
+# patch over the same quad and parameter domain, each straight edge curve by the patches' shared
+# cubic boundary curve, and each vertex point by the patches' corner point.  The trims, which
+# run along the borders of each patch's parameter rectangle, stay valid unchanged.
+
+_TCODE_CLASS = 0x00027FFA
+_TCODE_CLASS_DATA = 0x0002FFFC
+_TCODE_ANON = 0x40008000
+
+
+def _chunk(code: int, body: bytes) -> bytes:
+    """An anonymous (CRC-carrying) chunk around ``body``."""
+    return struct.pack("<Iq", code, len(body) + 4) + body + struct.pack("<I", zlib.crc32(body))
+
+
+def _brep_layout(raw: bytes) -> tuple[int, int, int, list[tuple[int, int]]]:
+    """Offsets in a serialised Brep: (data start, data end, end of arrays, the 8 array chunks).
+
+    The arrays are m_C2, m_C3, m_S, m_V, m_E, m_T, m_L, m_F in ``ON_Brep::Write`` order.
+    """
+    code, length = struct.unpack_from("<Iq", raw, 0)
+    if code != _TCODE_CLASS:
+        raise MeshError("unexpected openNURBS archive layout (class chunk)")
+    o = 12
+    _, length = struct.unpack_from("<Iq", raw, o)  # class UUID chunk
+    o += 12 + length
+    code, length = struct.unpack_from("<Iq", raw, o)
+    if code != _TCODE_CLASS_DATA:
+        raise MeshError("unexpected openNURBS archive layout (class data chunk)")
+    start, end = o, o + 12 + length
+    p = o + 12 + 1  # one chunk-version byte
+    arrays = []
+    for _ in range(8):
+        code, length = struct.unpack_from("<Iq", raw, p)
+        if code != _TCODE_ANON:
+            raise MeshError("unexpected openNURBS archive layout (Brep arrays)")
+        arrays.append((p, p + 12 + length))
+        p += 12 + length
+    return start, end, p, arrays
+
+
+def _array_objects(raw: bytes, span: tuple[int, int]) -> tuple[bytes, list[bytes]]:
+    """The chunk-version byte and the serialised objects of an ON_ObjectArray chunk."""
+    body = raw[span[0] + 12 : span[1] - 4]
+    count = struct.unpack_from("<i", body, 1)[0]
+    q = 5
+    objs = []
+    for _ in range(count):
+        flag = struct.unpack_from("<i", body, q)[0]
+        q += 4
+        if not flag:
+            raise MeshError("unexpected empty object in the Brep's arrays")
+        _, length = struct.unpack_from("<Iq", body, q)
+        objs.append(bytes(body[q : q + 12 + length]))
+        q += 12 + length
+    return bytes(body[:1]), objs
+
+
+def _object_array(version: bytes, objs: list[bytes]) -> bytes:
+    parts = [version, struct.pack("<i", len(objs))]
+    for o in objs:
+        parts.append(struct.pack("<i", 1))
+        parts.append(o)
+    return _chunk(_TCODE_ANON, b"".join(parts))
+
+
+# the 8 symmetries of a square acting on the first two axes of an array
+_SYMMETRIES = [
+    (k, t) for t in (False, True) for k in range(4)
+]
+
+
+def _apply_symmetry(A: np.ndarray, k: int, transpose: bool) -> np.ndarray:
+    A = np.swapaxes(A, 0, 1) if transpose else A
+    return np.rot90(A, k, axes=(0, 1))
+
+
+def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
+    """One closed Brep with a bicubic NURBS face per quad.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+        Vertices of a closed, outward-wound quad mesh.
+    Q : (m, 4) int64
+        Its quads.
+    B : (m, 4, 4, 3) float64
+        Bicubic Bézier nets per quad (``cabbage.cad.bezier.bezier_nets``) whose boundary rows
+        agree between neighbours; ``B[q, i, j]`` runs ``i`` from corner 0 to 1, ``j`` from 0 to 3.
+
+    Returns
+    -------
+    rhino3dm.Brep
+        Valid and closed.
+
+    Raises
+    ------
+    MeshError
+        If openNURBS cannot make a valid closed Brep of it.
+    """
+    import rhino3dm
+    from scipy.spatial import cKDTree
+
+    bilinear = quads_to_brep(V, Q)
+    enc = bilinear.Encode()
+    raw = bytearray(base64.b64decode(enc["data"]))
+    data_start, data_end, arrays_end, arrays = _brep_layout(raw)
+    tree = cKDTree(V)
+    scale = float(np.ptp(V, axis=0).max())
+
+    def vid(points: np.ndarray) -> np.ndarray:
+        d, i = tree.query(points)
+        if np.any(d > 1e-6 * scale):
+            raise MeshError("Brep vertices do not match the quad mesh")
+        return i
+
+    def decode(obj: bytes):
+        return rhino3dm.CommonObject.Decode({**enc, "data": base64.b64encode(obj).decode()})
+
+    quad_of = {tuple(sorted(q)): i for i, q in enumerate(Q.tolist())}
+    local = np.stack([np.stack([Q[:, 0], Q[:, 3]], 1), np.stack([Q[:, 1], Q[:, 2]], 1)], 1)
+    # directed boundary rows of every patch, keyed by (start vertex, end vertex)
+    rows: dict[tuple[int, int], np.ndarray] = {}
+    for qi, q in enumerate(Q.tolist()):
+        b = B[qi]
+        sides = [b[:, 0], b[3, :], b[::-1, 3], b[0, ::-1]]
+        for k in range(4):
+            rows[(q[k], q[(k + 1) % 4])] = sides[k]
+    corner = np.zeros_like(V)
+    corner[Q[:, 0]], corner[Q[:, 1]] = B[:, 0, 0], B[:, 3, 0]
+    corner[Q[:, 2]], corner[Q[:, 3]] = B[:, 3, 3], B[:, 0, 3]
+
+    # surfaces
+    s_ver, s_objs = _array_objects(raw, arrays[2])
+    new_surfs = []
+    for obj in s_objs:
+        s = decode(obj)
+        cv = np.array([[_xyz(s.Points[i, j]) for j in range(2)] for i in range(2)])
+        ids = vid(cv.reshape(4, 3)).reshape(2, 2)
+        qi = quad_of.get(tuple(sorted(ids.ravel().tolist())))
+        if qi is None:
+            raise MeshError("a Brep face does not match a quad")
+        for k, t in _SYMMETRIES:
+            if np.array_equal(_apply_symmetry(local[qi], k, t), ids):
+                net = _apply_symmetry(B[qi], k, t)
+                break
+        else:
+            raise MeshError("a Brep face is wound unlike its quad")
+        u0, u1 = s.Domain(0).T0, s.Domain(0).T1
+        v0, v1 = s.Domain(1).T0, s.Domain(1).T1
+        ns = rhino3dm.NurbsSurface.Create(3, False, 4, 4, 4, 4)
+        for i in range(4):
+            for j in range(4):
+                x, y, z = net[i, j]
+                ns.Points[i, j] = rhino3dm.Point4d(float(x), float(y), float(z), 1.0)
+        for k, val in enumerate((u0, u0, u0, u1, u1, u1)):
+            ns.KnotsU[k] = val
+        for k, val in enumerate((v0, v0, v0, v1, v1, v1)):
+            ns.KnotsV[k] = val
+        new_surfs.append(base64.b64decode(ns.Encode()["data"]))
+
+    # edge curves
+    c_ver, c_objs = _array_objects(raw, arrays[1])
+    new_curves = []
+    for obj in c_objs:
+        c = decode(obj)
+        a, b = vid(np.array([_xyz(c.PointAtStart), _xyz(c.PointAtEnd)]))
+        row = rows.get((int(a), int(b)))
+        if row is None:
+            row = rows[(int(b), int(a))][::-1]
+        t0, t1 = c.Domain.T0, c.Domain.T1
+        nc = rhino3dm.NurbsCurve.Create(
+            False, 3, [rhino3dm.Point3d(float(x), float(y), float(z)) for x, y, z in row]
+        )
+        for k, val in enumerate((t0, t0, t0, t1, t1, t1)):
+            nc.Knots[k] = val
+        new_curves.append(base64.b64decode(nc.Encode()["data"]))
+
+    # vertex points: records (index int, point 3 doubles, edge count int, edges ints, tol double)
+    p0, p1 = arrays[3]
+    vbody = bytearray(raw[p0 + 12 : p1 - 4])
+    count = struct.unpack_from("<i", vbody, 1)[0]
+    q = 5
+    for _ in range(count):
+        pt = np.array(struct.unpack_from("<3d", vbody, q + 4))
+        (v,) = vid(pt[None])
+        struct.pack_into("<3d", vbody, q + 4, *map(float, corner[v]))
+        ne = struct.unpack_from("<i", vbody, q + 28)[0]
+        q += 4 + 24 + 4 + 4 * ne + 8
+    if q != len(vbody):
+        raise MeshError("unexpected openNURBS archive layout (Brep vertices)")
+
+    parts = [
+        bytes(raw[arrays[0][0] : arrays[0][1]]),
+        _object_array(c_ver, new_curves),
+        _object_array(s_ver, new_surfs),
+        _chunk(_TCODE_ANON, bytes(vbody)),
+    ] + [bytes(raw[a:b]) for a, b in arrays[4:]]
+    content = bytes(raw[data_start + 12 : data_start + 13]) + b"".join(parts)
+    content += bytes(raw[arrays_end:data_end])
+    data_chunk = struct.pack("<Iq", _TCODE_CLASS_DATA, len(content)) + content
+    inner = bytes(raw[12:data_start]) + data_chunk + bytes(raw[data_end:])
+    out = struct.pack("<Iq", _TCODE_CLASS, len(inner)) + inner
+    fixed = rhino3dm.CommonObject.Decode({**enc, "data": base64.b64encode(out).decode()})
+    if fixed is None or not fixed.IsValid:
+        log = "no object" if fixed is None else fixed.IsValidWithLog[1].splitlines()[0]
+        raise MeshError(f"the smooth NURBS polysurface is not valid: {log}")
+    if not fixed.IsSolid:
+        raise MeshError("the smooth NURBS polysurface is not closed")
+    return fixed

@@ -34,13 +34,16 @@ class CadResult:
     solid : Solid
         The closed quad solid.
     brep : rhino3dm.Brep
-        The closed NURBS polysurface (one bilinear patch per quad of ``solid``).
+        The closed NURBS polysurface, one patch per quad of ``solid`` (bicubic if ``smooth``,
+        else bilinear).
+    smooth : bool
+        Whether the patches are the bicubic ones of ``cabbage.cad.bezier``.
     input_vertices : int
         Vertices of the triangle mesh that was quad-remeshed (after subdivision).
     area : float
         Area of the quad sheet.
     volume : float
-        Volume of the triangulated solid.
+        Volume of the triangulated quad solid.
     timings : dict of str to float
         Seconds per stage.
     """
@@ -48,6 +51,7 @@ class CadResult:
     sheet: QuadMesh
     solid: Solid
     brep: object
+    smooth: bool
     input_vertices: int
     area: float
     volume: float
@@ -106,6 +110,7 @@ def convert(
     side: str = "both",
     subdivide: int = 0,
     fraction: float = 0.3,
+    smooth: bool = True,
 ) -> CadResult:
     """Convert a grown open triangle mesh into a closed NURBS solid.
 
@@ -124,6 +129,9 @@ def convert(
         Rounds of Loop subdivision before quad remeshing (0 to 3).
     fraction : float
         Quad vertex count as a fraction of the (subdivided) triangle mesh's, in [0.2, 0.5].
+    smooth : bool
+        Bicubic patches, C1 across edges between regular vertices and creased at the rim
+        (default); False gives bilinear patches that follow the quad mesh exactly.
 
     Returns
     -------
@@ -137,7 +145,9 @@ def convert(
     ParameterError
         For parameters out of range.
     """
-    from cabbage.cad.nurbs import quads_to_brep
+    from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
+    from cabbage.cad.checks import self_intersecting_faces
+    from cabbage.cad.nurbs import quads_to_brep, smooth_brep
 
     if side not in SIDES:
         raise ParameterError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
@@ -167,12 +177,23 @@ def convert(
     solid = safe_thicken(sheet.V, sheet.Q, thickness, side, sheet.orientable)
     timings["offset"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    brep = quads_to_brep(solid.V, solid.Q)
+    if smooth:
+        nets = bezier_nets(solid)
+        Vs, Ts = bezier_solid_mesh(nets, res=3)
+        if self_intersecting_faces(Vs, Ts).any():
+            raise MeshError(
+                f"the smooth patches of the {thickness:g} thick shell intersect each other; "
+                "use a smaller thickness or flat patches (--flat)"
+            )
+        brep = smooth_brep(solid.V, solid.Q, nets)
+    else:
+        brep = quads_to_brep(solid.V, solid.Q)
     timings["nurbs"] = time.perf_counter() - t0
     return CadResult(
         sheet=sheet,
         solid=solid,
         brep=brep,
+        smooth=bool(smooth),
         input_vertices=int(V.shape[0]),
         area=sheet_area(sheet.V, sheet.Q),
         volume=signed_volume(solid.V, solid.triangles()),

@@ -31,6 +31,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="rounds of Loop subdivision before quad remeshing (0-3, default 0)")
     p.add_argument("--fraction", type=float, default=0.3,
                    help="quad vertex count as a fraction of the triangle mesh's (0.2-0.5)")
+    p.add_argument("--flat", action="store_true",
+                   help="bilinear patches that follow the quad mesh exactly, instead of smooth "
+                   "bicubic ones")
     p.add_argument("--quads", metavar="QUADS.obj", default=None, help="also write the quad sheet")
     p.add_argument("--solid-mesh", metavar="SOLID.obj", default=None,
                    help="also write the thickened quad mesh")
@@ -78,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     V, F = _read(args.input)
     result = convert(V, F, args.thickness, side=args.side, subdivide=args.subdivide,
-                     fraction=args.fraction)
+                     fraction=args.fraction, smooth=not args.flat)
     written = write_outputs(result, out_3dm=args.out, quads_obj=args.quads,
                             solid_obj=args.solid_mesh, stl=args.stl, step=args.step)
     if not args.quiet:
@@ -88,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
               f" of {result.input_vertices}), {sheet.Q.shape[0]} quads, rim within "
               f"{sheet.boundary_deviation:.3g} ({sheet.boundary_deviation / sheet.mean_edge:.2f} "
               "edge lengths)")
-        print(f"solid: {result.solid.Q.shape[0]} NURBS patches, volume {result.volume:.6g} "
+        kind = "bicubic" if result.smooth else "bilinear"
+        print(f"solid: {result.solid.Q.shape[0]} {kind} NURBS patches, volume {result.volume:.6g} "
               f"(area x thickness {result.area * args.thickness:.6g})")
         for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
             if path:
