@@ -409,10 +409,8 @@ def test_mobius_distance_equals_distance_on_double_cover(backend):
     d = GeodesicSolver(V, F, backend=backend).distance(src)
     lifts = np.flatnonzero(np.isin(project, src))
     dc = GeodesicSolver(Vc, Fc, backend=backend).distance(lifts)
-    # scipy: the two discrete problems are the same; potpourri3d's intrinsic Delaunay flips
-    # may break the ties of these cocircular cells differently on the two meshes
-    tol = 1e-8 if backend == "scipy" else 0.01
-    np.testing.assert_allclose(dc, d[project], atol=tol * d.max())
+    # the two discrete problems are the same (potpourri3d: 3e-14, own solver: 1e-9 measured)
+    np.testing.assert_allclose(dc, d[project], atol=1e-8 * d.max())
     assert np.all(np.isfinite(d)) and np.all(d[src] == 0) and d.min() == 0
 
 
