@@ -1,0 +1,253 @@
+"""Tests of the benchmark runner (``cabbage evaluate``): CSV, summary, failures, bad input."""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from cabbage.errors import ParameterError
+from cabbage.evaluate import (
+    CSV_COLUMNS,
+    TOPOLOGIES,
+    RunSpec,
+    benchmark_specs,
+    check_scheduler_address,
+    evaluate,
+    parse_overrides,
+    read_csv,
+    run_one,
+    run_specs,
+    summarize,
+    summary_markdown,
+    write_csv_atomic,
+)
+from cabbage.mesh.shapes import make_shape
+
+# Small target: the initial meshes have 150-300 vertices and refine about fourfold in the
+# first steps, so 900 vertices means a few real steps per run.
+TARGET = 900
+DETERMINISTIC = ("topology", "seed", "initial_vertices", "vertices", "faces", "steps",
+                 "self_intersection", "failed", "face_quality_mean", "dihedral_sq_mean",
+                 "valence_mean", "geodesic_solves")
+
+
+@pytest.fixture(scope="module")
+def small_eval(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    result = evaluate(out, count=4, max_vertices=TARGET, jobs=1, in_process=True,
+                      progress=False)
+    return out, result
+
+
+def test_csv_is_well_formed(small_eval):
+    out, result = small_eval
+    with open(out / "results.csv", newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        body = list(reader)
+    assert tuple(header) == CSV_COLUMNS
+    assert len(body) == 4
+    assert all(len(line) == len(header) for line in body)
+    rows = read_csv(out / "results.csv")
+    # one run of each topology, seeds 0..3, in run order
+    assert [r["topology"] for r in rows] == list(TOPOLOGIES)
+    assert [r["seed"] for r in rows] == [0, 1, 2, 3]
+    assert [r["run"] for r in rows] == [0, 1, 2, 3]
+    for r in rows:
+        assert r["failed"] == 0 and r["error"] == ""
+        assert r["reached_target"] == 1 and r["vertices"] >= TARGET
+        assert r["vertices"] > r["initial_vertices"]
+        assert r["steps"] >= 1 and r["seconds"] > 0
+        assert 0.0 < r["face_quality_mean"] <= 1.0
+        assert r["face_quality_min"] <= r["face_quality_mean"]
+        assert r["dihedral_sq_mean"] >= 0.0
+        assert r["dihedral_sq_mean"] <= r["dihedral_abs_max"] ** 2 + 1e-12
+        assert 3.0 <= r["valence_mean"] <= 7.0
+        # self-intersection flag agrees with what the checks recorded
+        crossed = r["first_intersection_step"] is not None
+        assert r["self_intersection"] == int(crossed)
+        if r["final_self_intersecting_faces"] > 0:
+            assert r["self_intersection"] == 1
+        # the stage times add up to (at most) the run's wall time
+        stages = sum(r[c] for c in CSV_COLUMNS if c.startswith("t_"))
+        assert stages <= r["seconds"] + 1e-6
+    # the in-memory rows and the file agree
+    assert [r["vertices"] for r in result.rows] == [r["vertices"] for r in rows]
+
+
+def test_metrics_match_an_independent_rerun(small_eval):
+    """Same seed, same run: a fresh run of spec 2 reproduces its row (and its mesh size)."""
+    out, _ = small_eval
+    rows = read_csv(out / "results.csv")
+    spec = benchmark_specs(4, TARGET)[2]
+    again = run_one(spec)
+    for key in DETERMINISTIC:
+        assert again[key] == pytest.approx(rows[2][key], rel=1e-12), key
+    # the initial mesh is the seeded shape
+    V, _ = make_shape(spec.topology, seed=spec.seed)
+    assert again["initial_vertices"] == V.shape[0]
+
+
+def test_summary_table_matches_rows(small_eval):
+    out, result = small_eval
+    rows = read_csv(out / "results.csv")
+    s = summarize(rows)
+    assert s["runs"] == 4
+    assert s["face_quality_mean"] == pytest.approx(np.mean([r["face_quality_mean"]
+                                                            for r in rows]))
+    assert s["valence_mean"] == pytest.approx(np.mean([r["valence_mean"] for r in rows]))
+    text = (out / "summary.md").read_text()
+    assert "| Cabbage (paper, 120 meshes) | 0 | 0 | 0.95 | 0.2 | 5.9 |" in text
+    assert f"| {s['face_quality_mean']:.3g} |" in text
+    for t in TOPOLOGIES:
+        assert f"| {t} | 1 |" in text
+    assert "mean" in text and "SPEC section 5" in text
+
+
+def test_dask_local_cluster_gives_the_same_rows(tmp_path, small_eval):
+    """The dask path (one worker process) returns the rows the in-process path computed."""
+    out, _ = small_eval
+    ref = read_csv(out / "results.csv")
+    specs = benchmark_specs(4, TARGET)[1:3]
+    rows = run_specs(specs, jobs=1, progress=False)
+    assert [r["run"] for r in rows] == [1, 2]
+    assert all(r["worker"] != ref[0]["worker"] for r in rows)  # another process did them
+    for r, want in zip(rows, ref[1:3], strict=True):
+        for key in DETERMINISTIC:
+            assert r[key] == pytest.approx(want[key], rel=1e-12), key
+
+
+def test_failed_runs_are_rows_not_crashes(tmp_path):
+    # min_face_quality = 0.5 makes the degenerate-face guard trip on the first step's
+    # freshly split faces (their quality is far below 0.5): a SimulationError, recorded.
+    bad_guard = RunSpec(0, "disk", 5, max_vertices=TARGET, params=(("min_face_quality", 0.5),))
+    bad_param = RunSpec(1, "annulus", 6, max_vertices=TARGET, params=(("dt", 1.0),))
+    bad_shape = RunSpec(2, "klein-bottle", 7, max_vertices=TARGET)
+    rows = run_specs([bad_guard, bad_param, bad_shape], in_process=True, progress=False)
+    assert [r["failed"] for r in rows] == [1, 1, 1]
+    assert rows[0]["error"].startswith("SimulationError") and "degenerate-face" in \
+        rows[0]["error"]
+    assert rows[1]["error"].startswith("ParameterError") and "dt" in rows[1]["error"]
+    assert "klein-bottle" in rows[2]["error"]
+    # the guard rolled the simulation back: the row describes the last good (initial) mesh
+    assert rows[0]["steps"] == 0 and rows[0]["vertices"] == rows[0]["initial_vertices"]
+    s = summarize(rows)
+    assert s["failed_pct"] == 100.0 and s["face_quality_mean"] is None
+    path = tmp_path / "r.csv"
+    write_csv_atomic(path, rows)
+    back = read_csv(path)
+    assert [r["error"] for r in back] == [r["error"] for r in rows]
+    assert "Failed runs:" in summary_markdown(rows)
+
+
+def test_summarize_percentages_by_hand():
+    rows = [
+        {"topology": "disk", "self_intersection": 1, "failed": 0, "face_quality_mean": 0.9,
+         "dihedral_sq_mean": 0.01, "valence_mean": 6.0, "seconds": 2.0, "reached_target": 1},
+        {"topology": "disk", "self_intersection": 0, "failed": 1, "face_quality_mean": 0.1,
+         "dihedral_sq_mean": 5.0, "valence_mean": 3.0, "seconds": 1.0, "reached_target": 0},
+        {"topology": "annulus", "self_intersection": 0, "failed": 0, "face_quality_mean": 0.8,
+         "dihedral_sq_mean": 0.03, "valence_mean": 5.0, "seconds": 3.0, "reached_target": 1},
+        {"topology": "annulus", "self_intersection": 0, "failed": 0, "face_quality_mean": 1.0,
+         "dihedral_sq_mean": 0.02, "valence_mean": 5.5, "seconds": 4.0, "reached_target": 1},
+    ]
+    s = summarize(rows)
+    assert s["self_intersection_pct"] == 25.0
+    assert s["failed_pct"] == 25.0
+    assert s["reached_pct"] == 75.0
+    # quality metrics over the three runs that did not fail
+    assert s["face_quality_mean"] == pytest.approx(0.9)
+    assert s["dihedral_sq_mean"] == pytest.approx(0.02)
+    assert s["valence_mean"] == pytest.approx(5.5)
+    assert s["face_quality_mean_std"] == pytest.approx(math.sqrt(0.02 / 3))
+    assert s["seconds_median"] == 2.5
+
+
+def test_resume_keeps_finished_runs(tmp_path, small_eval):
+    out, _ = small_eval
+    rows = read_csv(out / "results.csv")
+    write_csv_atomic(tmp_path / "results.csv", rows[:3])  # as if interrupted after 3 runs
+    result = evaluate(tmp_path, count=4, max_vertices=TARGET, in_process=True, resume=True,
+                      progress=False, plots=False)
+    got = read_csv(tmp_path / "results.csv")
+    assert len(got) == 4
+    assert [r["worker"] for r in got[:3]] == [r["worker"] for r in rows[:3]]  # kept
+    assert got[3]["vertices"] == rows[3]["vertices"]  # rerun, same result
+    assert "1 run now, 3 kept" in result.summary_path.read_text()
+
+
+def test_csv_write_is_atomic_and_cleans_up(tmp_path):
+    path = tmp_path / "x.csv"
+    write_csv_atomic(path, [{"run": 1, "topology": "disk", "seconds": 0.5, "failed": False}])
+    before = path.read_text()
+    with pytest.raises(AttributeError):
+        write_csv_atomic(path, [{"run": 1}, None])  # fails half-way through
+    assert path.read_text() == before
+    assert sorted(os.listdir(tmp_path)) == ["x.csv"]
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        ({"count": 0}, "count"),
+        ({"jobs": 0}, "jobs"),
+        ({"max_vertices": 2}, "max_vertices"),
+        ({"params": {"dt": 5.0}}, "dt"),
+        ({"params": {"no_such_knob": 1}}, "no_such_knob"),
+        ({"scheduler": "localhost:8786"}, "scheduler address"),
+    ],
+)
+def test_bad_arguments_are_refused(tmp_path, kwargs, words):
+    with pytest.raises(ParameterError, match=words):
+        evaluate(tmp_path, **{"count": 4, "max_vertices": TARGET, **kwargs})
+    assert not (tmp_path / "results.csv").exists()
+
+
+def test_unwritable_output_dir(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(ParameterError, match="cannot write to output directory"):
+        evaluate(blocker / "out", count=1, max_vertices=TARGET, in_process=True)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    if os.access(ro, os.W_OK):  # root ignores permission bits
+        return
+    with pytest.raises(ParameterError, match="cannot write"):
+        evaluate(ro, count=1, max_vertices=TARGET, in_process=True)
+
+
+def test_unreachable_scheduler_is_a_parameter_error(monkeypatch):
+    import cabbage.evaluate
+
+    monkeypatch.setattr(cabbage.evaluate, "CONNECT_TIMEOUT", "2s")
+    with pytest.raises(ParameterError, match="cannot connect to the dask scheduler"):
+        run_specs(benchmark_specs(1, TARGET), scheduler="tcp://127.0.0.1:9", progress=False)
+
+
+def test_scheduler_address_and_overrides_parsing():
+    assert check_scheduler_address(" tcp://10.0.0.5:8786 ") == "tcp://10.0.0.5:8786"
+    for bad in ("10.0.0.5:8786", "http://x:1", "tcp://", "tcp://h:99999", "tcp://a b:1"):
+        with pytest.raises(ParameterError):
+            check_scheduler_address(bad)
+    assert parse_overrides(["dt=0.005", "strict=true", "geodesic_refresh=5"]) == {
+        "dt": 0.005, "strict": True, "geodesic_refresh": 5}
+    for bad in (["dt"], ["=3"], ["dt=abc"], ["geodesic_refresh=0"]):
+        with pytest.raises(ParameterError):
+            parse_overrides(bad)
+
+
+def test_cli_bad_count_exits_2(tmp_path, capsys):
+    from cabbage.cli import main
+
+    assert main(["evaluate", "--count", "0", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--count" in err[0]
+    assert main(["evaluate", "--count", "2", "--scheduler", "nonsense", "--out",
+                 str(tmp_path)]) == 2
+    assert "scheduler address" in capsys.readouterr().err
