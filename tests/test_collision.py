@@ -15,6 +15,7 @@ from cabbage.collision.corrective import (
     tangent_radii,
 )
 from cabbage.collision.spatial_hash import (
+    _H1,
     build_hash,
     neighbour_lists,
     pairs_within,
@@ -192,10 +193,17 @@ def clouds():
     yield "duplicates", np.vstack([dup, dup[:40]])
     yield "far from the origin", rng.uniform(0, 3, (300, 3)) + np.array([1e4, -2e4, 3e3])
     yield "flat", np.column_stack([rng.uniform(0, 10, (400, 2)), np.zeros(400)])
+    far = rng.uniform(60, 62, (150, 3))
+    yield "two far clusters", np.vstack([rng.uniform(0, 2, (150, 3)), far])
+    t = rng.uniform(0, 80, 300)
+    yield "diagonal line", np.column_stack([t, t, -t]) + rng.normal(0, 0.2, (300, 3))
+
+
+RADII = [(1.0, 1.0), (0.7, 2.0), (0.5, 0.3), (1.0, 3.5)]
 
 
 @pytest.mark.parametrize("name,P", list(clouds()), ids=[c[0] for c in clouds()])
-@pytest.mark.parametrize("r,cell_over_r", [(1.0, 1.0), (0.7, 2.0), (0.5, 0.3), (1.0, 3.5)])
+@pytest.mark.parametrize("r,cell_over_r", RADII)
 def test_pairs_within_equals_brute_force(name, P, r, cell_over_r):
     grid = build_hash(P, r * cell_over_r)
     got = pairs_within(P, r, grid)
@@ -226,29 +234,51 @@ def test_query_ball_inside_and_outside_the_box():
     rng = np.random.default_rng(5)
     P = rng.uniform(0, 5, (400, 3))
     g = build_hash(P, 1.0)
+    fields = (g.cell, g.origin, g.strides, g.mask, g.start, g.order, g.ijk, g.P)
     out = np.empty(400, dtype=np.int64)
     for q in np.vstack([rng.uniform(-1.5, 6.5, (40, 3)), [[-3.0, -3.0, -3.0]]]):
         for r in (0.4, 1.0, 2.5):
-            c = query_ball(q, r, g.cell, g.origin, g.mask, g.start, g.order, g.ijk, g.P, out)
+            c = query_ball(q, r, *fields, out)
             want = np.nonzero(((P - q) ** 2).sum(1) < r * r)[0]
             assert np.array_equal(np.sort(out[:c]), want)
     # too small an output buffer: the count is still exact, only cap ids are written
-    c = query_ball(P[0], 2.0, g.cell, g.origin, g.mask, g.start, g.order, g.ijk, g.P, out[:3])
+    c = query_ball(P[0], 2.0, *fields, out[:3])
     assert c == np.count_nonzero(((P - P[0]) ** 2).sum(1) < 4.0) > 3
 
 
-def test_hash_layout_is_a_stable_counting_sort():
-    P = np.random.default_rng(11).uniform(0, 6, (700, 3))
+def is_dense(g):
+    return g.strides[0] != _H1
+
+
+@pytest.mark.parametrize("sparse", [False, True])
+def test_hash_layout_is_a_stable_counting_sort(sparse):
+    rng = np.random.default_rng(11)
+    P = rng.uniform(0, 6, (700, 3))
+    if sparse:  # two clusters far apart: the bounding box is mostly empty, so it is hashed
+        P[350:] += 500.0
     g = build_hash(P, 0.9)
+    assert is_dense(g) != sparse
+    n_buckets = g.mask + 1
+    assert n_buckets & g.mask == 0  # a power of two
+    if sparse:
+        assert n_buckets >= 2 * 700
+    else:  # lexicographic cells of the bounding box, z fastest
+        dims = np.floor((P.max(0) - P.min(0)) / 0.9).astype(int) + 1
+        assert list(g.strides) == [dims[1] * dims[2], dims[2]] and n_buckets >= dims.prod()
     assert np.array_equal(np.sort(g.order), np.arange(700))
     assert np.array_equal(g.P, P[g.order])
-    assert np.array_equal(g.ijk, np.floor((P[g.order] - g.origin) / 0.9).astype(np.int64))
-    nb = g.mask + 1
-    assert nb >= 2 * 700 and nb & g.mask == 0
+    assert np.array_equal(g.ijk, np.floor((P[g.order] - P.min(0)) / 0.9).astype(np.int64))
     assert g.start[0] == 0 and g.start[-1] == 700 and np.all(np.diff(g.start) >= 0)
-    for b in np.nonzero(np.diff(g.start))[0][:50]:
-        ids = g.order[g.start[b] : g.start[b + 1]]
-        assert np.all(np.diff(ids) > 0)  # stable: ids ascend inside a bucket
+    bucket = (g.ijk[:, 0] * g.strides[0] + g.ijk[:, 1] * g.strides[1] + g.ijk[:, 2]) & g.mask
+    slot_bucket = np.repeat(np.arange(n_buckets), np.diff(g.start))
+    assert np.array_equal(bucket, slot_bucket)  # every slot sits in its cell's bucket
+    same = slot_bucket[1:] == slot_bucket[:-1]
+    assert np.all(g.order[1:][same] > g.order[:-1][same])  # stable: ids ascend in a bucket
+
+
+def test_both_hash_modes_are_exercised_by_the_clouds():
+    modes = {is_dense(build_hash(P, r * c)) for _, P in clouds() for r, c in RADII}
+    assert modes == {True, False}
 
 
 def test_hash_rejects_bad_input():

@@ -110,36 +110,37 @@ def _tangent_radii(V, ptr, idx, rt_factor, fallback, buf, out):  # pragma: no co
         if c == 0:
             out[i] = fallback
             continue
-        for t in range(c):
+        for t in range(c):  # squared lengths, insertion-sorted (valences are small)
             j = idx[ptr[i] + t]
             dx = V[j, 0] - V[i, 0]
             dy = V[j, 1] - V[i, 1]
             dz = V[j, 2] - V[i, 2]
-            x = math.sqrt(dx * dx + dy * dy + dz * dz)
-            s = t  # insertion sort, valences are small
+            x = dx * dx + dy * dy + dz * dz
+            s = t
             while s > 0 and buf[s - 1] > x:
                 buf[s] = buf[s - 1]
                 s -= 1
             buf[s] = x
         h = c // 2
         if c % 2 == 1:
-            med = buf[h]
+            med = math.sqrt(buf[h])
         else:
-            med = 0.5 * (buf[h - 1] + buf[h])
+            med = 0.5 * (math.sqrt(buf[h - 1]) + math.sqrt(buf[h]))
         out[i] = rt_factor * med
 
 
 @njit(cache=True)
-def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, mask, start, order, ijk, Ps, Ns, rts,
-            f, events, up):  # fmt: skip
+def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk,
+            Ps, mark, f, events, up):  # fmt: skip
     # pragma: no cover - compiled
     # V, N: (n, 3) positions and unit normals; rt: (n,) tangent radii; rn: normal radius;
     # k: stiffness; ptr, idx: one-ring CSR.  reach >= max(rn, max rt) bounds every interaction
-    # distance.  cell .. Ps: a SpatialHash of V; Ns, rts: N and rt in its slot order.
+    # distance.  cell .. Ps: the fields of a SpatialHash of V.  mark: (n,) int64 workspace
+    # holding -1 (mark[j] == i flags j as i or a neighbour of i while i is processed).
     # Writes f (n, 3) raw forces (eq. 11), events (n,) and up (n,) = events with j > i.
     # Vertex i only writes row i (gather), in the hash's fixed visiting order.
     n = V.shape[0]
-    rn2 = rn * rn
+    inv_rn2 = 1.0 / (rn * rn)
     reach2 = reach * reach
     inv = 1.0 / cell
     for i in range(n):
@@ -156,6 +157,9 @@ def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, mask, start, order, 
         nyi = N[i, 1]
         nzi = N[i, 2]
         rti = rt[i]
+        mark[i] = i
+        for s in range(ptr[i], ptr[i + 1]):
+            mark[idx[s]] = i
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -163,7 +167,7 @@ def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, mask, start, order, 
         ev_up = 0
         for ci in range(ilo, ihi + 1):
             for cj in range(jlo, jhi + 1):
-                a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, mask, start)
+                a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, strides, mask, start)
                 for part in range(2):
                     lo = a0 if part == 0 else b0
                     hi = a1 if part == 0 else b1
@@ -179,29 +183,22 @@ def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, mask, start, order, 
                         ck = ijk[t, 2]
                         if ijk[t, 0] != ci or ijk[t, 1] != cj or ck < klo or ck > khi:
                             continue
-                        Rt = max(rti, rts[t])
-                        R = max(rn, Rt)
-                        if d2 >= R * R:
-                            continue
                         j = order[t]
-                        if j == i:
+                        if mark[j] == i:  # i itself or one of its neighbours
                             continue
-                        adjacent = False
-                        for s in range(ptr[i], ptr[i + 1]):
-                            if idx[s] == j:
-                                adjacent = True
-                                break
-                        if adjacent:
-                            continue
-                        Rt2 = Rt * Rt
+                        Rt = max(rti, rt[j])
+                        inv_rt2 = 1.0 / (Rt * Rt)
                         a = dx * nxi + dy * nyi + dz * nzi  # |dn| with the normal of i
-                        p_ij = a * a / rn2 + (d2 - a * a) / Rt2
-                        c = dx * Ns[t, 0] + dy * Ns[t, 1] + dz * Ns[t, 2]  # normal of j
-                        p_ji = c * c / rn2 + (d2 - c * c) / Rt2
-                        if p_ij < 1.0 or p_ji < 1.0:
-                            ev += 1
-                            if j > i:
-                                ev_up += 1
+                        a2 = a * a
+                        p_ij = a2 * inv_rn2 + (d2 - a2) * inv_rt2
+                        c = dx * N[j, 0] + dy * N[j, 1] + dz * N[j, 2]  # with the normal of j
+                        c2 = c * c
+                        p_ji = c2 * inv_rn2 + (d2 - c2) * inv_rt2
+                        if p_ij >= 1.0 and p_ji >= 1.0:
+                            continue
+                        ev += 1
+                        if j > i:
+                            ev_up += 1
                         if p_ij < 1.0 and d2 > 0.0:
                             w = k * (1.0 - p_ij) / math.sqrt(d2)
                             fx -= w * dx
@@ -412,11 +409,10 @@ def collision_forces(
     elif grid.order.shape[0] != n:
         raise ParameterError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
     up = np.zeros(n, dtype=np.int64)
-    order = grid.order
     _forces(
         V, N, rt, rn, k, ptr, idx, reach,
-        grid.cell, grid.origin, np.int64(grid.mask), grid.start, order, grid.ijk, grid.P,
-        N[order], rt[order], f, events, up,
+        grid.cell, grid.origin, grid.strides, np.int64(grid.mask), grid.start, grid.order,
+        grid.ijk, grid.P, np.full(n, -1, dtype=np.int64), f, events, up,
     )  # fmt: skip
     return CollisionForces(f, events, int(up.sum()))
 

@@ -51,7 +51,9 @@ __all__ = [
 # Large primes of the classic 3D spatial-hash function (Teschner et al. 2003).
 _H1 = 73856093
 _H2 = 19349663
-_H3 = 83492791
+
+#: A bounding box with at most this many cells per point is stored densely (no hashing).
+DENSE_CELLS_PER_POINT = 4
 
 
 class SpatialHash(NamedTuple):
@@ -59,6 +61,7 @@ class SpatialHash(NamedTuple):
 
     cell: float
     origin: np.ndarray  # (3,) float64
+    strides: np.ndarray  # (2,) int64: bucket = (i * strides[0] + j * strides[1] + k) & mask
     mask: int
     start: np.ndarray  # (n_buckets + 1,) int64
     order: np.ndarray  # (n,) int64 point id of each slot
@@ -67,17 +70,17 @@ class SpatialHash(NamedTuple):
 
 
 @njit(cache=True, inline="always")
-def cell_bucket(ci, cj, ck, mask):  # pragma: no cover - compiled
+def cell_bucket(ci, cj, ck, strides, mask):  # pragma: no cover - compiled
     """Bucket of integer cell ``(ci, cj, ck)`` in a table of ``mask + 1`` buckets.
 
-    The column ``(ci, cj)`` is hashed and ``ck`` added, so the cells ``ck - s .. ck + s`` of a
-    column sit in consecutive buckets (one contiguous run of slots, unless it wraps).
+    Linear in ``ck``, so the cells ``klo .. khi`` of a column sit in consecutive buckets (one
+    contiguous run of slots, unless it wraps around the table).
     """
-    return (((ci * _H1) ^ (cj * _H2)) + ck) & mask
+    return (ci * strides[0] + cj * strides[1] + ck) & mask
 
 
 @njit(cache=True, inline="always")
-def column_runs(ci, cj, klo, khi, mask, start):  # pragma: no cover - compiled
+def column_runs(ci, cj, klo, khi, strides, mask, start):  # pragma: no cover - compiled
     """Slot ranges ``[a0, a1)`` and ``[b0, b1)`` holding the cells ``(ci, cj, klo .. khi)``.
 
     The second range is empty unless the run of buckets wraps around the end of the table.
@@ -85,7 +88,7 @@ def column_runs(ci, cj, klo, khi, mask, start):  # pragma: no cover - compiled
     """
     if khi - klo >= mask:  # the run covers the whole table
         return start[0], start[mask + 1], 0, 0
-    lo = cell_bucket(ci, cj, klo, mask)
+    lo = cell_bucket(ci, cj, klo, strides, mask)
     hi = lo + (khi - klo)  # last bucket of the run, before wrapping
     if hi <= mask:
         return start[lo], start[hi + 1], 0, 0
@@ -112,7 +115,9 @@ def _extent(P, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _build(P, cell, origin, mask, start, order, ijk, Ps, bucket):  # pragma: no cover - compiled
+def _build(
+    P, cell, origin, strides, mask, start, order, ijk, Ps, bucket
+):  # pragma: no cover - compiled
     # P: (n, 3) float64; origin: (3,); start: (mask + 2,) int64 zeroed; order: (n,) int64;
     # ijk, Ps: (n, 3) slot-ordered outputs; bucket: (n,) int64 workspace.
     # Counting sort of the points by bucket (stable: ids ascend inside a bucket).
@@ -122,7 +127,7 @@ def _build(P, cell, origin, mask, start, order, ijk, Ps, bucket):  # pragma: no 
         ci = np.int64(math.floor((P[i, 0] - origin[0]) * inv))
         cj = np.int64(math.floor((P[i, 1] - origin[1]) * inv))
         ck = np.int64(math.floor((P[i, 2] - origin[2]) * inv))
-        b = cell_bucket(ci, cj, ck, mask)
+        b = cell_bucket(ci, cj, ck, strides, mask)
         bucket[i] = b
         start[b + 1] += 1
     for b in range(mask + 1):
@@ -177,17 +182,25 @@ def build_hash(P: np.ndarray, cell: float) -> SpatialHash:
         raise ParameterError(f"spatial hash cell size must be a finite number > 0, got {cell}")
     n = P.shape[0]
     origin = np.zeros(3)
-    if n:
-        top = np.empty(3)
-        if not _extent(P, origin, top):
-            raise MeshError("points contain NaN or infinite coordinates")
-        extent = float((top - origin).max())
-        if extent / cell > 2.0**30:
-            raise ParameterError(
-                f"spatial hash cell size {cell} is too small for a point set of extent {extent}"
-            )
+    top = np.zeros(3)
+    if n and not _extent(P, origin, top):
+        raise MeshError("points contain NaN or infinite coordinates")
+    dims = np.floor((top - origin) / cell).astype(np.int64) + 1  # cells per axis
+    if float(dims.max()) > 2.0**30:
+        raise ParameterError(
+            f"spatial hash cell size {cell} is too small for a point set of extent "
+            f"{float((top - origin).max())}"
+        )
+    n_cells = float(dims[0]) * float(dims[1]) * float(dims[2])
+    if n_cells <= DENSE_CELLS_PER_POINT * max(n, 16):
+        # dense: the bounding box's cells in lexicographic order, one bucket each
+        strides = np.array([dims[1] * dims[2], dims[2]], dtype=np.int64)
+        need = int(n_cells)
+    else:
+        strides = np.array([_H1, _H2], dtype=np.int64)
+        need = 2 * n
     n_buckets = 16
-    while n_buckets < 2 * n:
+    while n_buckets < need:
         n_buckets *= 2
     mask = n_buckets - 1
     start = np.zeros(n_buckets + 1, dtype=np.int64)
@@ -196,12 +209,12 @@ def build_hash(P: np.ndarray, cell: float) -> SpatialHash:
     Ps = np.empty((n, 3))
     if n:
         bucket = np.empty(n, dtype=np.int64)
-        _build(P, cell, origin, np.int64(mask), start, order, ijk, Ps, bucket)
-    return SpatialHash(cell, origin, mask, start, order, ijk, Ps)
+        _build(P, cell, origin, strides, np.int64(mask), start, order, ijk, Ps, bucket)
+    return SpatialHash(cell, origin, strides, mask, start, order, ijk, Ps)
 
 
 @njit(cache=True)
-def query_ball(q, r, cell, origin, mask, start, order, ijk, Ps, out):  # pragma: no cover
+def query_ball(q, r, cell, origin, strides, mask, start, order, ijk, Ps, out):  # pragma: no cover
     """Hashed points strictly within distance ``r`` of ``q``; a compiled kernel.
 
     Visits the cells that meet the bounding box of the ball: at most ``2**3`` when
@@ -232,7 +245,7 @@ def query_ball(q, r, cell, origin, mask, start, order, ijk, Ps, out):  # pragma:
     cap = out.shape[0]
     for ci in range(ilo, ihi + 1):
         for cj in range(jlo, jhi + 1):
-            a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, mask, start)
+            a0, a1, b0, b1 = column_runs(ci, cj, klo, khi, strides, mask, start)
             for part in range(2):
                 lo = a0 if part == 0 else b0
                 hi = a1 if part == 0 else b1
@@ -254,7 +267,7 @@ def query_ball(q, r, cell, origin, mask, start, order, ijk, Ps, out):  # pragma:
 
 
 @njit(cache=True)
-def _within_pass(P, r, cell, origin, mask, start, order, ijk, Ps, ptr, out, fill):
+def _within_pass(P, r, cell, origin, strides, mask, start, order, ijk, Ps, ptr, out, fill):
     # pragma: no cover - compiled
     # P: (n, 3) query points.  First pass (fill=False): ptr[i + 1] = number of hashed points
     # within r of P[i].  Second pass (fill=True): write them into out[ptr[i]:ptr[i + 1]].
@@ -262,9 +275,23 @@ def _within_pass(P, r, cell, origin, mask, start, order, ijk, Ps, ptr, out, fill
     empty = np.empty(0, dtype=np.int64)
     for i in range(n):
         if fill:
-            query_ball(P[i], r, cell, origin, mask, start, order, ijk, Ps, out[ptr[i] : ptr[i + 1]])
+            query_ball(
+                P[i],
+                r,
+                cell,
+                origin,
+                strides,
+                mask,
+                start,
+                order,
+                ijk,
+                Ps,
+                out[ptr[i] : ptr[i + 1]],
+            )
         else:
-            ptr[i + 1] = query_ball(P[i], r, cell, origin, mask, start, order, ijk, Ps, empty)
+            ptr[i + 1] = query_ball(
+                P[i], r, cell, origin, strides, mask, start, order, ijk, Ps, empty
+            )
 
 
 def neighbour_lists(
@@ -297,7 +324,8 @@ def neighbour_lists(
     n = P.shape[0]
     if grid.order.shape[0] != n:
         raise MeshError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
-    args = (grid.cell, grid.origin, np.int64(grid.mask), grid.start, grid.order, grid.ijk, grid.P)
+    args = (grid.cell, grid.origin, grid.strides, np.int64(grid.mask), grid.start, grid.order,
+            grid.ijk, grid.P)  # fmt: skip
     ptr = np.zeros(n + 1, dtype=np.int64)
     _within_pass(P, r, *args, ptr, np.empty(0, dtype=np.int64), False)
     np.cumsum(ptr, out=ptr)
