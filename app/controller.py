@@ -412,13 +412,18 @@ class Controller:
         return True
 
     def _do_pick(self, vid: int) -> bool:
+        sim = self.sim
+        switch = sim.params.sources == "boundary" and vid not in sim.picked_ids
+        if switch:  # first, so that the new source counts (and grows) at once
+            sim.set_params(sources="both")
         try:
-            now = self.sim.toggle_pick(vid)
+            sim.toggle_pick(vid)
         except ParameterError:
+            if switch:
+                sim.set_params(sources="boundary")
             self._message("warning", f"vertex {vid} no longer exists; click again")
             return False
-        if now and self.sim.params.sources == "boundary":
-            self.sim.set_params(sources="both")
+        if switch:
             self._emit(Event("params"))
             self._message(
                 "info", "growth sources switched to 'both' so that the picked vertex grows"

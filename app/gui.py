@@ -88,6 +88,7 @@ class GuiHandles:
     show_boundary: Any  # checkbox
     show_sources: Any  # checkbox
     legend: Any  # html colour bar
+    follow: Any  # checkbox: zoom out as the mesh grows
     frame_camera: Any  # button
     plot_vertices: Any  # uplot
     plot_quality: Any  # uplot
@@ -176,6 +177,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         legend = gui.add_html("")
         show_boundary = gui.add_checkbox("boundary edges", initial_value=True)
         show_sources = gui.add_checkbox("growth sources", initial_value=True)
+        follow = gui.add_checkbox("follow growth", initial_value=True,
+                                  hint="Zoom out as the mesh grows (keeps your view direction)")
         frame_camera = gui.add_button("Frame mesh", icon="focus-2",
                                       hint="Point every tab's camera at the whole mesh")
     with gui.add_folder("Plots", expand_by_default=False):
@@ -201,7 +204,7 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         steps_per_frame=steps_per_frame_h, max_vertices=max_vertices_h, shape=shape_h,
         seed=seed_h, upload=upload, sources=sources_h, clear_picks=clear_picks, params=sliders,
         colouring=colouring, show_boundary=show_boundary, show_sources=show_sources,
-        legend=legend, frame_camera=frame_camera, plot_vertices=plot_vertices,
+        legend=legend, follow=follow, frame_camera=frame_camera, plot_vertices=plot_vertices,
         plot_quality=plot_quality, downloads=downloads, record=record,
         download_recording=download_recording,
     )

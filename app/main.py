@@ -166,6 +166,7 @@ class App:
         self._colouring = "growth factor"
         self._redraw = threading.Event()
         self._reframe = True
+        self._framed_radius = np.inf
         self._recorder: Any = None
         self._recorded_bytes = 0
         self._stop = threading.Event()
@@ -271,6 +272,8 @@ class App:
         if self._reframe:
             self._reframe = False
             self.frame_camera(frame)
+        else:
+            self._follow(frame)
         if self._recorder is not None:
             self._recorder.insert_sleep(RECORD_FRAME_SECONDS)
             self._recorded_bytes += len(frame.glb)
@@ -295,22 +298,40 @@ class App:
             self.gui.rates.content = text
 
     # ------------------------------------------------------------------ camera
-    def frame_camera(self, frame: Frame | None = None) -> None:
-        """Point the initial camera and every connected tab's camera at the whole mesh."""
+    def frame_camera(self, frame: Frame | None = None, keep_direction: bool = False) -> None:
+        """Point the initial camera and every connected tab's camera at the whole mesh.
+
+        With ``keep_direction`` each tab keeps the direction it looks from and only moves
+        back (or closer) and re-centres, so following the growth does not undo an orbit.
+        """
         frame = frame or self._shown.frame
         if frame is None:
             return
         lo, hi = frame.bbox
         centre = 0.5 * (lo + hi)
         radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
-        direction = np.array([0.35, -0.75, 0.85])
-        position = centre + 1.9 * radius * direction / np.linalg.norm(direction)
-        self.server.initial_camera.position = tuple(position)
+        self._framed_radius = radius
+        default = np.array([0.35, -0.75, 0.85])
+        default /= np.linalg.norm(default)
+        distance = 2.2 * radius
+        self.server.initial_camera.position = tuple(centre + distance * default)
         self.server.initial_camera.look_at = tuple(centre)
         for client in self.server.get_clients().values():
+            direction = default
+            if keep_direction:
+                d = np.asarray(client.camera.position) - np.asarray(client.camera.look_at)
+                if np.linalg.norm(d) > 0:
+                    direction = d / np.linalg.norm(d)
             with client.atomic():
-                client.camera.position = tuple(position)
                 client.camera.look_at = tuple(centre)
+                client.camera.position = tuple(centre + distance * direction)
+
+    def _follow(self, frame: Frame) -> None:
+        """Zoom out when the mesh has outgrown the framed view by a quarter."""
+        lo, hi = frame.bbox
+        radius = 0.5 * float(np.linalg.norm(hi - lo))
+        if self.gui.follow.value and radius > 1.25 * self._framed_radius:
+            self.frame_camera(frame, keep_direction=True)
 
     # ------------------------------------------------------------------ messages
     def _show_message(self, level: str, text: str, client: Any = None) -> None:

@@ -564,11 +564,11 @@ class MeshView:
             has_s = self.show_sources and len(frame.sources) > 0
             if has_s:
                 self.sources.points = frame.sources
-                self.sources.point_size = frame.marker_size
+                self.sources.point_size = 0.7 * frame.marker_size
             self.sources.visible = has_s
             has_p = len(frame.picked) > 0
             if has_p:
                 self.picked.points = frame.picked
-                self.picked.point_size = 2.0 * frame.marker_size
+                self.picked.point_size = 2.5 * frame.marker_size
             self.picked.visible = has_p
         self.frame = frame

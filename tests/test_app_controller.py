@@ -170,7 +170,9 @@ def test_clicking_a_vertex_toggles_it_as_a_picked_source(paused):
     assert vid == int(snap.ids[k])
     paused.advance()
     s = paused.snapshot
-    assert s.picked.sum() == 1 and s.picked[np.flatnonzero(s.ids == vid)[0]]
+    i = np.flatnonzero(s.ids == vid)[0]
+    assert s.picked.sum() == 1 and s.picked[i]
+    assert s.sources[i]  # counted as a source at once, not only after the next step
     assert paused.sim.params.sources == "both"  # so that the pick grows at once
     assert status_line(s).endswith("1 picked")
     # the same click again unpicks it

@@ -1,0 +1,185 @@
+"""End to end: the real app in headless Chromium (playwright), on the real Simulation.
+
+The page must render the coloured mesh, the status line must show the vertex count growing,
+moving the bending-stiffness slider must change the engine's parameter, a click on the mesh
+must add a picked source, a download must give a mesh file that loads back, and a second tab
+must show and steer the same state.  Chromium comes from the system (``apt-get install -y
+chromium``); without it this test fails rather than skips.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+STATUS = re.compile(r"step ([\d,]+) · ([\d,]+) vertices · ([\d,]+) sources · ([\d,]+) picked")
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+VIEWPORT = {"width": 1000, "height": 700}
+
+
+def _wait(cond: Callable[[], object], timeout: float, what: str, poll: float = 0.25):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = cond()
+        if value:
+            return value
+        time.sleep(poll)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def _status(page) -> tuple[int, int, int, int] | None:
+    """The numbers of the status line, read from the page text (one round trip)."""
+    m = STATUS.search(page.evaluate("() => document.body.innerText"))
+    return tuple(int(g.replace(",", "")) for g in m.groups()) if m else None
+
+
+_FOCUS_SLIDER = """label => {
+    const l = [...document.querySelectorAll('label')].find(e => e.textContent.trim() === label);
+    const thumb = l && document.getElementById(l.htmlFor)?.querySelector('[role=slider]');
+    if (!thumb) return null;
+    thumb.focus();
+    return thumb.getAttribute('aria-valuenow');
+}"""
+
+
+def _focus_slider(page, label: str) -> str | None:
+    """Focus the slider labelled ``label``; returns its value as shown, None if there is none."""
+    return page.evaluate(_FOCUS_SLIDER, label)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        pytest.fail("chromium is not installed (apt-get install -y chromium)")
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def app():
+    from app.main import App
+
+    a = App(host="127.0.0.1", port=0).start()  # the defaults `cabbage app` uses
+    yield a
+    a.stop()
+
+
+@pytest.fixture(scope="module")
+def page(browser, app):
+    pg = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
+    pg.goto(app.url)
+    yield pg
+    pg.close()
+
+
+def test_grow_slide_pick_download(app, page, tmp_path):
+    # The default scene starts growing at once and the status line counts vertices up.
+    first = _wait(lambda: _status(page), 40, "the status line")
+    _wait(lambda: (s := _status(page)) and s[1] > first[1] and s[0] > first[0], 40,
+          "the vertex count to grow")
+
+    # Pause from the page (the growth is fast; what follows wants a still mesh), then one step.
+    page.get_by_role("button", name="Pause").click(force=True)
+    _wait(lambda: not app.controller.playing, 15, "the simulation to pause")
+    _wait(lambda: page.get_by_role("button", name="Play").count() == 1, 15, "the Play button")
+    paused_at = _wait(lambda: _status(page) if _status(page)[0] == app.controller.sim.step_count
+                      else None, 15, "the status line to show the paused step")
+    page.get_by_role("button", name="Step").click(force=True)
+    _wait(lambda: _status(page)[0] == paused_at[0] + 1, 20, "one step from the Step button")
+
+    # The three paper sliders are there under their names; moving one by keyboard changes the
+    # engine's parameter (four steps of 0.0005 from the default 0.01), without a restart.
+    for label in ("steepness", "cutoff", "bending stiffness"):  # the last one keeps the focus
+        assert _focus_slider(page, label) is not None, f"no slider labelled {label!r}"
+    sim_before = app.controller.sim
+    for _ in range(4):
+        page.keyboard.press("ArrowRight")
+    _wait(lambda: abs(app.controller.sim.params.bending_stiffness - 0.012) < 1e-9, 20,
+          "bending_stiffness = 0.012 in the engine")
+    assert app.controller.sim is sim_before
+    time.sleep(0.5)
+
+    # The canvas shows the mesh in the growth colormap: yellow sources at the rim, a dark
+    # purple interior and blue-green in between.
+    shot = tmp_path / "page.png"
+    page.screenshot(path=str(shot), timeout=60_000)
+    _assert_coloured_mesh(shot)
+
+    # A click on the middle of the canvas lands on the mesh and picks a source.
+    before = _status(page)
+    page.mouse.click(VIEWPORT["width"] // 2, VIEWPORT["height"] // 2)
+    after = _wait(lambda: (s := _status(page)) and s[3] == before[3] + 1 and s, 20,
+                  "'1 picked' in the status line")
+    assert len(app.controller.sim.picked_ids) == 1
+    assert after[2] == before[2] + 1  # the picked vertex counts among the sources
+
+    # Download the PLY: it loads back with the vertex count of the status line and with the
+    # growth factors, the picked vertex flagged.
+    with page.expect_download(timeout=30_000) as info:
+        page.get_by_role("button", name="PLY").click(force=True)
+    path = tmp_path / info.value.suggested_filename
+    info.value.save_as(path)
+    assert path.suffix == ".ply"
+    _assert_ply(path, n_vertices=after[1])
+
+
+def _assert_coloured_mesh(path: Path) -> None:
+    from PIL import Image
+
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    h, w, _ = img.shape
+    canvas = img[: int(0.9 * h), : int(0.7 * w)]  # leave out the panel on the right
+    r, g, b = canvas[..., 0], canvas[..., 1], canvas[..., 2]
+    total = r.size
+    yellow = (r > 150) & (g > 130) & (b < 110)
+    purple = (b > g + 25) & (r > g) & (r < 140)
+    teal = (g > r + 40) & (b > r + 25)
+    for name, mask in (("yellow", yellow), ("purple", purple), ("blue-green", teal)):
+        assert mask.sum() > 0.003 * total, f"no {name} mesh pixels in the screenshot"
+
+
+def _assert_ply(path: Path, n_vertices: int) -> None:
+    import trimesh
+
+    mesh = trimesh.load(path, process=False)
+    assert len(mesh.vertices) == n_vertices and len(mesh.faces) > n_vertices
+    assert np.isfinite(mesh.vertices).all()
+    raw = mesh.metadata["_ply_raw"]["vertex"]["data"]
+    assert raw["picked"].sum() == 1
+    assert 0.0 <= raw["growth"].min() and raw["growth"].max() <= 1.0
+    assert raw["source"][raw["picked"] == 1][0] == 1  # the picked vertex is a growth source
+
+
+def test_a_second_tab_shows_and_steers_the_same_simulation(app, browser, page):
+    other = browser.new_page(viewport=VIEWPORT)
+    try:
+        other.goto(app.url)
+        _wait(lambda: _status(other), 40, "the status line in the second tab")
+        _wait(lambda: _status(other) == _status(page), 20, "the same status in both tabs")
+        shown = _focus_slider(other, "bending stiffness")
+        assert float(shown) == app.controller.params.bending_stiffness == 0.012
+        # steer from the second tab; the first tab's slider follows
+        assert _focus_slider(other, "cutoff") == "0.5"
+        other.keyboard.press("ArrowLeft")
+        _wait(lambda: abs(app.controller.sim.params.cutoff - 0.49) < 1e-9, 20,
+              "cutoff = 0.49 in the engine")
+        _wait(lambda: _focus_slider(page, "cutoff") == "0.49", 20,
+              "the first tab's cutoff slider to follow")
+    finally:
+        other.close()
