@@ -156,8 +156,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
             step=1, hint="-1: the canonical shape; any other number: a reproducible variant",
         )
         upload = gui.add_upload_button(
-            "Upload mesh", icon="upload", mime_type=".obj,.ply,.off,.stl",
-            hint="Start from your own open triangle mesh (OBJ, PLY, OFF or STL)",
+            "Upload mesh", icon="upload", mime_type=".obj,.ply,.off,.stl,.glb",
+            hint="Start from your own triangle mesh (OBJ, PLY, OFF, STL or GLB)",
         )
     with gui.add_folder("Growth"):
         sources_h = gui.add_dropdown(

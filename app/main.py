@@ -45,12 +45,12 @@ UPLOAD_MAX_BYTES = 200_000_000
 
 
 def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray]:
-    """Parse an uploaded mesh file.
+    """Parse and check an uploaded mesh file.
 
     Parameters
     ----------
     name : str
-        File name; its extension (``.obj``, ``.ply``, ``.off``, ``.stl``) selects the reader.
+        File name; its extension (see :data:`cabbage.mesh.io.READ_FORMATS`) selects the reader.
     content : bytes
         The file.
 
@@ -61,26 +61,32 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
     Raises
     ------
     MeshError
-        Empty, too large, of an unsupported format, or unreadable.
+        Empty, too large, of an unsupported format, unreadable, or not a single manifold
+        triangle surface (:func:`cabbage.mesh.check.check_mesh` names the first problem).
     """
     import os
     import tempfile
 
-    from cabbage.mesh.io import read_mesh
+    from cabbage.mesh.check import check_mesh
+    from cabbage.mesh.io import READ_FORMATS, read_mesh
 
     suffix = os.path.splitext(name)[1].lower()
+    if suffix not in READ_FORMATS:
+        raise MeshError(f"{name!r}: unsupported format {suffix or '(none)'}; "
+                        f"allowed: {', '.join(READ_FORMATS)}")
     if not content:
         raise MeshError(f"{name!r} is empty")
     if len(content) > UPLOAD_MAX_BYTES:
         raise MeshError(f"{name!r} is larger than {UPLOAD_MAX_BYTES // 1_000_000} MB")
-    if suffix not in (".obj", ".ply", ".off", ".stl"):
-        raise MeshError(f"{name!r}: unsupported format {suffix or '(none)'}; "
-                        "allowed: .obj, .ply, .off, .stl")
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "upload" + suffix)
         with open(path, "wb") as fh:
             fh.write(content)
-        V, F = read_mesh(path)
+        try:
+            V, F = read_mesh(path)
+        except MeshError as err:
+            raise MeshError(str(err).replace("'upload" + suffix + "'", repr(name))) from None
+    check_mesh(V, F)
     return np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
 
 

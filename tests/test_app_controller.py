@@ -414,3 +414,58 @@ def test_png_and_scene_download(paused):
     scene = Scene.from_toml(reproducing_scene(paused.sim, paused.snapshot.step).to_toml())
     assert scene.max_steps == 1 and scene.shape == "disk"
     assert {"step": 0, "set": {"bending_stiffness": 0.015}} in scene.schedule
+
+
+# ---------------------------------------------------------------- the app object (no browser)
+
+
+@pytest.fixture
+def app():
+    from app.main import App
+
+    a = App(port=0, playing=False)
+    yield a
+    a.server.stop()
+
+
+def test_upload_is_validated_and_refused_visibly(app):
+    from app.main import read_uploaded_mesh
+    from cabbage.errors import MeshError
+
+    with pytest.raises(MeshError, match="unsupported format"):
+        read_uploaded_mesh("notes.txt", b"hello")
+    app._upload("broken.obj", b"this is not a mesh\n", client=None)
+    assert "upload refused" in app.gui.message.content and "broken.obj" in app.gui.message.content
+    dup = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 2 3\n"
+    app._upload("dup.obj", dup, client=None)
+    assert "duplicates" in app.gui.message.content
+    assert app.controller.advance() is False  # nothing was reset
+    # a good upload replaces the run with the user's mesh
+    V, F = make_shape("annulus", vertices=200)
+    app._upload("ring.obj", obj_bytes(Snapshot(V, F, np.zeros(len(V)), np.zeros(len(V), bool),
+                                               np.zeros(len(V), bool), np.arange(len(V)),
+                                               np.zeros((0, 2), np.int64), 0)), client=None)
+    assert app.controller.advance() is True
+    expect = Scene(shape=None, mesh_data=(V, F)).build().snapshot().V
+    np.testing.assert_allclose(app.controller.snapshot.V, expect, atol=1e-12)
+    assert app.controller.label == "ring.obj" and "ring.obj" in app.gui.message.content
+
+
+def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
+    slider = app.gui.params["cutoff"]
+    slider.value = 0.3  # what a browser's slider event does (runs on_update)
+    assert app.controller.params.cutoff == 0.3
+    app.controller.advance()
+    assert app.controller.sim.params.cutoff == 0.3
+    app.gui.params["dt"].value = 0.02  # within its slider, fine alone...
+    app.gui.params["stretch_stiffness"].max = 8.0
+    app.gui.params["stretch_stiffness"].value = 8.0  # ...but 8 * 0.02 breaks the coupled limit
+    assert "stretch_stiffness * dt" in app.gui.message.content
+    assert app.gui.params["stretch_stiffness"].value == app.controller.params.stretch_stiffness
+    assert app.controller.params.stretch_stiffness == 2.0
+    # a pick switches the source mode; the dropdown follows
+    snap = app.controller.snapshot
+    app.controller.toggle_pick(int(snap.ids[_interior_vertex(snap)]))
+    app.controller.advance()
+    assert app.gui.sources.value == "both"
+    assert app.scene_toml().count("pick") >= 1
