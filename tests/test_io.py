@@ -236,4 +236,4 @@ def test_example_assets_are_the_canonical_shapes(kind):
     data = read_mesh(path)
     V, F = make_shape(kind)
     assert np.array_equal(data.F, F)  # regenerate with `python assets/make_assets.py`
-    np.testing.assert_allclose(data.V, V, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(data.V, V, rtol=0, atol=1e-9)

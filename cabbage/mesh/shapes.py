@@ -8,19 +8,22 @@ Each shape is built in three steps:
    for the torus.  Each row holds a number of points proportional to its length, and
    consecutive rows are stitched into a strip of triangles ("zipper", ordered by the row
    parameter).  Counts per row follow the 3D length, so the layout is already close to
-   isotropic where the embedding stretches (the inner side of the torus).
-2. **Relaxation** on the analytic surface: Delaunay edge flips (opposite angles summing to more
-   than pi), then every interior vertex moves toward the area-weighted average of its incident
-   face centroids and every boundary vertex toward the midpoint of its two boundary neighbours;
-   after each move the vertex is put back on the surface (and boundary vertices back on their
-   boundary curve).  The torus is relaxed closed, then a geodesic disk of vertices is removed
-   and the result is relaxed again with the hole's rim held on a sphere-torus intersection.
+   isotropic where the embedding stretches (the inner side of the torus).  Rows are
+   sqrt(3)/2 h apart, so the width of the annulus and of the band is rounded to a whole number
+   of rows.
+2. **Relaxation** on the analytic surface: edge flips (Delaunay flips, opposite angles summing
+   to more than pi, and flips that lift valence-3 boundary vertices), then every interior vertex
+   moves toward the area-weighted average of its incident face centroids and is put back on the
+   surface.  Boundary vertices stay where the layout put them, evenly spaced in arc length along
+   their boundary curves.  The torus is relaxed closed, then a disk of vertices is removed, the
+   rim is spread evenly along a circle of the local chart, and the result is relaxed again.
 3. **Variation** (only when a seed is given): a smooth random displacement along the vertex
    normals of a few percent of the size (out of plane for the flat shapes) and isotropic noise of
    a few percent of the edge length.
 
 With ``seed=None`` the canonical shape comes out: unit outer radius (disk, annulus), centre
-circle of radius 1 (Möbius band, torus), no noise.  A seed draws size, aspect, hole size, twist,
+circle of radius 1 (Möbius band, torus), no noise.  A seed draws size, aspect, hole size, twist
+(1 or, one time in four, 3 half twists for the band, and the angle of its cross-section),
 resolution (within the coarse range) and noise reproducibly.
 """
 
@@ -31,12 +34,9 @@ from collections.abc import Callable
 import numpy as np
 
 from cabbage.errors import ParameterError
-from cabbage.mesh.adjacency import (
-    boundary_neighbours,
-    csr_vertex_faces,
-    edge_table,
-    vertex_normals,
-)
+
+# cabbage.mesh.adjacency (numba) is imported inside the functions that need it, so that importing
+# this module for SHAPES (the command line's argument parser does) stays cheap.
 
 #: The shape kinds ``make_shape`` accepts.
 SHAPES: tuple[str, ...] = ("disk", "annulus", "mobius", "punctured-torus")
@@ -48,6 +48,11 @@ COARSE_VERTICES: tuple[int, int] = (100, 300)
 #: Allowed range of the ``vertices`` argument, per shape (a torus with a hole needs more).
 MIN_VERTICES: dict[str, int] = {"disk": 50, "annulus": 50, "mobius": 50, "punctured-torus": 100}
 MAX_VERTICES: int = 200_000
+
+#: A seeded draw is redrawn (up to ``_REDRAWS`` times) unless its worst and mean face quality
+#: reach these.
+_QUALITY_BAR = (0.62, 0.92)
+_REDRAWS = 4
 
 #: Vertex counts of the canonical (``seed=None``) shapes before ``vertices`` is given.
 _DEFAULT_VERTICES = {"disk": 127, "annulus": 160, "mobius": 150, "punctured-torus": 200}
@@ -76,7 +81,8 @@ def make_shape(
         ``None`` gives the canonical shape.  An integer draws a reproducible random variant
         (size, aspect or ellipticity, hole size, number of half twists, resolution within
         ``COARSE_VERTICES``, a smooth out-of-surface perturbation and noise of a few percent of
-        the edge length).  The same seed always gives identical arrays.
+        the edge length).  The same seed always gives identical arrays.  A draw whose worst
+        face quality falls below 0.62 (or mean below 0.92) is redrawn, up to 3 times.
     vertices : int or None
         Approximate vertex count (within about 15 %), between ``MIN_VERTICES[kind]`` and
         ``MAX_VERTICES``.  ``None`` keeps the coarse default (100-300 vertices).
@@ -106,23 +112,31 @@ def make_shape(
                 f"vertices must be between {MIN_VERTICES[kind]} and {MAX_VERTICES} for a "
                 f"{kind}, got {vertices}"
             )
-    rng = None if seed is None else np.random.default_rng([int(seed), SHAPES.index(kind)])
+    if seed is None:
+        V, F, _ = _BUILDERS[kind](_DEFAULT_VERTICES[kind] if vertices is None else vertices, None)
+    else:
+        # Rejection sampling: a draw whose mesh misses the quality bar is redrawn from the next
+        # stream (rare: about 1 in 75 punctured tori); the last draw is kept whatever it gives.
+        for attempt in range(_REDRAWS):
+            key = [int(seed), SHAPES.index(kind)] + ([attempt] if attempt else [])
+            V, F = _draw(kind, np.random.default_rng(key), vertices)
+            q = _tri_quality(V[F[:, 0]], V[F[:, 1]], V[F[:, 2]])
+            if q.min() >= _QUALITY_BAR[0] and q.mean() >= _QUALITY_BAR[1]:
+                break
+    return np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+
+
+def _draw(kind, rng, vertices):
+    """One random variant: resolution, shape parameters (inside the builder), perturbation."""
     if vertices is None:
-        target = (
-            _DEFAULT_VERTICES[kind]
-            if rng is None
-            # a 5 % margin keeps the built count (which follows the layout) inside the range
-            else int(rng.integers(round(1.05 * COARSE_VERTICES[0]), 0.95 * COARSE_VERTICES[1]))
-        )
+        # a 5 % margin keeps the built count (which follows the layout) inside the range
+        lo, hi = round(1.05 * COARSE_VERTICES[0]), round(0.95 * COARSE_VERTICES[1])
+        target = int(rng.integers(lo, hi))
     else:
         target = int(vertices)
-        if rng is not None:
-            rng.integers(0, 2)  # keep the draws below independent of how the count was set
-    builder = _BUILDERS[kind]
-    V, F, scale = builder(target, rng)
-    if rng is not None:
-        V = _perturb(V, F, rng, scale)
-    return np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+        rng.integers(0, 2)  # keep the draws below independent of how the count was set
+    V, F, scale = _BUILDERS[kind](target, rng)
+    return _perturb(V, F, rng, scale), F
 
 
 # --------------------------------------------------------------------------------------------
@@ -223,6 +237,8 @@ def _flip_pass(V, F, is_boundary):
       the two new faces has quality at least 0.4 (or no worse than before); the smoothing
       that follows evens the faces out.
     """
+    from cabbage.mesh.adjacency import edge_table
+
     n = V.shape[0]
     E, EF, EO, _ = edge_table(F, n)
     inner = np.nonzero(EF[:, 1] >= 0)[0]
@@ -289,24 +305,27 @@ def _flip_pass(V, F, is_boundary):
     return flips
 
 
-def _relax(V, F, project, project_boundary, iterations=12, step=0.8, boundary_step=0.0):
+def _relax(V, F, project, iterations=12, step=0.8):
     """Flip and smooth ``(V, F)`` on an analytic surface; returns new ``(V, F)``.
 
-    ``project(P)`` puts points on the surface, ``project_boundary(P, idx)`` puts the boundary
-    vertices ``idx`` back on their boundary curves.
+    Interior vertices move ``step`` of the way to the area-weighted mean of their incident face
+    centroids and are put back on the surface by ``project(P)``.  Boundary vertices stay where
+    the layout put them (evenly spaced along their boundary curves).  Flip passes run in the
+    first three iterations, then every third one (connectivity settles early), and at the end.
     """
+    from cabbage.mesh.adjacency import boundary_vertex_mask, edge_table
+
     V = V.copy()
     F = F.copy()
     n = V.shape[0]
     E, EF, _, _ = edge_table(F, n)
-    bn = boundary_neighbours(E, EF, n)
-    bidx = np.nonzero(bn[:, 0] >= 0)[0]
-    is_boundary = bn[:, 0] >= 0
+    is_boundary = boundary_vertex_mask(E, EF, n)
     interior = ~is_boundary
-    for _ in range(iterations):
-        for _ in range(3):
-            if _flip_pass(V, F, is_boundary) == 0:
-                break
+    for it in range(iterations):
+        if it < 3 or it % 3 == 0:
+            for _ in range(3):
+                if _flip_pass(V, F, is_boundary) == 0:
+                    break
         area = 0.5 * np.linalg.norm(_face_normals(V, F), axis=1)
         cen = V[F].mean(axis=1)
         w = np.bincount(F.ravel(), weights=np.repeat(area, 3), minlength=n)
@@ -316,13 +335,7 @@ def _relax(V, F, project, project_boundary, iterations=12, step=0.8, boundary_st
                 F.ravel(), weights=np.repeat(area * cen[:, k], 3), minlength=n
             )
         target /= np.maximum(w, 1e-300)[:, None]
-        Vn = V.copy()
-        Vn[interior] += step * (target[interior] - V[interior])
-        Vn[interior] = project(Vn[interior])
-        if bidx.size:
-            mid = 0.5 * (V[bn[bidx, 0]] + V[bn[bidx, 1]])
-            Vn[bidx] = project_boundary(V[bidx] + boundary_step * (mid - V[bidx]), bidx)
-        V = Vn
+        V[interior] = project(V[interior] + step * (target[interior] - V[interior]))
     for _ in range(3):
         if _flip_pass(V, F, is_boundary) == 0:
             break
@@ -348,14 +361,6 @@ def _ellipse_points(A, B, n, phase):
 
     t, _ = _equal_arclength(curve, 0.0, 2 * np.pi, n, phase)
     return curve(t), t
-
-
-def _onto_ellipse(P, A, B):
-    out = P.copy()
-    out[:, 2] = 0.0
-    r = np.sqrt((P[:, 0] / A) ** 2 + (P[:, 1] / B) ** 2)
-    out[:, :2] /= np.maximum(r, 1e-300)[:, None]
-    return out
 
 
 def _onto_plane(P):
@@ -398,7 +403,7 @@ def _build_disk(target, rng):
         prev_ids, prev_t = ids, t
     V = np.concatenate(pts)
     F = np.array(tris, dtype=np.int64)
-    V, F = _relax(V, F, _onto_plane, lambda P, idx: _onto_ellipse(P, A, B))
+    V, F = _relax(V, F, _onto_plane)
     return _rotate_z(V, turn), F, R
 
 
@@ -438,9 +443,8 @@ def _build_annulus(target, rng):
         K = 1
         best = (0.0, _solve_spacing(lambda h: layout(h, 1)[3].sum(), target, 1e-4 * R, 2 * R), 1)
     _, h, K = best
-    gap, ax_a, ax_b, ring_counts = layout(h, K)
+    _, ax_a, ax_b, ring_counts = layout(h, K)
     rings = list(zip(ax_a.tolist(), ax_b.tolist(), ring_counts.tolist(), strict=True))
-    Ai, Bi = A - gap, B - gap
     pts, tris = [], []
     prev_ids = prev_t = None
     nxt = 0
@@ -454,16 +458,8 @@ def _build_annulus(target, rng):
         prev_ids, prev_t = ids, t
     V = np.concatenate(pts)
     F = np.array(tris, dtype=np.int64)
-    r_mid = np.sqrt((V[:, 0] / (A - 0.5 * gap)) ** 2 + (V[:, 1] / (B - 0.5 * gap)) ** 2)
 
-    def onto_rims(P, idx):
-        outer = r_mid[idx] > 1.0
-        out = np.empty_like(P)
-        out[outer] = _onto_ellipse(P[outer], A, B)
-        out[~outer] = _onto_ellipse(P[~outer], Ai, Bi)
-        return out
-
-    V, F = _relax(V, F, _onto_plane, onto_rims)
+    V, F = _relax(V, F, _onto_plane)
     return _rotate_z(V, turn), F, R
 
 
@@ -557,11 +553,7 @@ def _build_mobius(target, rng):
         u, w = param(P)
         return X(u, np.clip(w, -W, W))
 
-    def onto_rim(P, idx):
-        u, w = param(P)
-        return X(u, np.where(w >= 0, W, -W))
-
-    V, F = _relax(V, F, onto_band, onto_rim)
+    V, F = _relax(V, F, onto_band)
     return V, F, W
 
 
@@ -628,9 +620,7 @@ def _build_punctured_torus(target, rng):
         for k in range(K):
             k2 = (k + 1) % K
             tris += _zip_rows(rows_ids[k], rows_t[k], rows_ids[k2], rows_t[k2], 2 * np.pi)
-        V, F = _relax(
-            np.concatenate(pts), np.array(tris, dtype=np.int64), onto_torus, None, iterations=8
-        )
+        V, F = _relax(np.concatenate(pts), np.array(tris, dtype=np.int64), onto_torus, iterations=8)
         x, y = chart(V)
         return _cut_hole(V, F, np.hypot(x, y) < hole_radius(h))
 
@@ -647,10 +637,6 @@ def _build_punctured_torus(target, rng):
         du = radius * np.cos(theta) / (R + r * np.cos(v_hole + 0.5 * dv))
         return X(u_hole + du, v_hole + dv)
 
-    def onto_rim(P, idx):
-        x, y = chart(P)
-        return rim_point(np.arctan2(y, x))
-
     # spread the rim evenly in 3D arc length, keeping the loop order and its mean position
     theta = np.unwrap(np.arctan2(y, x))
     sense = 1.0 if theta[-1] > theta[0] else -1.0
@@ -662,12 +648,14 @@ def _build_punctured_torus(target, rng):
     steps = sense * np.arange(rim.size) / rim.size
     s0 = np.angle(np.exp(2j * np.pi * (s_now - steps)).mean()) / (2 * np.pi)
     V[rim] = rim_point(np.interp(np.mod(s0 + steps, 1.0) * arc[-1], arc, grid))
-    V, F = _relax(V, F, onto_torus, onto_rim, iterations=16)
+    V, F = _relax(V, F, onto_torus, iterations=16)
     return V, F, r
 
 
 def _boundary_loop(F, n):
     """The vertices of the (single) boundary loop of ``F``, in order along the loop."""
+    from cabbage.mesh.adjacency import boundary_neighbours, edge_table
+
     E, EF, _, _ = edge_table(F, n)
     bn = boundary_neighbours(E, EF, n)
     start = int(np.nonzero(bn[:, 0] >= 0)[0][0])
@@ -686,6 +674,8 @@ def _cut_hole(V, F, gone):
 
     Ears (rim vertices left in a single face) and pinched rim vertices go as well, repeatedly.
     """
+    from cabbage.mesh.adjacency import edge_table
+
     n = V.shape[0]
     gone = gone.copy()
     while True:
@@ -719,6 +709,8 @@ def _perturb(V, F, rng, scale):
     edge length.  Only the normal component of the smooth field is used, so its sign is
     immaterial and the same code serves the Möbius band.
     """
+    from cabbage.mesh.adjacency import csr_vertex_faces, edge_table, vertex_normals
+
     n = V.shape[0]
     fptr, fidx = csr_vertex_faces(F, n)
     N = vertex_normals(V, F, fptr, fidx)
