@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from cabbage.errors import CabbageError
 
 #: Subcommand modules in the order ``cabbage --help`` lists them.
-COMMANDS: tuple[str, ...] = ("shape", "check", "metrics")
+COMMANDS: tuple[str, ...] = ("shape", "check", "grow", "metrics", "evaluate", "cad")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,89 @@
+"""``cabbage grow`` from the command line: results, refusals, summaries."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cabbage.cli import main
+from cabbage.mesh.io import read_mesh, write_mesh
+from cabbage.mesh.shapes import make_shape
+from cabbage.scene import Scene
+
+
+def test_grow_init_writes_a_grown_ply_with_growth(tmp_path, capsys):
+    out = tmp_path / "disk.ply"
+    scene = tmp_path / "disk.toml"
+    assert main(["grow", "--init", "disk", "--max-vertices", "800", "--out", str(out),
+                 "--save-scene", str(scene)]) == 0
+    text = capsys.readouterr().out
+    assert "face quality" in text and "steps" in text
+    data = read_mesh(out)
+    assert data.V.shape[0] >= 800
+    assert data.growth is not None and data.growth.max() > 0.9
+    assert data.sources is not None and data.sources.any()
+    # the saved scene reproduces the written mesh exactly
+    sim = Scene.load(scene).build()
+    sim.run(max_vertices=800)
+    np.testing.assert_allclose(sim.snapshot().V, data.V, rtol=0, atol=1e-6)
+
+
+def test_grow_from_mesh_file_with_sets(tmp_path):
+    V, F = make_shape("annulus", seed=2)
+    src = tmp_path / "ring.obj"
+    write_mesh(src, V, F)
+    out = tmp_path / "ring.obj"
+    assert main(["grow", "--mesh", str(src), "--set", "bending_stiffness=0.02",
+                 "--set", "cutoff=0.6", "--max-steps", "20", "--out", str(out), "--quiet"]) == 0
+    assert read_mesh(out).V.shape[0] > V.shape[0]
+
+
+def test_grow_scene(tmp_path):
+    scene = tmp_path / "s.toml"
+    Scene(shape="mobius", max_steps=10).save(scene)
+    out = tmp_path / "m.glb"
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
+    assert out.stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["--set", "wobble=1"], "unknown parameter 'wobble'"),
+        (["--set", "bending_stiffness=-1"], "bending_stiffness"),
+        (["--set", "dt=nan"], "dt"),
+        (["--set", "dt"], "KEY=VALUE"),
+        (["--set", "steepness=1.5"], "steepness"),
+        (["--max-vertices", "2"], "max-vertices"),
+    ],
+)
+def test_grow_refuses_bad_input_with_one_line(tmp_path, capsys, args, needle):
+    out = tmp_path / "x.ply"
+    status = main(["grow", "--init", "disk", "--out", str(out), "--quiet", *args])
+    err = capsys.readouterr().err.strip()
+    assert status == 2
+    assert needle in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_grow_unknown_shape_and_bad_output(tmp_path, capsys):
+    assert main(["grow", "--init", "cube", "--out", str(tmp_path / "x.ply")]) == 2
+    assert "allowed shapes" in capsys.readouterr().err
+    assert main(["grow", "--init", "disk", "--out", str(tmp_path / "x.xyz")]) == 2
+    assert "allowed: .ply, .obj, .glb" in capsys.readouterr().err
+    assert main(["grow", "--mesh", str(tmp_path / "none.obj"), "--out",
+                 str(tmp_path / "x.ply")]) == 2
+
+
+def test_grow_subprocess_exit_status_and_no_traceback(tmp_path):
+    r = subprocess.run(
+        [sys.executable, "-m", "cabbage.cli", "grow", "--init", "disk", "--set", "nope=1",
+         "--out", str(tmp_path / "x.ply")],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "allowed:" in r.stderr
