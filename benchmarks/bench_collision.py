@@ -5,12 +5,14 @@ Prints the time per call at about 3k, 10k, 30k and 100k vertices for the broad p
 ``corrective_collision`` pass (normals, tangent radii, hash, forces, smoothing).  Two scenes:
 
 * ``wavy``: one buckled sheet, ``z = 2 sin(x / 3) sin(y / 4)`` over a triangular lattice of edge
-  ``L0`` (a few contacts: none between non-adjacent vertices of a smooth surface);
+  ``L0``: a smooth surface does not collide with itself, the common case (no contacts);
 * ``layers``: the same sheet and a copy 0.15 ``L0`` above it, split evenly (every vertex is in
   contact: the worst case).
 
-Run from the repository root: ``python benchmarks/bench_collision.py``.  Timings are the
-fastest of several calls after a warm-up call (numba compile excluded).
+Run from the repository root: ``python benchmarks/bench_collision.py``.  Each figure is the
+fastest of several calls after a warm-up call (numba compile excluded), as wall-clock time and
+as the CPU time of the calling thread (the kernels are serial; on a machine shared with other
+work the CPU time is the figure that does not depend on how long the thread waited for a core).
 """
 
 from __future__ import annotations
@@ -57,24 +59,29 @@ def scene(kind: str, n_target: int) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack([V1, V2]), np.vstack([F1, F2 + V1.shape[0]])
 
 
-CLOCK = time.perf_counter
+def best_time(fn, repeats: int) -> tuple[float, float]:
+    """Fastest of ``repeats`` calls in ms, as (wall clock, CPU time of this thread).
 
-
-def best_time(fn, repeats: int) -> float:
-    """Fastest of ``repeats`` calls, ms (the minimum is robust to other load on the machine)."""
+    The minimum is the figure least disturbed by other load; the thread's CPU time leaves out
+    the time the thread waited for a core, so on a shared machine it is the fairer number.
+    """
     fn()  # warm-up (compile, caches)
-    ts = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = CLOCK()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
-        ts.append(CLOCK() - t0)
-    return 1e3 * min(ts)
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return 1e3 * min(wall), 1e3 * min(cpu)
 
 
 def main() -> None:
-    print(
-        f"{'scene':8s} {'n':>7s} {'pairs':>7s} {'broad ms':>9s} {'narrow ms':>10s} {'total ms':>9s}"
-    )
+    print("time per call in ms, wall / CPU (the fastest of several calls, numba compile excluded)")
+    print("  broad  = build_hash;  narrow = collision_forces (eq. 10-11 over the hash);")
+    print("  total  = corrective_collision (normals, radii, hash, forces, response);")
+    print("  total* = the same with precomputed normals passed in")
+    head = ("scene", "n", "pairs", "broad", "narrow", "total", "total*")
+    print(f"{head[0]:7s} {head[1]:>7s} {head[2]:>6s}" + "".join(f" {h:>13s}" for h in head[3:]))
     for kind in ("wavy", "layers"):
         for n_target in (3_000, 10_000, 30_000, 100_000):
             V, F = scene(kind, n_target)
@@ -84,26 +91,19 @@ def main() -> None:
             fptr, fidx = csr_vertex_faces(F, n)
             N = vertex_normals(V, F, fptr, fidx)
             rt = tangent_radii(V, ptr, idx, 0.9)
-            reach = CELL_PER_REACH * max(0.25, float(rt.max()))
-            repeats = 20 if n <= 30_000 else 7
-            grid = build_hash(V, reach)
-            res = corrective_collision(V, F, E, ptr, idx, fptr, fidx, 0.25, 0.9, 0.3)
-            t_broad = best_time(lambda V=V, reach=reach: build_hash(V, reach), repeats)
-            t_narrow = best_time(
-                lambda V=V, N=N, ptr=ptr, idx=idx, rt=rt, grid=grid: collision_forces(
-                    V, N, ptr, idx, 0.25, rt, 0.3, grid
-                ),
-                repeats,
-            )
-            t_total = best_time(
-                lambda V=V, F=F, E=E, ptr=ptr, idx=idx, fptr=fptr, fidx=fidx: corrective_collision(
-                    V, F, E, ptr, idx, fptr, fidx, 0.25, 0.9, 0.3
-                ),
-                repeats,
-            )
-            print(
-                f"{kind:8s} {n:7d} {res.n_pairs:7d} {t_broad:9.2f} {t_narrow:10.2f} {t_total:9.2f}"
-            )
+            cell = CELL_PER_REACH * max(0.25, float(rt.max()))
+            grid = build_hash(V, cell)
+            args = (V, F, E, ptr, idx, fptr, fidx, 0.25, 0.9, 0.3)
+            res = corrective_collision(*args)
+            reps = 15 if n <= 30_000 else 7
+            times = [
+                best_time(lambda: build_hash(V, cell), reps),  # noqa: B023 - called right here
+                best_time(lambda: collision_forces(V, N, ptr, idx, 0.25, rt, 0.3, grid), reps),  # noqa: B023
+                best_time(lambda: corrective_collision(*args), reps),  # noqa: B023
+                best_time(lambda: corrective_collision(*args, normals=N), reps),  # noqa: B023
+            ]
+            cols = "".join(f" {w:6.1f} /{c:5.1f}" for w, c in times)
+            print(f"{kind:7s} {n:7d} {res.n_pairs:6d}{cols}")
 
 
 if __name__ == "__main__":

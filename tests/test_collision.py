@@ -15,7 +15,6 @@ from cabbage.collision.corrective import (
     tangent_radii,
 )
 from cabbage.collision.spatial_hash import (
-    _H1,
     build_hash,
     neighbour_lists,
     pairs_within,
@@ -246,10 +245,6 @@ def test_query_ball_inside_and_outside_the_box():
     assert c == np.count_nonzero(((P - P[0]) ** 2).sum(1) < 4.0) > 3
 
 
-def is_dense(g):
-    return g.strides[0] != _H1
-
-
 @pytest.mark.parametrize("sparse", [False, True])
 def test_hash_layout_is_a_stable_counting_sort(sparse):
     rng = np.random.default_rng(11)
@@ -257,7 +252,7 @@ def test_hash_layout_is_a_stable_counting_sort(sparse):
     if sparse:  # two clusters far apart: the bounding box is mostly empty, so it is hashed
         P[350:] += 500.0
     g = build_hash(P, 0.9)
-    assert is_dense(g) != sparse
+    assert g.dense != sparse
     n_buckets = g.mask + 1
     assert n_buckets & g.mask == 0  # a power of two
     if sparse:
@@ -277,7 +272,7 @@ def test_hash_layout_is_a_stable_counting_sort(sparse):
 
 
 def test_both_hash_modes_are_exercised_by_the_clouds():
-    modes = {is_dense(build_hash(P, r * c)) for _, P in clouds() for r, c in RADII}
+    modes = {build_hash(P, r * c).dense for _, P in clouds() for r, c in RADII}
     assert modes == {True, False}
 
 

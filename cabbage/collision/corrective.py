@@ -376,7 +376,8 @@ def collision_forces(
     k : float
         Stiffness, > 0; a force has magnitude at most ``k`` (units of ``L0``).
     grid : SpatialHash, optional
-        A hash of ``V`` with ``cell >= max(rn, rt.max())``; built when omitted.
+        A hash of exactly ``V`` (any cell size; the fastest is ``CELL_PER_REACH`` times
+        ``max(rn, rt.max())``, which is what is built when omitted).
 
     Returns
     -------
@@ -399,6 +400,14 @@ def collision_forces(
     rt = np.ascontiguousarray(rt, dtype=np.float64)
     if rt.shape != (n,) or (n and not (np.isfinite(rt).all() and rt.min() > 0.0)):
         raise ParameterError(f"rt must be {n} finite tangent radii > 0")
+    if grid is not None and grid.order.shape[0] != n:
+        raise MeshError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
+    return _collision_forces(V, N, ptr, idx, rn, rt, k, grid)
+
+
+def _collision_forces(V, N, ptr, idx, rn, rt, k, grid):
+    """``collision_forces`` on validated arrays."""
+    n = V.shape[0]
     f = np.zeros((n, 3))
     events = np.zeros(n, dtype=np.int64)
     if n == 0:
@@ -406,8 +415,6 @@ def collision_forces(
     reach = max(rn, float(rt.max()))
     if grid is None:
         grid = build_hash(V, CELL_PER_REACH * reach)
-    elif grid.order.shape[0] != n:
-        raise ParameterError(f"spatial hash holds {grid.order.shape[0]} points, expected {n}")
     up = np.zeros(n, dtype=np.int64)
     _forces(
         V, N, rt, rn, k, ptr, idx, reach,
@@ -459,8 +466,8 @@ def corrective_collision(
     force_smoothing : float
         Weight in [0, 1] of the one-ring mean force in the smoothed force (0 = no smoothing).
     neighbour_smoothing : float
-        Fraction in [0, 1] by which uncolliding neighbours of colliding vertices move toward
-        their one-ring mean (0 = off).
+        Fraction in [0, 1] by which an uncolliding neighbour of a colliding vertex moves its
+        displacement toward the mean displacement of its one-ring (0 = off).
     max_displacement : float, optional
         Cap on one vertex's collision displacement, units of ``L0``, > 0; default ``rn``.
     normals : (n, 3) float64 array, optional
@@ -527,7 +534,7 @@ def corrective_collision(
 
     # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
     grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
-    raw = collision_forces(V, N, ptr, idx, rn, rt, k, grid)
+    raw = _collision_forces(V, N, ptr, idx, rn, rt, k, grid)
     if raw.n_pairs == 0:
         return CollisionResult(V.copy(), 0, 0)
 

@@ -1,32 +1,41 @@
 """Uniform spatial hash: the broad phase of every proximity query in Cabbage.
 
 Space is cut into cubes of side ``cell``.  A point ``x`` lies in the integer cell
-``c = floor((x - origin) / cell)``.  Cells are hashed into a table of ``2**b >= 2 n`` buckets and
-the points are counting-sorted by bucket, so the structure is a handful of flat arrays.  The
-hash of cell ``(i, j, k)`` is ``(h(i, j) + k) mod 2**b``: the cells of one column ``(i, j)``
-lie in consecutive buckets, so a query reads one contiguous run of slots per column of its
-bounding box (``column_runs``).  Different cells may share a bucket; every slot keeps the
-integer cell of its point, and a query accepts a point only from its own cell's column, so a
-point is never reported twice and a bucket collision costs a comparison, not a wrong answer.
+``(i, j, k) = floor((x - origin) / cell)``.  Cells map to buckets by the linear rule
+``bucket = (i * s0 + j * s1 + k) & mask`` and the points are counting-sorted by bucket, so the
+structure is a handful of flat arrays.  Two layouts share that rule:
+
+* **dense** (the bounding box has at most ``DENSE_CELLS_PER_POINT`` cells per point, the usual
+  case for a surface): ``s0, s1`` are the strides of the box's cells in lexicographic order, one
+  bucket per cell, no collisions, and neighbouring cells sit near each other in memory;
+* **hashed** (a sparse box, e.g. two parts far apart): ``s0, s1`` are large primes and the table
+  has ``2**b >= 2 n`` buckets; different cells may share a bucket.
+
+Either way the cells ``k = klo .. khi`` of one column ``(i, j)`` lie in consecutive buckets, so
+a query reads one contiguous run of slots per column of its bounding box (``column_runs``).
+Every slot keeps the integer cell of its point and a query accepts a point only from its own
+cell's column, so no point is reported twice and a bucket collision costs a comparison, not a
+wrong answer.
 
 A ball query of radius ``r`` visits the cells that meet the ball's bounding box: at most
-``2**3`` when ``r <= cell / 2`` (the fastest choice, used by the corrective collision), at most
-``3**3`` when ``r <= cell``, more for larger ``r`` (still correct).
+``2**3`` when ``r <= cell / 2`` (``cell = 2 r``, the fastest choice measured on surfaces and the
+default here), at most ``3**3`` when ``r <= cell``, more for larger ``r`` (still correct).
 
 Layout (``SpatialHash``; "slot" = position in the sorted order):
 
-* ``cell``   float -- cell side, in the units of the points.
-* ``origin`` (3,) float64 -- the lower corner of the bounding box of the points.
-* ``mask``   int -- ``n_buckets - 1`` (``n_buckets`` a power of two).
-* ``start``  (n_buckets + 1,) int64 -- bucket ``b`` holds the slots ``start[b]:start[b + 1]``.
-* ``order``  (n,) int64 -- the point id in each slot; stable, ids ascend inside a bucket.
-* ``ijk``    (n, 3) int64 -- the integer cell of each slot.
-* ``P``      (n, 3) float64 -- the position of each slot (``points[order]``), so the inner loop
-  of a query reads memory in order.
+* ``cell``    float -- cell side, in the units of the points.
+* ``origin``  (3,) float64 -- the lower corner of the bounding box of the points.
+* ``strides`` (2,) int64 -- ``s0, s1`` above.
+* ``mask``    int -- ``n_buckets - 1`` (``n_buckets`` a power of two).
+* ``start``   (n_buckets + 1,) int64 -- bucket ``b`` holds the slots ``start[b]:start[b + 1]``.
+* ``order``   (n,) int64 -- the point id in each slot; stable, ids ascend inside a bucket.
+* ``ijk``     (n, 3) int64 -- the integer cell of each slot.
+* ``P``       (n, 3) float64 -- the position of each slot (``points[order]``), so the inner
+  loop of a query reads memory in order.
 
 Everything is deterministic: the same points and ``cell`` give the same arrays, and every query
-visits candidates in the same order.  The kernels are serial; a caller may run one query kernel
-per point inside its own ``prange`` (they only read the hash).
+visits candidates in the same order.  The kernels are serial and only read the hash, so a
+caller may run one query per point inside its own ``prange``.
 """
 
 from __future__ import annotations
@@ -67,6 +76,11 @@ class SpatialHash(NamedTuple):
     order: np.ndarray  # (n,) int64 point id of each slot
     ijk: np.ndarray  # (n, 3) int64 integer cell of each slot
     P: np.ndarray  # (n, 3) float64 position of each slot (P[order])
+
+    @property
+    def dense(self) -> bool:
+        """True for the dense layout (one bucket per cell of the bounding box)."""
+        return int(self.strides[0]) != _H1
 
 
 @njit(cache=True, inline="always")
@@ -164,8 +178,10 @@ def build_hash(P: np.ndarray, cell: float) -> SpatialHash:
     Returns
     -------
     SpatialHash
-        The grid arrays (see the module docstring).  ``n_buckets`` is the smallest power of two
-        that is at least ``2 n`` (and at least 16).
+        The grid arrays (see the module docstring): dense when the bounding box has at most
+        ``DENSE_CELLS_PER_POINT * max(n, 16)`` cells, hashed otherwise; ``n_buckets`` is the
+        smallest power of two (at least 16) that is at least the number of cells (dense) or
+        ``2 n`` (hashed).
 
     Raises
     ------
@@ -222,9 +238,10 @@ def query_ball(q, r, cell, origin, strides, mask, start, order, ijk, Ps, out):  
 
     Parameters
     ----------
-    q : (3,) float64 -- the query point.
+    q : (3,) float64 -- the query point (finite; it may lie outside the hashed points' box).
     r : float -- radius (same units as the points), > 0.
-    cell, origin, mask, start, order, ijk, Ps -- the fields of a ``SpatialHash``.
+    cell, origin, strides, mask, start, order, ijk, Ps -- the fields of a ``SpatialHash``
+        (``Ps`` is its ``P``).
     out : (cap,) int64 -- receives the ids of the points found, in visiting order.
 
     Returns
@@ -275,23 +292,11 @@ def _within_pass(P, r, cell, origin, strides, mask, start, order, ijk, Ps, ptr, 
     empty = np.empty(0, dtype=np.int64)
     for i in range(n):
         if fill:
-            query_ball(
-                P[i],
-                r,
-                cell,
-                origin,
-                strides,
-                mask,
-                start,
-                order,
-                ijk,
-                Ps,
-                out[ptr[i] : ptr[i + 1]],
-            )
+            seg = out[ptr[i] : ptr[i + 1]]
+            query_ball(P[i], r, cell, origin, strides, mask, start, order, ijk, Ps, seg)
         else:
-            ptr[i + 1] = query_ball(
-                P[i], r, cell, origin, strides, mask, start, order, ijk, Ps, empty
-            )
+            c = query_ball(P[i], r, cell, origin, strides, mask, start, order, ijk, Ps, empty)
+            ptr[i + 1] = c
 
 
 def neighbour_lists(
@@ -306,7 +311,7 @@ def neighbour_lists(
     r : float
         Radius (same units as ``P``), > 0; pairs at distance exactly ``r`` are excluded.
     grid : SpatialHash, optional
-        The hash of exactly these points (any cell size); built with ``cell = r`` if omitted.
+        The hash of exactly these points (any cell size); built with ``cell = 2 r`` if omitted.
 
     Returns
     -------
@@ -319,7 +324,7 @@ def neighbour_lists(
     if not (math.isfinite(r) and r > 0.0):
         raise ParameterError(f"query radius must be a finite number > 0, got {r}")
     if grid is None:
-        grid = build_hash(P, r)
+        grid = build_hash(P, 2.0 * r)
     P = np.ascontiguousarray(P, dtype=np.float64)
     n = P.shape[0]
     if grid.order.shape[0] != n:
@@ -349,7 +354,7 @@ def pairs_within(P: np.ndarray, r: float, grid: SpatialHash | None = None) -> np
     r : float
         Radius (same units as ``P``), > 0.
     grid : SpatialHash, optional
-        A hash of ``P``; built with ``cell = r`` when omitted.
+        The hash of exactly these points (any cell size); built with ``cell = 2 r`` if omitted.
 
     Returns
     -------
