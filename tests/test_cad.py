@@ -9,7 +9,7 @@ import pytest
 
 from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
 from cabbage.cad.checks import self_intersecting_faces, triangulate_quads
-from cabbage.cad.nurbs import bezier_flux, quads_to_brep, read_3dm
+from cabbage.cad.nurbs import bezier_flux, quads_to_brep, read_3dm, smooth_brep, write_3dm
 from cabbage.cad.offset import (
     safe_thicken,
     sheet_area,
@@ -24,7 +24,7 @@ from cabbage.cad.project import (
     closest_points_on_mesh,
     closest_points_on_segments,
 )
-from cabbage.cad.quads import boundary_deviation, euler_characteristic, quad_remesh
+from cabbage.cad.quads import _split_quads, boundary_deviation, euler_characteristic, quad_remesh
 from cabbage.cad.samples import curled_strip, mobius_band, ruffled_disk
 from cabbage.cad.subdivide import loop_subdivide
 from cabbage.cad.topology import (
@@ -292,6 +292,33 @@ def test_mobius_both_closes_into_one_solid():
     assert signed_volume(s.V, s.triangles()) == pytest.approx(sheet_area(V, Q) * 0.05, rel=0.02)
     with pytest.raises(MeshError, match="non-orientable"):
         thicken(V, orient, 0.05, "outer", orientable=False)
+
+
+def test_split_quads_cover_the_triangles():
+    V, F = ruffled_disk(h=0.2, amplitude=0.0)
+    Vq, Q = _split_quads(V, F)
+    assert Q.shape[0] == 3 * F.shape[0]
+    assert Vq.shape[0] == V.shape[0] + polygon_edges(F, V.shape[0]).E.shape[0] + F.shape[0]
+    assert euler_characteristic(Q, Vq.shape[0]) == euler_characteristic(F, V.shape[0])
+    # planar input: the quads tile the triangles exactly, all convex and wound like them
+    tri_area = 0.5 * np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])[:, 2]
+    T = triangulate_quads(Q)
+    quad_tri = 0.5 * np.cross(Vq[T[:, 1]] - Vq[T[:, 0]], Vq[T[:, 2]] - Vq[T[:, 0]])[:, 2]
+    assert np.sign(quad_tri).min() == np.sign(tri_area).min() == np.sign(tri_area).max()
+    assert quad_tri.sum() == pytest.approx(tri_area.sum(), rel=1e-12)
+
+
+def test_mobius_sheet_to_smooth_closed_brep(tmp_path):
+    V, F = mobius_band(h=0.06)
+    qm = quad_remesh(V, F, fraction=0.3)  # non-orientable: the split path
+    assert not qm.orientable and 0.2 <= qm.V.shape[0] / V.shape[0] <= 0.5
+    assert qm.boundary_deviation < qm.mean_edge
+    s = safe_thicken(qm.V, qm.Q, 0.03, "both", orientable=False)
+    brep = smooth_brep(s.V, s.Q, bezier_nets(s))
+    write_3dm(tmp_path / "band.3dm", brep)
+    report = read_3dm(tmp_path / "band.3dm")
+    assert report.valid and report.solid and report.degree == 3
+    assert report.volume == pytest.approx(sheet_area(qm.V, qm.Q) * 0.03, rel=0.03)
 
 
 def test_tight_curl_refused_with_safe_thickness():

@@ -23,52 +23,25 @@ import numpy as np
 from cabbage.errors import MeshError
 
 _UNSET = struct.pack("<d", -1.23432101234321e308)  # ON_UNSET_VALUE
-_TCODE_CRC = 0x8000
-_TCODE_SHORT = 0x80000000
 
 
 def _set_unset_edge_tolerances(raw: bytearray) -> int:
-    """Replace every ON_UNSET_VALUE double in a serialised Brep by 0.0, fixing CRCs.
+    """Set every ON_UNSET_VALUE double in the edge array of a serialised Brep to 0.0.
 
-    Returns the number of values replaced.  Every chunk that encloses a replaced value and
-    carries a CRC (found by checking its stored CRC before the change) gets a new CRC, innermost
-    first.
+    Fixes the CRC of the edge-array chunk; returns the number of values replaced.
     """
-    hits = []
-    start = raw.find(_UNSET)
-    while start >= 0:
-        hits.append(start)
-        start = raw.find(_UNSET, start + 1)
-    if not hits:
-        return 0
-    lo, hi = hits[0], hits[-1] + 8
-    buf = np.frombuffer(bytes(raw), dtype=np.uint8)
-    size = buf.size
-    # typecodes with the CRC bit and without the short bit, at every byte offset before lo
-    idx = np.arange(0, max(min(lo, size - 12), 0))
-    code = (
-        buf[idx].astype(np.uint32)
-        | (buf[idx + 1].astype(np.uint32) << 8)
-        | (buf[idx + 2].astype(np.uint32) << 16)
-        | (buf[idx + 3].astype(np.uint32) << 24)
-    )
-    cand = idx[((code & _TCODE_CRC) != 0) & ((code & _TCODE_SHORT) == 0)]
-    length = np.zeros(cand.size, dtype=np.uint64)
-    for byte in range(8):
-        length |= buf[cand + 4 + byte].astype(np.uint64) << np.uint64(8 * byte)
-    length = length.astype(np.int64)  # negative for absurd values
-    end = cand + 12 + length
-    keep = (length >= 4) & (end <= size) & (end >= hi)
-    chunks = []
-    for i, stop in zip(cand[keep].tolist(), end[keep].tolist(), strict=True):
-        (crc,) = struct.unpack_from("<I", raw, stop - 4)
-        if zlib.crc32(raw[i + 12 : stop - 4]) == crc:
-            chunks.append((i, stop))
-    for h in hits:
-        raw[h : h + 8] = struct.pack("<d", 0.0)
-    for i, end in sorted(chunks, key=lambda c: c[1] - c[0]):
-        struct.pack_into("<I", raw, end - 4, zlib.crc32(raw[i + 12 : end - 4]))
-    return len(hits)
+    _, _, _, arrays = _brep_layout(raw)
+    p0, p1 = arrays[4]  # m_E
+    body = bytearray(raw[p0 + 12 : p1 - 4])
+    count = 0
+    at = body.find(_UNSET)
+    while at >= 0:
+        body[at : at + 8] = struct.pack("<d", 0.0)
+        count += 1
+        at = body.find(_UNSET, at + 8)
+    raw[p0 + 12 : p1 - 4] = body
+    struct.pack_into("<I", raw, p1 - 4, zlib.crc32(bytes(body)))
+    return count
 
 
 def quads_to_brep(V: np.ndarray, Q: np.ndarray):
@@ -406,47 +379,53 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     corner[Q[:, 0]], corner[Q[:, 1]] = B[:, 0, 0], B[:, 3, 0]
     corner[Q[:, 2]], corner[Q[:, 3]] = B[:, 3, 3], B[:, 0, 3]
 
-    # surfaces
+    # surfaces: read the bilinear ones (corners, domains), then write bicubic ones
     s_ver, s_objs = _array_objects(raw, arrays[2])
-    new_surfs = []
+    corners, domains = [], []
     for obj in s_objs:
         s = decode(obj)
-        cv = np.array([[_xyz(s.Points[i, j]) for j in range(2)] for i in range(2)])
-        ids = vid(cv.reshape(4, 3)).reshape(2, 2)
+        corners.append([_xyz(s.Points.GetControlPoint(i, j)) for i in range(2) for j in range(2)])
+        du, dv = s.Domain(0), s.Domain(1)
+        domains.append((du.T0, du.T1, dv.T0, dv.T1))
+    ids_all = vid(np.asarray(corners, dtype=np.float64).reshape(-1, 3)).reshape(-1, 2, 2)
+    new_surfs = []
+    for ids, (u0, u1, v0, v1) in zip(ids_all, domains, strict=True):
         qi = quad_of.get(tuple(sorted(ids.ravel().tolist())))
         if qi is None:
             raise MeshError("a Brep face does not match a quad")
         for k, t in _SYMMETRIES:
             if np.array_equal(_apply_symmetry(local[qi], k, t), ids):
-                net = _apply_symmetry(B[qi], k, t)
+                net = _apply_symmetry(B[qi], k, t).tolist()
                 break
         else:
             raise MeshError("a Brep face is wound unlike its quad")
-        u0, u1 = s.Domain(0).T0, s.Domain(0).T1
-        v0, v1 = s.Domain(1).T0, s.Domain(1).T1
         ns = rhino3dm.NurbsSurface.Create(3, False, 4, 4, 4, 4)
+        points = ns.Points
         for i in range(4):
             for j in range(4):
-                x, y, z = net[i, j]
-                ns.Points[i, j] = rhino3dm.Point4d(float(x), float(y), float(z), 1.0)
+                x, y, z = net[i][j]
+                points[i, j] = rhino3dm.Point4d(x, y, z, 1.0)
         for k, val in enumerate((u0, u0, u0, u1, u1, u1)):
             ns.KnotsU[k] = val
         for k, val in enumerate((v0, v0, v0, v1, v1, v1)):
             ns.KnotsV[k] = val
         new_surfs.append(base64.b64decode(ns.Encode()["data"]))
 
-    # edge curves
+    # edge curves: straight lines -> the patches' shared cubic boundary curves
     c_ver, c_objs = _array_objects(raw, arrays[1])
-    new_curves = []
+    ends, spans = [], []
     for obj in c_objs:
         c = decode(obj)
-        a, b = vid(np.array([_xyz(c.PointAtStart), _xyz(c.PointAtEnd)]))
-        row = rows.get((int(a), int(b)))
+        ends.append([_xyz(c.PointAtStart), _xyz(c.PointAtEnd)])
+        spans.append((c.Domain.T0, c.Domain.T1))
+    ab_all = vid(np.asarray(ends, dtype=np.float64).reshape(-1, 3)).reshape(-1, 2)
+    new_curves = []
+    for (a, b), (t0, t1) in zip(ab_all.tolist(), spans, strict=True):
+        row = rows.get((a, b))
         if row is None:
-            row = rows[(int(b), int(a))][::-1]
-        t0, t1 = c.Domain.T0, c.Domain.T1
+            row = rows[(b, a)][::-1]
         nc = rhino3dm.NurbsCurve.Create(
-            False, 3, [rhino3dm.Point3d(float(x), float(y), float(z)) for x, y, z in row]
+            False, 3, [rhino3dm.Point3d(x, y, z) for x, y, z in row.tolist()]
         )
         for k, val in enumerate((t0, t0, t0, t1, t1, t1)):
             nc.Knots[k] = val
@@ -457,14 +436,16 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     vbody = bytearray(raw[p0 + 12 : p1 - 4])
     count = struct.unpack_from("<i", vbody, 1)[0]
     q = 5
+    offsets, points_old = [], []
     for _ in range(count):
-        pt = np.array(struct.unpack_from("<3d", vbody, q + 4))
-        (v,) = vid(pt[None])
-        struct.pack_into("<3d", vbody, q + 4, *map(float, corner[v]))
+        offsets.append(q + 4)
+        points_old.append(struct.unpack_from("<3d", vbody, q + 4))
         ne = struct.unpack_from("<i", vbody, q + 28)[0]
         q += 4 + 24 + 4 + 4 * ne + 8
     if q != len(vbody):
         raise MeshError("unexpected openNURBS archive layout (Brep vertices)")
+    for at, v in zip(offsets, vid(np.asarray(points_old, dtype=np.float64)), strict=True):
+        struct.pack_into("<3d", vbody, at, *corner[v].tolist())
 
     parts = [
         bytes(raw[arrays[0][0] : arrays[0][1]]),

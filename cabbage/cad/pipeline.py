@@ -71,33 +71,29 @@ def check_input(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, b
     Raises
     ------
     MeshError
-        For wrong shapes, non-finite positions, out-of-range indices, degenerate faces,
-        non-manifold edges or vertices, a closed surface, or fewer than ``MIN_VERTICES``.
+        For what ``cabbage.mesh.check.check_mesh`` refuses (wrong shapes, non-finite positions,
+        out-of-range indices, degenerate faces, non-manifold edges or vertices, several
+        pieces), a closed surface, or fewer than ``MIN_VERTICES`` vertices.
     """
+    from cabbage.mesh.check import check_mesh
+
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F)
     if V.ndim != 2 or V.shape[1] != 3 or F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"expected V (n, 3) and triangles F (m, 3), got {V.shape} and {F.shape}")
-    if not np.all(np.isfinite(V)):
-        raise MeshError("mesh has non-finite vertex positions")
+    summary = check_mesh(V, F, allow_closed=True)  # finite, indices, manifold, one piece
+    if summary.closed:
+        raise MeshError("mesh is closed (no boundary): the CAD stage needs an open surface")
     F = F.astype(np.int64)
-    if F.size == 0 or F.min() < 0 or F.max() >= V.shape[0]:
-        raise MeshError("mesh has no faces or a face index out of range")
     used, inv = np.unique(F, return_inverse=True)
     V, F = np.ascontiguousarray(V[used]), inv.reshape(F.shape).astype(np.int64)
     n = V.shape[0]
-    s = np.sort(F, axis=1)
-    if np.any(s[:, 1:] == s[:, :-1]):
-        raise MeshError("mesh has degenerate faces (a repeated vertex)")
     if n < MIN_VERTICES:
         raise MeshError(
             f"mesh is too coarse for the CAD stage: {n} vertices, at least {MIN_VERTICES} needed"
         )
-    edges = polygon_edges(F, n)
-    if edges.max_faces_per_edge > 2:
+    if polygon_edges(F, n).max_faces_per_edge > 2:
         raise MeshError("mesh is non-manifold: an edge is shared by more than two faces")
-    if not np.any(edges.EH[:, 1] < 0):
-        raise MeshError("mesh is closed (no boundary): the CAD stage needs an open surface")
     boundary_loops(F, n)  # raises at a non-manifold boundary vertex
     F, orientable = orient_polygons(F, n)
     return V, F, orientable
@@ -160,11 +156,6 @@ def convert(
         raise MeshError(
             f"side {side!r} needs an orientable surface; this one is non-orientable "
             "(a Möbius band has no outer side): use --side both"
-        )
-    if not orientable:
-        raise MeshError(
-            "non-orientable surfaces (Möbius bands) cannot be quad-remeshed yet: "
-            "Instant Meshes needs an orientable surface"
         )
     timings["check"] = time.perf_counter() - t0
     t0 = time.perf_counter()

@@ -1,10 +1,12 @@
 """Boundary-constrained quad remeshing of a grown triangle mesh (SPEC section 4).
 
 Instant Meshes (``pynanoinstantmeshes``) with ``align_to_boundaries`` builds a field-aligned
-quad-dominant mesh and splits it into a pure quad mesh.  We then check what it returned
-(manifold, same topology as the input, no self-intersection) and put its vertices back onto
-the input surface and its boundary vertices onto the input's boundary polyline, so that the rim
-of the quad mesh follows the grown rim within a small fraction of an edge length.
+quad-dominant mesh and splits it into a pure quad mesh.  It needs an orientable surface; a
+Möbius band is instead remeshed isotropically and each triangle split into three quads.  We
+then check what came back (manifold, same topology as the input, no self-intersection) and
+put its vertices back onto the input surface and its boundary vertices onto the input's
+boundary polyline, so that the rim of the quad mesh follows the grown rim within a small
+fraction of an edge length.
 """
 
 from __future__ import annotations
@@ -101,12 +103,92 @@ def _validate(
     return Qo, orientable
 
 
+def _split_quads(Vd: np.ndarray, Fd: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split every triangle ``(a, b, c)`` of ``(Vd, Fd)`` into three quads around its centroid.
+
+    The quads are ``(a, m_ab, o, m_ca)``, ``(b, m_bc, o, m_ab)``, ``(c, m_ca, o, m_bc)`` with
+    edge midpoints ``m`` and centroid ``o``; each is a convex quad with the triangle's winding,
+    and the split needs no consistent orientation.
+    """
+    nd = Vd.shape[0]
+    E = polygon_edges(Fd, nd).E
+    key = E[:, 0] * np.int64(nd) + E[:, 1]
+    a, b, c = Fd[:, 0], Fd[:, 1], Fd[:, 2]
+    lo = np.minimum(np.stack([a, b, c], 1), np.stack([b, c, a], 1))
+    hi = np.maximum(np.stack([a, b, c], 1), np.stack([b, c, a], 1))
+    m = nd + np.searchsorted(key, lo * np.int64(nd) + hi)  # (f, 3): m_ab, m_bc, m_ca
+    o = nd + E.shape[0] + np.arange(Fd.shape[0])
+    Q = np.concatenate([
+        np.stack([a, m[:, 0], o, m[:, 2]], 1),
+        np.stack([b, m[:, 1], o, m[:, 0]], 1),
+        np.stack([c, m[:, 2], o, m[:, 1]], 1),
+    ])
+    Vq = np.concatenate([Vd, 0.5 * (Vd[E[:, 0]] + Vd[E[:, 1]]), Vd[Fd].mean(axis=1)])
+    return Vq, Q
+
+
+def _split_candidates(V: np.ndarray, F: np.ndarray, target: float):
+    """Quad meshes from an isotropic remesh whose triangles are each split into three quads.
+
+    Used where Instant Meshes cannot work (a non-orientable surface): MeshLab's isotropic
+    explicit remeshing to about ``target / 6`` vertices (edge length from the area, surface
+    distance bounded), then ``_split_quads``.  Yields ``(Vq, Q)`` for a few edge lengths.
+    """
+    import pymeshlab
+
+    n = V.shape[0]
+    E = polygon_edges(F, n).E
+    mean_edge = float(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1).mean())
+    for scale in (1.0, 0.9, 1.1):
+        length = scale * mean_edge * np.sqrt(n / max(target / 6.0, 1.0))
+        ms = pymeshlab.MeshSet()
+        ms.add_mesh(pymeshlab.Mesh(V, F.astype(np.int32)))
+        ms.meshing_isotropic_explicit_remeshing(
+            iterations=6,
+            targetlen=pymeshlab.PureValue(length),
+            featuredeg=180,
+            checksurfdist=True,
+            maxsurfdist=pymeshlab.PureValue(0.2 * length),
+        )
+        mesh = ms.current_mesh()
+        Vd, Fd = _clean_triangles(
+            np.asarray(mesh.vertex_matrix(), dtype=np.float64),
+            np.asarray(mesh.face_matrix(), dtype=np.int64),
+        )
+        yield _split_quads(Vd, Fd)
+
+
+def _clean_triangles(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Drop unreferenced vertices of a triangle mesh."""
+    used, inv = np.unique(F, return_inverse=True)
+    return np.ascontiguousarray(V[used]), inv.reshape(F.shape).astype(np.int64)
+
+
+def _instant_candidates(V: np.ndarray, F: np.ndarray, target: float, tries: int):
+    """Quad meshes from Instant Meshes for a few targets near ``target`` vertices."""
+    import pynanoinstantmeshes
+
+    # Instant Meshes splits its quad-dominant result once into pure quads (about 4x vertices)
+    for attempt in range(tries):
+        scale = (1.0, 0.85, 1.15, 0.7, 1.3)[attempt % 5]
+        with _quiet_stdout():
+            Vq, Q = pynanoinstantmeshes.remesh(
+                V.astype(np.float32),
+                F.astype(np.uint32),
+                vertex_count=max(int(target / 4.0 * scale), 8),
+                align_to_boundaries=True,
+                deterministic=True,
+            )
+        yield np.asarray(Vq, dtype=np.float64), np.asarray(Q, dtype=np.int64)
+
+
 def quad_remesh(
     V: np.ndarray,
     F: np.ndarray,
     fraction: float = 0.3,
     tries: int = 4,
     check_intersections: bool = True,
+    method: str = "auto",
 ) -> QuadMesh:
     """Quad-remesh an open triangle mesh with its boundary constrained to the input boundary.
 
@@ -122,6 +204,11 @@ def quad_remesh(
         Remeshing attempts with slightly different targets before giving up.
     check_intersections : bool
         Refuse a quad mesh whose (triangulated) surface intersects itself.
+    method : {"auto", "instant", "split"}
+        ``instant``: Instant Meshes (field-aligned, mostly regular quads; orientable surfaces
+        only).  ``split``: decimate and split each triangle into three quads (any surface,
+        less regular quads).  ``auto``: Instant Meshes for orientable surfaces, the split for
+        non-orientable ones or when Instant Meshes fails.
 
     Returns
     -------
@@ -134,10 +221,10 @@ def quad_remesh(
     MeshError
         If no attempt gives a manifold quad mesh of the input's topology.
     """
-    import pynanoinstantmeshes
-
     if not 0.2 <= fraction <= 0.5:
         raise ParameterError(f"quad fraction must be in [0.2, 0.5], got {fraction}")
+    if method not in ("auto", "instant", "split"):
+        raise ParameterError(f"quad method must be auto, instant or split, got {method!r}")
     V = np.ascontiguousarray(V, dtype=np.float64)
     F = np.ascontiguousarray(F, dtype=np.int64)
     n = V.shape[0]
@@ -145,24 +232,22 @@ def quad_remesh(
     loops = len(boundary_loops(F, n))
     B = boundary_halfedges(F, n)
     A, Bend = np.ascontiguousarray(V[B[:, 0]]), np.ascontiguousarray(V[B[:, 1]])
-    # Instant Meshes splits its quad-dominant result once into pure quads (about 4x vertices)
-    target = fraction * n / 4.0
+    target = fraction * n
+    orientable_input = orient_polygons(F, n)[1]
+    sources = []
+    if method == "instant" or (method == "auto" and orientable_input):
+        sources.append(_instant_candidates(V, F, target, tries))
+    if method == "split" or method == "auto":
+        sources.append(_split_candidates(V, F, target))
     last = "no attempt"
-    for attempt in range(tries):
-        scale = (1.0, 0.85, 1.15, 0.7, 1.3)[attempt % 5]
-        with _quiet_stdout():
-            Vq, Q = pynanoinstantmeshes.remesh(
-                V.astype(np.float32),
-                F.astype(np.uint32),
-                vertex_count=max(int(target * scale), 8),
-                align_to_boundaries=True,
-                deterministic=True,
-            )
+    for Vq, Q in (cand for source in sources for cand in source):
         try:
             if Q.shape[0] == 0 or Q.shape[1] != 4:
                 raise MeshError("quad remeshing returned no quads")
-            Vq, Q = _clean(np.asarray(Vq, dtype=np.float64), Q)
+            Vq, Q = _clean(Vq, Q)
             Qo, orientable = _validate(Vq, Q, euler, loops)
+            if not orientable_input and not 0.15 <= Vq.shape[0] / n <= 0.6:
+                raise MeshError(f"quad mesh has {Vq.shape[0]} vertices, far from the target")
         except MeshError as exc:
             last = str(exc)
             continue
@@ -184,8 +269,7 @@ def quad_remesh(
             mean_edge=mean_edge,
         )
     raise MeshError(
-        f"quad remeshing failed after {tries} attempts ({last}); "
-        "try --subdivide 1 or a finer input mesh"
+        f"quad remeshing failed ({last}); try --subdivide 1 or a finer input mesh"
     )
 
 

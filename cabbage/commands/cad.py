@@ -47,25 +47,13 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 
 def _read(path: str) -> tuple[np.ndarray, np.ndarray]:
-    """Read a triangle mesh through ``cabbage.mesh.io`` (or trimesh when that is absent)."""
+    """Read a triangle mesh with ``cabbage.mesh.io.read_mesh`` (raises MeshError)."""
+    from cabbage.mesh.io import read_mesh
+
     if not os.path.exists(path):
         raise MeshError(f"input mesh not found: {path}")
-    try:
-        from cabbage.mesh.io import read_mesh
-    except ImportError:
-        read_mesh = None
-    if read_mesh is not None:
-        mesh = read_mesh(path)
-        return np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64)
-    import trimesh
-
-    try:
-        m = trimesh.load(path, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many kinds
-        raise MeshError(f"cannot read {path}: {exc}") from exc
-    if m.faces.size == 0:
-        raise MeshError(f"{path} holds no triangles")
-    return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
+    mesh = read_mesh(path)
+    return np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64)
 
 
 def run(args: argparse.Namespace) -> int:
