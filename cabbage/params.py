@@ -50,6 +50,10 @@ class Params:
     geodesic_refresh: int = _f(10, 1, 1000, "steps", "recompute geodesic distances at least "
                                "every N steps (1 = every step); in between, growth factors are "
                                "carried through splits by interpolation", (1, 20))
+    geodesic_refresh_vertices: int = _f(500, 0, 10_000_000, "vertices", "on large meshes "
+                                        "lengthen the refresh interval to one step per this "
+                                        "many vertices (0 = off), so that geodesics do not "
+                                        "dominate the step", (0, 5000))
     geodesic_growth_tol: float = _f(0.3, 0.0, 10.0, "", "also recompute when the vertex count "
                                     "grew by more than this fraction since the last solve")
     # splits (SPEC 1.3)

@@ -522,6 +522,10 @@ class Simulation:
         m.attr[: m.nv, col["source"]] = sources
         # 2. growth factors g(v) from heat-method geodesics, refreshed when due
         refreshed = False
+        interval = p.geodesic_refresh
+        if p.geodesic_refresh_vertices:
+            interval = max(interval, m.nv // p.geodesic_refresh_vertices)
+        self._geo.geodesic_refresh = interval
         if sources.any() and self._geo.needs_refresh(
             self.step_count, m.nv, self._sources_changed, self._topology_changes
         ):
