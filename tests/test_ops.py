@@ -16,7 +16,7 @@ from cabbage.mesh.surface import (
     SPLIT_ZERO,
     SurfaceMesh,
 )
-from cabbage.mesh.validate import assert_valid, topology
+from cabbage.mesh.validate import assert_valid, topology, validate
 from tests._meshes import grid, strip
 
 # ----------------------------------------------------------------------------- helpers
@@ -249,7 +249,7 @@ def test_random_sequences_keep_invariants(kind, seq):
     m = shape_mesh(kind)
     t0 = topology(m)
     apply_random(m, seq)
-    assert_valid(m)
+    assert_valid(m, expected=t0)
     t1 = topology(m)
     assert (t1.euler, t1.boundary_loops, t1.orientable) == (t0.euler, t0.boundary_loops,
                                                             t0.orientable)
@@ -311,3 +311,26 @@ def test_openmesh_oracle(kind, seq):
     m = shape_mesh(kind)
     apply_random(m, seq)
     openmesh_agrees(m)
+
+
+def test_validator_reports_broken_invariants():
+    m = shape_mesh("disk")
+    assert validate(m) == []
+    bad = m.copy()
+    c = int(np.flatnonzero(bad.O[: 3 * bad.nf] >= 0)[0])
+    bad.O[c] = -1  # one side forgets its neighbour
+    assert any("corner table" in e or "opposite" in e for e in validate(bad))
+    bad = m.copy()
+    bad.valence[0] += 1
+    assert any("valence" in e for e in validate(bad))
+    bad = m.copy()
+    bad.vid[1] = bad.vid[0]
+    assert any("ids" in e for e in validate(bad))
+    bad = m.copy()
+    bad.F[0, 1] = bad.F[0, 0]
+    assert validate(bad)
+    t = topology(m)
+    ops.mesh_remove_ear(m, int(np.flatnonzero(m.valence[: m.nv] == 2)[0])) if (
+        m.valence[: m.nv] == 2).any() else None
+    wrong = type(t)(t.vertices, t.edges, t.faces, t.euler + 1, t.boundary_loops, t.orientable)
+    assert any("euler" in e for e in validate(m, expected=wrong))

@@ -30,8 +30,11 @@ def _alive_faces(mesh: SurfaceMesh) -> np.ndarray:
     return np.flatnonzero(mesh.falive[: mesh.nf])
 
 
-def validate(mesh: SurfaceMesh) -> list[str]:
+def validate(mesh: SurfaceMesh, expected: Topology | None = None) -> list[str]:
     """Every broken invariant of ``mesh`` as a message; an empty list means valid.
+
+    With ``expected`` (e.g. the :func:`topology` of the mesh before a sequence of operations)
+    the Euler characteristic, the number of boundary loops and orientability must match it too.
 
     Checks: counts within capacity; alive faces reference alive vertices and no vertex twice;
     the corner table is an involution pairing exactly the corners of faces that share an edge
@@ -111,12 +114,17 @@ def validate(mesh: SurfaceMesh) -> list[str]:
     ids = mesh.vid[alive_v]
     if np.unique(ids).shape[0] != ids.shape[0]:
         errs.append("persistent vertex ids are not unique")
+    if expected is not None and not errs:
+        t = topology(mesh)
+        for name in ("euler", "boundary_loops", "orientable"):
+            if getattr(t, name) != getattr(expected, name):
+                errs.append(f"{name} changed from {getattr(expected, name)} to {getattr(t, name)}")
     return errs
 
 
-def assert_valid(mesh: SurfaceMesh) -> None:
+def assert_valid(mesh: SurfaceMesh, expected: Topology | None = None) -> None:
     """Raise ``AssertionError`` listing the broken invariants, if any."""
-    errs = validate(mesh)
+    errs = validate(mesh, expected)
     if errs:
         raise AssertionError("; ".join(errs[:10]))
 
