@@ -26,6 +26,7 @@ from cabbage.cad.project import (
 )
 from cabbage.cad.quads import _split_quads, boundary_deviation, euler_characteristic, quad_remesh
 from cabbage.cad.samples import curled_strip, mobius_band, ruffled_disk
+from cabbage.cad.step import read_step_volume, write_step
 from cabbage.cad.subdivide import loop_subdivide
 from cabbage.cad.topology import (
     boundary_halfedges,
@@ -494,19 +495,58 @@ def test_quad_obj_rim_within_one_edge(converted, disk):
     assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) < result.sheet.mean_edge
 
 
-def test_step_export_if_installed(tmp_path):
-    pytest.importorskip("gmsh")  # optional [step] extra; the rest of this file never skips
-    from cabbage.cad.step import read_step_volume, write_step
+def _step_entities(path) -> dict[int, str]:
+    text = open(path, encoding="ascii").read()
+    data = text.split("DATA;", 1)[1].rsplit("ENDSEC;", 1)[0]
+    out = {}
+    for stmt in data.split(";\n"):
+        stmt = stmt.strip()
+        if stmt:
+            num, body = stmt.split("=", 1)
+            out[int(num[1:])] = body
+    return out
 
+
+@pytest.fixture(scope="module")
+def small_solid():
     V, F = ruffled_disk(h=0.12)
     qm = quad_remesh(V, F, fraction=0.3)
     s = thicken(qm.V, qm.Q, 0.05, "both")
-    vol = write_step(tmp_path / "s.step", s.V, s.Q)
-    # OpenCASCADE's volume equals the exact volume of the bilinear patches through the quads
-    exact = sum(bezier_flux(s.V[[[a, d], [b, c]]]) for a, b, c, d in s.Q)
-    assert vol == pytest.approx(exact, rel=1e-6)
-    n, vol2 = read_step_volume(tmp_path / "s.step")
-    assert n == 1 and vol2 == pytest.approx(vol, rel=1e-6)
+    return s, bezier_nets(s)
+
+
+def test_step_file_is_a_closed_shell(small_solid, tmp_path):
+    import re
+
+    s, nets = small_solid
+    path = tmp_path / "s.step"
+    assert write_step(path, s.V, s.Q, nets) == s.Q.shape[0]
+    ent = _step_entities(path)
+    kinds = [body.split("(", 1)[0] for body in ent.values()]
+    assert kinds.count("ADVANCED_FACE") == s.Q.shape[0]
+    assert kinds.count("CLOSED_SHELL") == 1 and kinds.count("MANIFOLD_SOLID_BREP") == 1
+    # every edge curve is used by exactly two oriented edges, once in each sense
+    uses: dict[int, list[str]] = {}
+    for body in ent.values():
+        if body.startswith("ORIENTED_EDGE"):
+            m = re.match(r"ORIENTED_EDGE\('',\*,\*,#(\d+),\.(T|F)\.\)", body)
+            uses.setdefault(int(m.group(1)), []).append(m.group(2))
+    assert len(uses) == kinds.count("EDGE_CURVE")
+    assert all(sorted(v) == ["F", "T"] for v in uses.values())
+    # Euler characteristic of the shell: V - E + F = 2 for a sphere-like (disk) solid
+    assert kinds.count("VERTEX_POINT") - len(uses) + s.Q.shape[0] == 2
+
+
+@pytest.mark.parametrize("smooth", [True, False])
+def test_step_reads_back_in_opencascade(small_solid, tmp_path, smooth):
+    pytest.importorskip("gmsh")  # optional [step] extra: the reader; the writer needs nothing
+    s, nets = small_solid
+    path = tmp_path / "s.step"
+    write_step(path, s.V, s.Q, nets if smooth else None)
+    n, vol = read_step_volume(path)
+    B = nets if smooth else np.stack([s.V[[[a, d], [b, c]]] for a, b, c, d in s.Q])
+    exact = sum(bezier_flux(b) for b in B)
+    assert n == 1 and vol == pytest.approx(exact, rel=1e-9)
 
 
 # ----------------------------------------------------------------------------- refusals
@@ -555,7 +595,10 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
     sheet = tmp_path / "leaf.obj"
     trimesh.Trimesh(V, F, process=False).export(sheet)
     out = tmp_path / "leaf.3dm"
+    step = tmp_path / "leaf.step"
     status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet",
-                   "--flat"])
+                   "--flat", "--step", str(step)])
     report = read_3dm(out)
     assert status == 0 and report.solid and report.valid and report.degree == 1
+    kinds = [b.split("(", 1)[0] for b in _step_entities(step).values()]
+    assert kinds.count("ADVANCED_FACE") == report.n_faces

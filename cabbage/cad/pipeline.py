@@ -38,6 +38,8 @@ class CadResult:
         else bilinear).
     smooth : bool
         Whether the patches are the bicubic ones of ``cabbage.cad.bezier``.
+    nets : (m, 4, 4, 3) float64 or None
+        The bicubic control nets per quad of ``solid`` (None when not ``smooth``).
     input_vertices : int
         Vertices of the triangle mesh that was quad-remeshed (after subdivision).
     area : float
@@ -52,6 +54,7 @@ class CadResult:
     solid: Solid
     brep: object
     smooth: bool
+    nets: np.ndarray | None
     input_vertices: int
     area: float
     volume: float
@@ -168,6 +171,7 @@ def convert(
     solid = safe_thicken(sheet.V, sheet.Q, thickness, side, sheet.orientable)
     timings["offset"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    nets = None
     if smooth:
         nets = bezier_nets(solid)
         Vs, Ts = bezier_solid_mesh(nets, res=3)
@@ -185,6 +189,7 @@ def convert(
         solid=solid,
         brep=brep,
         smooth=bool(smooth),
+        nets=nets,
         input_vertices=int(V.shape[0]),
         area=sheet_area(sheet.V, sheet.Q),
         volume=signed_volume(solid.V, solid.triangles()),
@@ -219,7 +224,8 @@ def write_outputs(
 
     ``out_3dm``: the closed NURBS polysurface (plus the quad sheet on a hidden layer);
     ``quads_obj``: the quad sheet; ``solid_obj``: the thickened quad mesh; ``stl``: the
-    watertight triangulated solid for 3D printing; ``step``: the solid as STEP (needs gmsh).
+    watertight triangulated solid for 3D printing; ``step``: the solid as STEP (the same
+    patches as the ``.3dm``).
     """
     from cabbage.cad.nurbs import write_3dm
 
@@ -240,6 +246,6 @@ def write_outputs(
         from cabbage.cad.step import write_step
 
         t0 = time.perf_counter()
-        write_step(str(step), result.solid.V, result.solid.Q)
+        write_step(str(step), result.solid.V, result.solid.Q, result.nets)
         timings["step"] = time.perf_counter() - t0
     return timings

@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--stl", metavar="FILE.stl", default=None,
                    help="also write a watertight STL of the solid for 3D printing")
     p.add_argument("--step", metavar="FILE.step", default=None,
-                   help="also write a STEP solid (needs the optional gmsh package)")
+                   help="also write the solid as STEP (AP214 B-spline B-rep)")
     p.add_argument("--quiet", action="store_true", help="no summary")
     p.set_defaults(func=run)
     return p
@@ -61,11 +61,6 @@ def run(args: argparse.Namespace) -> int:
 
     if Path(args.out).suffix.lower() != ".3dm":
         raise ParameterError(f"--out must end in .3dm, got {args.out}")
-    if args.step:
-        from cabbage.cad.step import step_available
-
-        if not step_available():
-            raise ParameterError("--step needs the optional gmsh package: pip install gmsh")
     t0 = time.perf_counter()
     V, F = _read(args.input)
     result = convert(V, F, args.thickness, side=args.side, subdivide=args.subdivide,
