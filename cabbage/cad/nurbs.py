@@ -17,6 +17,7 @@ import base64
 import struct
 import zlib
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -324,6 +325,106 @@ def _apply_symmetry(A: np.ndarray, k: int, transpose: bool) -> np.ndarray:
     return np.rot90(A, k, axes=(0, 1))
 
 
+def _encoded(obj) -> np.ndarray:
+    """The serialised bytes of a rhino3dm object as a (L,) uint8 array."""
+    return np.frombuffer(base64.b64decode(obj.Encode()["data"]), dtype=np.uint8)
+
+
+def _crc_span(raw: np.ndarray) -> tuple[int, int]:
+    """(start, end) of the CRC-covered bytes of an object's class-data chunk (CRC at end)."""
+    buf = raw.tobytes()
+    _, length = struct.unpack_from("<Iq", buf, 12)  # class UUID chunk
+    o = 12 + 12 + length
+    code, length = struct.unpack_from("<Iq", buf, o)
+    if code != _TCODE_CLASS_DATA:
+        raise MeshError("unexpected openNURBS archive layout (object data chunk)")
+    start = o + 12
+    end = start + length - 4
+    if zlib.crc32(buf[start:end]) != struct.unpack_from("<I", buf, end)[0]:
+        raise MeshError("unexpected openNURBS archive layout (object CRC)")
+    return start, end
+
+
+def _offset(raw: np.ndarray, value: float) -> int:
+    """Byte offset of the one float64 ``value`` in ``raw`` (a marker in a template)."""
+    pattern = struct.pack("<d", value)
+    buf = raw.tobytes()
+    at = buf.find(pattern)
+    if at < 0 or buf.find(pattern, at + 1) >= 0:
+        raise MeshError("unexpected openNURBS archive layout (template marker)")
+    return at
+
+
+class _Layout(NamedTuple):
+    """Where the knots and control points sit in a serialised NURBS object."""
+
+    template: np.ndarray  # (L,) uint8
+    knots: list[int]  # offsets of the knots (u knots, then v knots for surfaces)
+    points: int  # offset of the first control point (3 doubles each, contiguous, u-major)
+    crc: tuple[int, int]
+
+
+def _marker_layout(degree: int, surface: bool) -> _Layout:
+    """Layout of a non-rational single-span NURBS surface or curve of the given degree."""
+    import rhino3dm
+
+    k = degree + 1
+    knots_u = [7.125 + 0.125 * n for n in range(2 * degree)]  # distinct markers
+    knots_v = [11.125 + 0.125 * n for n in range(2 * degree)]
+
+    def cv(i: int, j: int = 0) -> float:
+        return 1000.25 + 64 * i + 4 * j
+
+    if surface:
+        obj = rhino3dm.NurbsSurface.Create(3, False, k, k, k, k)
+        for i in range(k):
+            for j in range(k):
+                obj.Points[i, j] = rhino3dm.Point4d(cv(i, j), 0.5, 0.5, 1.0)
+        for n, val in enumerate(knots_u):
+            obj.KnotsU[n] = val
+        for n, val in enumerate(knots_v):
+            obj.KnotsV[n] = val
+    else:
+        obj = rhino3dm.NurbsCurve.Create(False, degree, [rhino3dm.Point3d(cv(i), 0.5, 0.5)
+                                                         for i in range(k)])
+        for n, val in enumerate(knots_u):
+            obj.Knots[n] = val
+    raw = _encoded(obj)
+    knots = [_offset(raw, val) for val in (knots_u + knots_v if surface else knots_u)]
+    points = _offset(raw, cv(0, 0))
+    grid = [(i, j) for i in range(k) for j in range(k)] if surface else [(i, 0) for i in range(k)]
+    for n, (i, j) in enumerate(grid):
+        if _offset(raw, cv(i, j)) != points + 24 * n:
+            raise MeshError("unexpected openNURBS archive layout (control points)")
+    return _Layout(raw, knots, points, _crc_span(raw))
+
+
+def _read_doubles(rows: np.ndarray, offsets: list[int] | int, count: int = 1) -> np.ndarray:
+    """float64 values at byte ``offsets`` of every row of ``rows`` (m, L) uint8."""
+    if isinstance(offsets, int):
+        block = np.ascontiguousarray(rows[:, offsets : offsets + 8 * count])
+        return block.view("<f8")
+    return np.stack([np.ascontiguousarray(rows[:, o : o + 8]).view("<f8")[:, 0] for o in offsets],
+                    axis=1)
+
+
+def _write_objects(layout: _Layout, knots: np.ndarray, points: np.ndarray) -> list[bytes]:
+    """Serialised objects from a template: ``knots`` (m, nk), ``points`` (m, c, 3) float64."""
+    m = points.shape[0]
+    rows = np.tile(layout.template, (m, 1))
+    for n, o in enumerate(layout.knots):
+        rows[:, o : o + 8] = np.ascontiguousarray(knots[:, n : n + 1], dtype="<f8").view(np.uint8)
+    flat = np.ascontiguousarray(points.reshape(m, -1), dtype="<f8").view(np.uint8)
+    rows[:, layout.points : layout.points + flat.shape[1]] = flat
+    a, b = layout.crc
+    out = []
+    for r in rows:
+        buf = bytearray(r.tobytes())
+        struct.pack_into("<I", buf, b, zlib.crc32(bytes(buf[a:b])))
+        out.append(bytes(buf))
+    return out
+
+
 def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     """One closed Brep with a bicubic NURBS face per quad.
 
@@ -363,9 +464,6 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
             raise MeshError("Brep vertices do not match the quad mesh")
         return i
 
-    def decode(obj: bytes):
-        return rhino3dm.CommonObject.Decode({**enc, "data": base64.b64encode(obj).decode()})
-
     quad_of = {tuple(sorted(q)): i for i, q in enumerate(Q.tolist())}
     local = np.stack([np.stack([Q[:, 0], Q[:, 3]], 1), np.stack([Q[:, 1], Q[:, 2]], 1)], 1)
     # directed boundary rows of every patch, keyed by (start vertex, end vertex)
@@ -381,55 +479,41 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
 
     # surfaces: read the bilinear ones (corners, domains), then write bicubic ones
     s_ver, s_objs = _array_objects(raw, arrays[2])
-    corners, domains = [], []
-    for obj in s_objs:
-        s = decode(obj)
-        corners.append([_xyz(s.Points.GetControlPoint(i, j)) for i in range(2) for j in range(2)])
-        du, dv = s.Domain(0), s.Domain(1)
-        domains.append((du.T0, du.T1, dv.T0, dv.T1))
-    ids_all = vid(np.asarray(corners, dtype=np.float64).reshape(-1, 3)).reshape(-1, 2, 2)
-    new_surfs = []
-    for ids, (u0, u1, v0, v1) in zip(ids_all, domains, strict=True):
+    old = _marker_layout(1, surface=True)
+    if any(len(o) != old.template.size for o in s_objs):
+        raise MeshError("unexpected openNURBS archive layout (bilinear surfaces)")
+    rows_s = np.frombuffer(b"".join(s_objs), dtype=np.uint8).reshape(len(s_objs), -1)
+    corners = _read_doubles(rows_s, old.points, 12).reshape(-1, 3)  # (4 m, 3), u-major
+    dom = _read_doubles(rows_s, old.knots)  # (m, 4): u0, u1, v0, v1
+    ids_all = vid(corners).reshape(-1, 2, 2)
+    nets = np.empty((len(s_objs), 4, 4, 3))
+    for f, ids in enumerate(ids_all):
         qi = quad_of.get(tuple(sorted(ids.ravel().tolist())))
         if qi is None:
             raise MeshError("a Brep face does not match a quad")
         for k, t in _SYMMETRIES:
             if np.array_equal(_apply_symmetry(local[qi], k, t), ids):
-                net = _apply_symmetry(B[qi], k, t).tolist()
+                nets[f] = _apply_symmetry(B[qi], k, t)
                 break
         else:
             raise MeshError("a Brep face is wound unlike its quad")
-        ns = rhino3dm.NurbsSurface.Create(3, False, 4, 4, 4, 4)
-        points = ns.Points
-        for i in range(4):
-            for j in range(4):
-                x, y, z = net[i][j]
-                points[i, j] = rhino3dm.Point4d(x, y, z, 1.0)
-        for k, val in enumerate((u0, u0, u0, u1, u1, u1)):
-            ns.KnotsU[k] = val
-        for k, val in enumerate((v0, v0, v0, v1, v1, v1)):
-            ns.KnotsV[k] = val
-        new_surfs.append(base64.b64decode(ns.Encode()["data"]))
+    knots_s = np.repeat(dom, 3, axis=1)  # clamped cubic: u0 u0 u0 u1 u1 u1 v0 ... v1
+    new_surfs = _write_objects(_marker_layout(3, surface=True), knots_s, nets.reshape(-1, 16, 3))
 
     # edge curves: straight lines -> the patches' shared cubic boundary curves
     c_ver, c_objs = _array_objects(raw, arrays[1])
-    ends, spans = [], []
-    for obj in c_objs:
-        c = decode(obj)
-        ends.append([_xyz(c.PointAtStart), _xyz(c.PointAtEnd)])
-        spans.append((c.Domain.T0, c.Domain.T1))
-    ab_all = vid(np.asarray(ends, dtype=np.float64).reshape(-1, 3)).reshape(-1, 2)
-    new_curves = []
-    for (a, b), (t0, t1) in zip(ab_all.tolist(), spans, strict=True):
+    old_c = _marker_layout(1, surface=False)
+    if any(len(o) != old_c.template.size for o in c_objs):
+        raise MeshError("unexpected openNURBS archive layout (edge curves)")
+    rows_c = np.frombuffer(b"".join(c_objs), dtype=np.uint8).reshape(len(c_objs), -1)
+    ab_all = vid(_read_doubles(rows_c, old_c.points, 6).reshape(-1, 3)).reshape(-1, 2)
+    span = _read_doubles(rows_c, old_c.knots)  # (e, 2)
+    curve_pts = np.empty((len(c_objs), 4, 3))
+    for i, (a, b) in enumerate(ab_all.tolist()):
         row = rows.get((a, b))
-        if row is None:
-            row = rows[(b, a)][::-1]
-        nc = rhino3dm.NurbsCurve.Create(
-            False, 3, [rhino3dm.Point3d(x, y, z) for x, y, z in row.tolist()]
-        )
-        for k, val in enumerate((t0, t0, t0, t1, t1, t1)):
-            nc.Knots[k] = val
-        new_curves.append(base64.b64decode(nc.Encode()["data"]))
+        curve_pts[i] = row if row is not None else rows[(b, a)][::-1]
+    knots_c = np.repeat(span, 3, axis=1)
+    new_curves = _write_objects(_marker_layout(3, surface=False), knots_c, curve_pts)
 
     # vertex points: records (index int, point 3 doubles, edge count int, edges ints, tol double)
     p0, p1 = arrays[3]
