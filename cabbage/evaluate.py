@@ -199,12 +199,16 @@ def empty_row(spec: RunSpec) -> dict[str, Any]:
     return row
 
 
-def run_one(spec: RunSpec) -> dict[str, Any]:
+def run_one(spec: RunSpec, observer: Any = None) -> dict[str, Any]:
     """Grow one random initial mesh and measure it; never raises.
 
     Parameters
     ----------
     spec : RunSpec
+    observer : callable, optional
+        ``observer(sim, stats)`` after every step (a measurement of the trade-off study).  Its
+        wall time is left out of ``seconds`` and ``seconds_per_step``; if it has a
+        ``results()`` method, the dict it returns is merged into the row.
 
     Returns
     -------
@@ -220,6 +224,7 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
     row = empty_row(spec)
     row["worker"] = _worker_name()
     sim = None
+    observed = 0.0
     start = time.perf_counter()
     loop_start = start
     try:
@@ -228,13 +233,22 @@ def run_one(spec: RunSpec) -> dict[str, Any]:
         row["initial_vertices"] = int(V.shape[0])
         sim = Simulation.from_arrays(V, F, params)
         loop_start = time.perf_counter()
-        sim.run(max_vertices=spec.max_vertices, max_steps=spec.max_steps)
+        callback = None
+        if observer is not None:
+            def callback(stats: Any) -> None:
+                nonlocal observed
+                t = time.perf_counter()
+                observer(sim, stats)
+                observed += time.perf_counter() - t
+        sim.run(max_vertices=spec.max_vertices, max_steps=spec.max_steps, callback=callback)
     except Exception as err:  # a failed run is a result, not a crash of the evaluation
         row["failed"] = 1
         row["error"] = _one_line(err)
-    end = time.perf_counter()
+    end = time.perf_counter() - observed
     row["seconds"] = end - start
     row["t_setup"] = loop_start - start
+    if observer is not None and hasattr(observer, "results"):
+        row.update(observer.results())
     if sim is None:
         return row
     _fill_from_simulation(row, sim, spec, end - loop_start)
@@ -835,6 +849,7 @@ def evaluate(
                 r["run"] = spec.index
                 done[spec.index] = r
     todo = [s for s in specs if s.index not in done]
+    code = code_version()  # before the runs: the workers import the code as it is now
     start = time.perf_counter()
 
     def save(row: dict[str, Any]) -> None:
@@ -865,7 +880,7 @@ def evaluate(
         "parameter overrides": ", ".join(f"{k}={v}" for k, v in changed.items()) or
                                "none (Params defaults)",
         "executor": executor,
-        "code": code_version(),
+        "code": code,
         "wall time": f"{wall:.0f} s for the runs done now "
                      f"(sum of per-run times {summary.get('seconds_total', 0.0):.0f} s)",
     }
