@@ -33,7 +33,16 @@ from cabbage.params import Params
 from cabbage.scene import Scene
 from cabbage.simulation import Simulation, Snapshot
 
-__all__ = ["Controller", "Event", "scene_label", "status_line"]
+__all__ = [
+    "Controller",
+    "Event",
+    "check_max_vertices",
+    "check_steps_per_frame",
+    "pick_vertex_id",
+    "reproducing_scene",
+    "scene_label",
+    "status_line",
+]
 
 #: Upper bound of the "stop at" vertex count (the shape module's limit).
 MAX_VERTICES_LIMIT = 1_000_000
@@ -61,6 +70,43 @@ class Event:
     kind: str
     text: str = ""
     level: str = "info"
+
+
+def check_steps_per_frame(n: Any) -> int:
+    """``n`` as a valid steps-per-frame count (1 to 1000); :class:`ParameterError` otherwise."""
+    if isinstance(n, bool) or int(n) != n or not 1 <= n <= 1000:
+        raise ParameterError(f"steps per frame must be a whole number in [1, 1000], got {n}")
+    return int(n)
+
+
+def check_max_vertices(n: Any) -> int:
+    """``n`` as a valid stop-at vertex count (4 to 1,000,000); :class:`ParameterError` otherwise."""
+    if isinstance(n, bool) or int(n) != n or not 4 <= n <= MAX_VERTICES_LIMIT:
+        raise ParameterError(
+            f"stop-at vertex count must be a whole number in [4, {MAX_VERTICES_LIMIT:,}], got {n}"
+        )
+    return int(n)
+
+
+def pick_vertex_id(snapshot: Snapshot, origin: np.ndarray, direction: np.ndarray) -> int | None:
+    """The persistent id of the vertex a click ray selects on ``snapshot``'s mesh.
+
+    The nearest corner of the first triangle hit (:func:`app.picking.pick_vertex`); a ray that
+    just misses the silhouette takes the vertex nearest to it within half an edge length.
+
+    Returns
+    -------
+    int or None
+        The vertex id, ``None`` when the ray hits nothing.
+    """
+    if snapshot.n_faces == 0:
+        return None
+    BE = snapshot.boundary_edges
+    E = BE if len(BE) else snapshot.F[:, :2]
+    V = snapshot.V
+    tolerance = 0.5 * float(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1).mean())
+    i = pick_vertex(V, snapshot.F, origin, direction, tolerance=tolerance)
+    return None if i < 0 else int(snapshot.ids[i])
 
 
 def status_line(snapshot: Snapshot) -> str:
@@ -250,18 +296,11 @@ class Controller:
 
     def set_steps_per_frame(self, n: int) -> None:
         """Steps per published frame while playing, 1 to 1000."""
-        if isinstance(n, bool) or int(n) != n or not 1 <= n <= 1000:
-            raise ParameterError(f"steps per frame must be a whole number in [1, 1000], got {n}")
-        self._steps_per_frame = int(n)
+        self._steps_per_frame = check_steps_per_frame(n)
 
     def set_max_vertices(self, n: int) -> None:
         """Pause once the mesh reaches ``n`` vertices (4 to 1,000,000)."""
-        if isinstance(n, bool) or int(n) != n or not 4 <= n <= MAX_VERTICES_LIMIT:
-            raise ParameterError(
-                f"stop-at vertex count must be a whole number in [4, {MAX_VERTICES_LIMIT:,}], "
-                f"got {n}"
-            )
-        self._max_vertices = int(n)
+        self._max_vertices = check_max_vertices(n)
         self._wake()
 
     def toggle_pick(self, vertex_id: int) -> None:
@@ -294,18 +333,19 @@ class Controller:
         int or None
             The persistent id of the toggled vertex, ``None`` when the ray hit nothing.
         """
-        snap = snapshot or self._snapshot
-        if snap.n_faces == 0:
-            return None
-        BE = snap.boundary_edges
-        E = BE if len(BE) else snap.F[:, :2]
-        tolerance = 0.5 * float(np.linalg.norm(snap.V[E[:, 0]] - snap.V[E[:, 1]], axis=1).mean())
-        i = pick_vertex(snap.V, snap.F, origin, direction, tolerance=tolerance)
-        if i < 0:
-            return None
-        vid = int(snap.ids[i])
-        self.toggle_pick(vid)
+        vid = pick_vertex_id(snapshot or self._snapshot, origin, direction)
+        if vid is not None:
+            self.toggle_pick(vid)
         return vid
+
+    @property
+    def engine_params(self) -> Params:
+        """The parameters the simulation itself holds (pending changes not yet applied)."""
+        return self.sim.params
+
+    def scene_toml(self, step: int) -> str:
+        """The scene file (TOML) that grows the current run again up to ``step``."""
+        return reproducing_scene(self.sim, step).to_toml()
 
     def close(self) -> None:
         """Make :meth:`wait_for_snapshot` and :meth:`wait_for_work` return at once."""

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.controller import Controller, Event, reproducing_scene, status_line
+from app.controller import Controller, Event, status_line
+from app.engine import EngineProcess
 from app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
 from app.gui import GuiHandles, build_gui
 from app.view import Frame, MeshView, build_frame
@@ -145,6 +146,9 @@ class App:
         Start growing at once.
     steps_per_frame, max_vertices : int
         Initial values of the Run controls.
+    engine : {"process", "thread"}
+        Run the simulation in a child process (the default: the engine cannot stall the web
+        server) or in a thread of this process (tests that call the controller directly).
     """
 
     def __init__(
@@ -156,10 +160,19 @@ class App:
         steps_per_frame: int = 1,
         max_vertices: int = 30_000,
         verbose: bool = False,
+        engine: str = "process",
     ) -> None:
         scene = scene or Scene()
-        self.controller = Controller(scene, steps_per_frame=steps_per_frame,
-                                     max_vertices=max_vertices, playing=False)
+        if engine not in ("process", "thread"):
+            raise ValueError(f"engine must be 'process' or 'thread', got {engine!r}")
+        self.engine = engine
+        if engine == "process":
+            self.controller: Controller | EngineProcess = EngineProcess(
+                scene, steps_per_frame=steps_per_frame, max_vertices=max_vertices,
+                playing=playing)
+        else:
+            self.controller = Controller(scene, steps_per_frame=steps_per_frame,
+                                         max_vertices=max_vertices, playing=playing)
         self.server = viser.ViserServer(host=host, port=port, label="Cabbage", verbose=verbose)
         self.view = MeshView(self.server)
         p = self.controller.params
@@ -182,8 +195,6 @@ class App:
         self._panel_start = (self.gui.shape.value, scene.shape_seed)
         self.controller.subscribe(self._on_event)
         self._wire()
-        if playing:
-            self.controller.play()
         self._sync_play()
 
     # ------------------------------------------------------------------ lifecycle
@@ -201,7 +212,10 @@ class App:
 
     def start(self) -> App:
         """Start the simulation and display threads (returns ``self``)."""
-        for name, target in (("cabbage-sim", self._sim_loop), ("cabbage-view", self._view_loop)):
+        loops = [("cabbage-view", self._view_loop)]
+        if self.engine == "thread":
+            loops.append(("cabbage-sim", self._sim_loop))
+        for name, target in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -228,6 +242,7 @@ class App:
     # ------------------------------------------------------------------ worker threads
     def _sim_loop(self) -> None:
         c = self.controller
+        assert isinstance(c, Controller)
         while not self._stop.is_set():
             c.wait_for_work(_POLL)
             if self._stop.is_set():
@@ -519,7 +534,7 @@ class App:
     def scene_toml(self, snap: Snapshot | None = None) -> str:
         """The scene file that reproduces the current run up to the shown step."""
         snap = snap or self.controller.snapshot
-        return reproducing_scene(self.controller.sim, snap.step).to_toml()
+        return self.controller.scene_toml(snap.step)
 
     def _set_recording(self, on: bool) -> None:
         if on and self._recorder is None:

@@ -25,8 +25,8 @@ import struct
 import numpy as np
 from numba import njit
 
-from cabbage.mesh.adjacency import EdgeTable, csr_vertex_faces, edge_table, vertex_normals
-from cabbage.metrics import dihedral_angles, face_quality
+from cabbage.mesh.adjacency import csr_vertex_faces, vertex_normals
+from cabbage.metrics import face_quality
 
 __all__ = [
     "COLOURINGS",
@@ -39,7 +39,9 @@ __all__ = [
     "display_mesh",
     "encode_glb",
     "gaussian_curvature",
+    "half_edge_twins",
     "legend_html",
+    "mesh_stats",
     "orient_faces",
     "srgb_to_linear",
 ]
@@ -111,6 +113,13 @@ def apply_colormap(values: np.ndarray, lo: float, hi: float, anchors: np.ndarray
     return out
 
 
+_C = np.arange(256) / 255.0
+#: sRGB byte -> linear-light byte
+_SRGB_TO_LINEAR = np.rint(
+    255.0 * np.where(_C <= 0.04045, _C / 12.92, ((_C + 0.055) / 1.055) ** 2.4)
+).astype(np.uint8)
+
+
 def srgb_to_linear(rgba: np.ndarray) -> np.ndarray:
     """Convert sRGB-encoded RGBA bytes to linear-light bytes (glTF vertex colours are linear).
 
@@ -121,12 +130,10 @@ def srgb_to_linear(rgba: np.ndarray) -> np.ndarray:
     Returns
     -------
     (n, 4) uint8 array
-        RGB through the sRGB transfer function's inverse; alpha unchanged.
+        RGB through the inverse sRGB transfer function (a 256-entry table); alpha unchanged.
     """
-    c = rgba[:, :3].astype(np.float64) / 255.0
-    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
     out = rgba.copy()
-    out[:, :3] = np.rint(lin * 255.0).astype(np.uint8)
+    out[:, :3] = _SRGB_TO_LINEAR[rgba[:, :3]]
     return out
 
 
@@ -216,53 +223,85 @@ def legend_html(kind: str, lo: float, hi: float) -> str:
 
 
 @njit(cache=True)
-def _orient_faces(F, EF, E):  # pragma: no cover - compiled
-    # F: (m, 3) int64 faces; E, EF: (e, 2) edge endpoints and incident faces.
-    # Returns a copy of F in which faces of each component sharing an edge traverse it in
-    # opposite directions wherever the component is orientable (breadth first from the lowest
-    # face index; on a Möbius band one seam of edges stays inconsistent).
+def _half_edge_twins(F, n_vertices):  # pragma: no cover - compiled
+    # F: (m, 3) int64.  Half-edge h = 3 f + k runs F[f, k] -> F[f, (k + 1) % 3].
+    # Returns twin (3 m,) int64: the other face's half-edge on the same edge, -1 on the
+    # boundary (and for the third and later faces of a non-manifold edge).
+    # Open addressing on the key min * n + max: O(m), no sort.
+    m = F.shape[0]
+    nh = 3 * m
+    size = 1
+    while size < 2 * nh:
+        size *= 2
+    mask = size - 1
+    keys = np.full(size, -1, dtype=np.int64)
+    vals = np.empty(size, dtype=np.int64)
+    twin = np.full(nh, -1, dtype=np.int64)
+    for h in range(nh):
+        f = h // 3
+        k = h - 3 * f
+        a = F[f, k]
+        b = F[f, (k + 1) % 3]
+        if a > b:
+            a, b = b, a
+        key = a * n_vertices + b
+        mixed = key * np.int64(-7046029254386353131)  # 0x9E3779B97F4A7C15, Fibonacci hashing
+        slot = (mixed ^ (mixed >> 32)) & mask
+        while True:
+            if keys[slot] == -1:
+                keys[slot] = key
+                vals[slot] = h
+                break
+            if keys[slot] == key:
+                g = vals[slot]
+                if g >= 0:
+                    twin[g] = h
+                    twin[h] = g
+                    vals[slot] = -2  # paired; later faces on this edge stay unpaired
+                break
+            slot = (slot + 1) & mask
+    return twin
+
+
+@njit(cache=True)
+def _orient_faces(F, twin):  # pragma: no cover - compiled
+    # F: (m, 3) int64 faces; twin: (3 m,) from _half_edge_twins.
+    # Returns a copy of F in which, on each orientable component, neighbouring faces traverse
+    # their shared edge in opposite directions (depth first from the lowest face index; on a
+    # Möbius band one seam of edges stays inconsistent).  Edge directions are read from the
+    # vertices, because swapping two corners of a face renumbers its half-edges.
     m = F.shape[0]
     out = F.copy()
-    FE = np.full((m, 3), -1, dtype=np.int64)
-    cnt = np.zeros(m, dtype=np.int64)
-    for i in range(E.shape[0]):
-        for t in range(2):
-            f = EF[i, t]
-            if f >= 0 and cnt[f] < 3:
-                FE[f, cnt[f]] = i
-                cnt[f] += 1
     seen = np.zeros(m, dtype=np.bool_)
     stack = np.empty(m, dtype=np.int64)
     for seed in range(m):
         if seen[seed]:
             continue
         seen[seed] = True
-        top = 0
-        stack[top] = seed
-        top += 1
+        top = 1
+        stack[0] = seed
         while top > 0:
             top -= 1
             f = stack[top]
             for k in range(3):
-                e = FE[f, k]
-                if e < 0:
+                t = twin[3 * f + k]
+                if t < 0:
                     continue
-                g = EF[e, 0] if EF[e, 1] == f else EF[e, 1]
-                if g < 0 or g == f or seen[g]:
+                g = t // 3
+                if seen[g]:
                     continue
-                a = E[e, 0]
-                b = E[e, 1]
-                # +1 when the face runs a -> b, -1 when b -> a
+                a = F[f, k]
+                b = F[f, (k + 1) % 3]
                 df = 0
                 dg = 0
                 for j in range(3):
                     if out[f, j] == a and out[f, (j + 1) % 3] == b:
                         df = 1
-                    if out[f, j] == b and out[f, (j + 1) % 3] == a:
+                    elif out[f, j] == b and out[f, (j + 1) % 3] == a:
                         df = -1
                     if out[g, j] == a and out[g, (j + 1) % 3] == b:
                         dg = 1
-                    if out[g, j] == b and out[g, (j + 1) % 3] == a:
+                    elif out[g, j] == b and out[g, (j + 1) % 3] == a:
                         dg = -1
                 if df == dg:
                     tmp = out[g, 1]
@@ -272,6 +311,91 @@ def _orient_faces(F, EF, E):  # pragma: no cover - compiled
                 stack[top] = g
                 top += 1
     return out
+
+
+@njit(cache=True)
+def _mesh_stats(V, F, twin, out):  # pragma: no cover - compiled
+    # V: (n, 3) float64, F: (m, 3) int64, twin: (3 m,) int64.
+    # out: (4,) float64 <- (sum of face quality, sum of theta^2 over interior edges,
+    #                       number of interior edges, number of edges).
+    # Face quality (b + c - a)(c + a - b)(a + b - c) / (a b c); theta the dihedral angle of
+    # SPEC section 1 (edge x0 -> x1, opposite x2, x3, N1 = e0 x (x2 - x0),
+    # N2 = (x3 - x0) x e0), whose square needs only |theta| = atan2(|N1 x N2|, N1 . N2).
+    m = F.shape[0]
+    qsum = 0.0
+    for f in range(m):
+        i = F[f, 0]
+        j = F[f, 1]
+        k = F[f, 2]
+        a = np.sqrt((V[j, 0] - V[k, 0]) ** 2 + (V[j, 1] - V[k, 1]) ** 2 + (V[j, 2] - V[k, 2]) ** 2)
+        b = np.sqrt((V[k, 0] - V[i, 0]) ** 2 + (V[k, 1] - V[i, 1]) ** 2 + (V[k, 2] - V[i, 2]) ** 2)
+        c = np.sqrt((V[i, 0] - V[j, 0]) ** 2 + (V[i, 1] - V[j, 1]) ** 2 + (V[i, 2] - V[j, 2]) ** 2)
+        den = a * b * c
+        if den > 0.0:
+            q = (b + c - a) * (c + a - b) * (a + b - c) / den
+            qsum += min(max(q, 0.0), 1.0)
+    tsum = 0.0
+    n_int = 0
+    n_edges = 0
+    for h in range(3 * m):
+        t = twin[h]
+        if t >= 0 and t < h:
+            continue  # each interior edge once
+        n_edges += 1
+        if t < 0:
+            continue
+        f = h // 3
+        k = h - 3 * f
+        g = t // 3
+        kt = t - 3 * g
+        x0 = F[f, k]
+        x1 = F[f, (k + 1) % 3]
+        x2 = F[f, (k + 2) % 3]
+        x3 = F[g, (kt + 2) % 3]
+        e0x = V[x1, 0] - V[x0, 0]
+        e0y = V[x1, 1] - V[x0, 1]
+        e0z = V[x1, 2] - V[x0, 2]
+        ux = V[x2, 0] - V[x0, 0]
+        uy = V[x2, 1] - V[x0, 1]
+        uz = V[x2, 2] - V[x0, 2]
+        wx = V[x3, 0] - V[x0, 0]
+        wy = V[x3, 1] - V[x0, 1]
+        wz = V[x3, 2] - V[x0, 2]
+        n1x = e0y * uz - e0z * uy
+        n1y = e0z * ux - e0x * uz
+        n1z = e0x * uy - e0y * ux
+        n2x = wy * e0z - wz * e0y
+        n2y = wz * e0x - wx * e0z
+        n2z = wx * e0y - wy * e0x
+        cx = n1y * n2z - n1z * n2y
+        cy = n1z * n2x - n1x * n2z
+        cz = n1x * n2y - n1y * n2x
+        theta = np.arctan2(
+            np.sqrt(cx * cx + cy * cy + cz * cz), n1x * n2x + n1y * n2y + n1z * n2z
+        )
+        tsum += theta * theta
+        n_int += 1
+    out[0] = qsum
+    out[1] = tsum
+    out[2] = n_int
+    out[3] = n_edges
+
+
+def half_edge_twins(F: np.ndarray, n_vertices: int) -> np.ndarray:
+    """The twin of every half-edge (``3 f + k`` runs ``F[f, k] -> F[f, (k + 1) % 3]``).
+
+    Parameters
+    ----------
+    F : (m, 3) int64 array
+    n_vertices : int
+
+    Returns
+    -------
+    (3 m,) int64 array
+        The half-edge of the neighbouring face on the same edge, ``-1`` on the boundary.
+    """
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    return _half_edge_twins(F, np.int64(n_vertices))
 
 
 def orient_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
@@ -291,12 +415,46 @@ def orient_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
     F = np.ascontiguousarray(F, dtype=np.int64)
     if len(F) == 0:
         return F.copy()
-    E, EF, _, _ = edge_table(F, n_vertices)
-    return _orient_faces(F, EF, E)
+    return _orient_faces(F, half_edge_twins(F, n_vertices))
+
+
+def mesh_stats(V: np.ndarray, F: np.ndarray, twin: np.ndarray | None = None) -> dict[str, float]:
+    """Quality numbers for the plots in one pass (tested against :mod:`cabbage.metrics`).
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+    F : (m, 3) int64 array
+    twin : (3 m,) int64 array, optional
+        :func:`half_edge_twins` of ``F`` if already built.
+
+    Returns
+    -------
+    dict
+        ``face_quality_mean`` (2 r_in / r_circ), ``dihedral_sq_mean`` (mean of theta^2 over
+        interior edges, rad^2; NaN without interior edges), ``valence_mean`` (2 edges / used
+        vertices) and ``edges``.
+    """
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if len(F) == 0:
+        nan = float("nan")
+        return {"face_quality_mean": nan, "dihedral_sq_mean": nan, "valence_mean": nan,
+                "edges": 0}
+    twin = half_edge_twins(F, len(V)) if twin is None else twin
+    out = np.zeros(4)
+    _mesh_stats(V, F, twin, out)
+    used = np.count_nonzero(np.bincount(F.ravel(), minlength=len(V)))
+    return {
+        "face_quality_mean": float(out[0] / len(F)),
+        "dihedral_sq_mean": float(out[1] / out[2]) if out[2] else float("nan"),
+        "valence_mean": float(2.0 * out[3] / used),
+        "edges": int(out[3]),
+    }
 
 
 def display_mesh(
-    V: np.ndarray, F: np.ndarray, et: EdgeTable | None = None
+    V: np.ndarray, F: np.ndarray, twin: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """Faces re-wound for display and the matching unit vertex normals.
 
@@ -304,8 +462,8 @@ def display_mesh(
     ----------
     V : (n, 3) float64 array
     F : (m, 3) int64 array
-    et : EdgeTable, optional
-        ``edge_table(F, n)`` if already built.
+    twin : (3 m,) int64 array, optional
+        :func:`half_edge_twins` of ``F`` if already built.
 
     Returns
     -------
@@ -319,8 +477,8 @@ def display_mesh(
     n = len(V)
     if len(F) == 0:
         return F.copy(), np.tile([0.0, 0.0, 1.0], (n, 1))
-    et = et or edge_table(F, n)
-    Fo = _orient_faces(F, et.EF, et.E)
+    twin = half_edge_twins(F, n) if twin is None else twin
+    Fo = _orient_faces(F, twin)
     fptr, fidx = csr_vertex_faces(Fo, np.int64(n))
     return Fo, vertex_normals(V, Fo, fptr, fidx)
 
@@ -470,14 +628,16 @@ def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
     boundary[BE.ravel()] = True
     values, lo, hi = colour_values(V, F, snapshot.growth, boundary, colouring)
     rgba = apply_colormap(values, lo, hi, COLOURINGS[colouring].anchors)
-    et = edge_table(F, n)
-    Fo, N = display_mesh(V, F, et)
+    twin = half_edge_twins(F, n)
+    Fo, N = display_mesh(V, F, twin)
     glb = encode_glb(V, Fo, srgb_to_linear(rgba), N)
-    quality = face_quality(V, F)
-    theta = dihedral_angles(V, F, et.E, et.EO)
-    used = np.count_nonzero(np.bincount(F.ravel(), minlength=n))
-    lengths = np.linalg.norm(V[et.E[:, 0]] - V[et.E[:, 1]], axis=1)
-    mean_edge = float(lengths.mean()) if len(lengths) else 1.0
+    stats = mesh_stats(V, F, twin)
+    if len(BE):
+        mean_edge = float(np.linalg.norm(V[BE[:, 0]] - V[BE[:, 1]], axis=1).mean())
+    elif len(F):
+        mean_edge = float(np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean())
+    else:
+        mean_edge = 1.0
     picked = np.asarray(snapshot.picked, dtype=bool)
     sources = np.asarray(snapshot.sources, dtype=bool) & ~picked
     return Frame(
@@ -493,9 +653,9 @@ def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
         marker_size=0.5 * mean_edge,
         legend=legend_html(colouring, lo, hi),
         colouring=colouring,
-        mean_face_quality=float(quality.mean()) if len(quality) else float("nan"),
-        mean_dihedral_sq=float(np.mean(theta**2)) if len(theta) else float("nan"),
-        mean_valence=2.0 * len(et.E) / used if used else float("nan"),
+        mean_face_quality=stats["face_quality_mean"],
+        mean_dihedral_sq=stats["dihedral_sq_mean"],
+        mean_valence=stats["valence_mean"],
         bbox=np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3)),
     )
 

@@ -75,45 +75,60 @@ def browser():
 def app():
     from app.main import App
 
-    a = App(host="127.0.0.1", port=0).start()  # the defaults `cabbage app` uses
+    a = App(host="127.0.0.1", port=0).start()  # what `cabbage app` runs: engine in a process
     yield a
     a.stop()
 
 
-@pytest.fixture(scope="module")
-def page(browser, app):
-    pg = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
-    pg.goto(app.url)
-    yield pg
-    pg.close()
+_CLICK_BUTTON = """text => {
+    const b = [...document.querySelectorAll('button')].find(e => e.textContent.trim() === text);
+    if (!b || b.disabled) return false;
+    b.click();
+    return true;
+}"""
 
 
-def test_grow_slide_pick_download(app, page, tmp_path):
+def _click_button(page, text: str) -> None:
+    """Click the panel button labelled ``text`` (one round trip; the canvas gets real clicks)."""
+    assert page.evaluate(_CLICK_BUTTON, text), f"no enabled button {text!r}"
+
+
+def test_grow_slide_pick_download_in_two_tabs(app, browser, tmp_path):
+    page = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
+    other = browser.new_page(viewport=VIEWPORT)  # a second tab on the same simulation
+    try:
+        page.goto(app.url)
+        other.goto(app.url, wait_until="commit")  # let it load while the first tab works
+        _check_first_tab(app, page, tmp_path)
+        _check_second_tab(app, page, other)
+    finally:
+        other.close()
+        page.close()
+
+
+def _check_first_tab(app, page, tmp_path: Path) -> None:
     # The default scene starts growing at once and the status line counts vertices up.
-    first = _wait(lambda: _status(page), 40, "the status line")
+    first = _wait(lambda: _status(page), 60, "the status line")
     _wait(lambda: (s := _status(page)) and s[1] > first[1] and s[0] > first[0], 40,
           "the vertex count to grow")
 
     # Pause from the page (the growth is fast; what follows wants a still mesh), then one step.
-    page.get_by_role("button", name="Pause").click(force=True)
+    _click_button(page, "Pause")
     _wait(lambda: not app.controller.playing, 15, "the simulation to pause")
-    _wait(lambda: page.get_by_role("button", name="Play").count() == 1, 15, "the Play button")
-    paused_at = _wait(lambda: _status(page) if _status(page)[0] == app.controller.sim.step_count
-                      else None, 15, "the status line to show the paused step")
-    page.get_by_role("button", name="Step").click(force=True)
+    paused_at = _wait(lambda: (s := _status(page)) and s[0] == app.controller.snapshot.step
+                      and s, 15, "the status line to show the paused step")
+    _click_button(page, "Step")  # the button reads "Play" now; Step is enabled
     _wait(lambda: _status(page)[0] == paused_at[0] + 1, 20, "one step from the Step button")
 
     # The three paper sliders are there under their names; moving one by keyboard changes the
-    # engine's parameter (four steps of 0.0005 from the default 0.01), without a restart.
+    # engine's parameter (End: to the top of the paper's range), without a restart.
     for label in ("steepness", "cutoff", "bending stiffness"):  # the last one keeps the focus
         assert _focus_slider(page, label) is not None, f"no slider labelled {label!r}"
-    sim_before = app.controller.sim
-    for _ in range(4):
-        page.keyboard.press("ArrowRight")
-    _wait(lambda: abs(app.controller.sim.params.bending_stiffness - 0.012) < 1e-9, 20,
-          "bending_stiffness = 0.012 in the engine")
-    assert app.controller.sim is sim_before
-    time.sleep(0.5)
+    step_before = app.controller.snapshot.step
+    page.keyboard.press("End")
+    _wait(lambda: app.controller.engine_params.bending_stiffness == 0.03, 20,
+          "bending_stiffness = 0.03 in the engine")
+    assert app.controller.snapshot.step == step_before  # the same run, not a restart
 
     # The canvas shows the mesh in the growth colormap: yellow sources at the rim, a dark
     # purple interior and blue-green in between.
@@ -121,22 +136,34 @@ def test_grow_slide_pick_download(app, page, tmp_path):
     page.screenshot(path=str(shot), timeout=60_000)
     _assert_coloured_mesh(shot)
 
-    # A click on the middle of the canvas lands on the mesh and picks a source.
+    # A real click on the middle of the canvas lands on the mesh and picks a source.
     before = _status(page)
     page.mouse.click(VIEWPORT["width"] // 2, VIEWPORT["height"] // 2)
     after = _wait(lambda: (s := _status(page)) and s[3] == before[3] + 1 and s, 20,
                   "'1 picked' in the status line")
-    assert len(app.controller.sim.picked_ids) == 1
+    assert app.controller.snapshot.picked.sum() == 1
     assert after[2] == before[2] + 1  # the picked vertex counts among the sources
 
     # Download the PLY: it loads back with the vertex count of the status line and with the
     # growth factors, the picked vertex flagged.
     with page.expect_download(timeout=30_000) as info:
-        page.get_by_role("button", name="PLY").click(force=True)
+        _click_button(page, "PLY")
     path = tmp_path / info.value.suggested_filename
     info.value.save_as(path)
     assert path.suffix == ".ply"
     _assert_ply(path, n_vertices=after[1])
+
+
+def _check_second_tab(app, page, other) -> None:
+    # The second tab shows the same state, and steering it moves the first tab's controls.
+    _wait(lambda: _status(other) == _status(page), 60, "the same status in both tabs")
+    assert _focus_slider(other, "bending stiffness") == "0.03"
+    assert _focus_slider(other, "cutoff") == "0.5"
+    other.keyboard.press("ArrowLeft")
+    _wait(lambda: abs(app.controller.engine_params.cutoff - 0.49) < 1e-9, 20,
+          "cutoff = 0.49 in the engine")
+    _wait(lambda: _focus_slider(page, "cutoff") == "0.49", 20,
+          "the first tab's cutoff slider to follow")
 
 
 def _assert_coloured_mesh(path: Path) -> None:
@@ -164,22 +191,3 @@ def _assert_ply(path: Path, n_vertices: int) -> None:
     assert raw["picked"].sum() == 1
     assert 0.0 <= raw["growth"].min() and raw["growth"].max() <= 1.0
     assert raw["source"][raw["picked"] == 1][0] == 1  # the picked vertex is a growth source
-
-
-def test_a_second_tab_shows_and_steers_the_same_simulation(app, browser, page):
-    other = browser.new_page(viewport=VIEWPORT)
-    try:
-        other.goto(app.url)
-        _wait(lambda: _status(other), 40, "the status line in the second tab")
-        _wait(lambda: _status(other) == _status(page), 20, "the same status in both tabs")
-        shown = _focus_slider(other, "bending stiffness")
-        assert float(shown) == app.controller.params.bending_stiffness == 0.012
-        # steer from the second tab; the first tab's slider follows
-        assert _focus_slider(other, "cutoff") == "0.5"
-        other.keyboard.press("ArrowLeft")
-        _wait(lambda: abs(app.controller.sim.params.cutoff - 0.49) < 1e-9, 20,
-              "cutoff = 0.49 in the engine")
-        _wait(lambda: _focus_slider(page, "cutoff") == "0.49", 20,
-              "the first tab's cutoff slider to follow")
-    finally:
-        other.close()

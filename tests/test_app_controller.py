@@ -288,6 +288,36 @@ def test_orient_faces_winds_orientable_shapes_consistently(kind):
         assert bad == 0
 
 
+@pytest.mark.parametrize("kind", ["disk", "mobius", "punctured-torus"])
+def test_half_edge_twins_and_stats_agree_with_the_engine_tables(kind):
+    from app.view import half_edge_twins, mesh_stats
+    from cabbage.metrics import mesh_metrics
+
+    V, F = make_shape(kind, seed=2)
+    twin = half_edge_twins(F, len(V))
+    et = edge_table(F, len(V))
+    pairs = {tuple(sorted((h // 3, t // 3))) for h, t in enumerate(twin) if t >= 0}
+    interior = et.EF[:, 1] >= 0
+    assert pairs == {tuple(sorted(p)) for p in et.EF[interior].tolist()}
+    assert (twin < 0).sum() == (~interior).sum()
+    for h, t in enumerate(twin):  # a twin runs along the same two vertices
+        if t >= 0:
+            f, k, g, j = h // 3, h % 3, t // 3, t % 3
+            assert {F[f, k], F[f, (k + 1) % 3]} == {F[g, j], F[g, (j + 1) % 3]}
+    ours, ref = mesh_stats(V, F, twin), mesh_metrics(V, F, intersections=False)
+    for key in ("face_quality_mean", "dihedral_sq_mean", "valence_mean"):
+        assert ours[key] == pytest.approx(ref[key], rel=1e-9), key
+    assert ours["edges"] == ref["edges"]
+
+
+def test_half_edge_twins_leave_a_third_face_unpaired():
+    from app.view import half_edge_twins
+
+    F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]], dtype=np.int64)  # edge 0-1 in three faces
+    twin = half_edge_twins(F, 5)
+    assert (twin >= 0).sum() == 2 and twin[0] == 3 and twin[3] == 0
+
+
 def _inconsistent_edges(F, n):
     """Interior edges that both faces traverse in the same direction (brute force)."""
     seen = {}
@@ -423,7 +453,7 @@ def test_png_and_scene_download(paused):
 def app():
     from app.main import App
 
-    a = App(port=0, playing=False)
+    a = App(port=0, playing=False, engine="thread")
     yield a
     a.server.stop()
 
@@ -469,3 +499,52 @@ def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
     app.controller.advance()
     assert app.gui.sources.value == "both"
     assert app.scene_toml().count("pick") >= 1
+
+
+# ---------------------------------------------------------------- the engine process
+
+
+def test_engine_process_applies_commands_and_reports_back():
+    from app.engine import EngineProcess
+
+    eng = EngineProcess(Scene(shape="disk"), playing=False)
+    events = []
+    eng.subscribe(events.append)
+    try:
+        assert eng.snapshot.step == 0 and eng.alive
+        with pytest.raises(ParameterError, match="cutoff"):
+            eng.set_param("cutoff", 2.0)  # refused here, at once
+        eng.set_param("cutoff", 0.4)
+        assert eng.params.cutoff == 0.4  # shown at once, applied by the child
+        _until(lambda: eng.engine_params.cutoff == 0.4, "the child to apply cutoff")
+        v = eng.version
+        eng.request_step()
+        snap, v2 = eng.wait_for_snapshot(v, timeout=60)
+        assert v2 > v and snap.step == 1
+        k = _interior_vertex(snap)
+        origin = snap.V[k] + np.array([0.0, 0.0, 2.0])
+        vid = eng.pick_ray(origin, snap.V[k] - origin)
+        assert vid == int(snap.ids[k])
+        _until(lambda: eng.snapshot.picked.sum() == 1, "the pick to come back")
+        assert eng.engine_params.sources == "both"
+        assert any(e.kind == "params" for e in events)
+        text = eng.scene_toml(eng.snapshot.step)
+        scene = Scene.from_toml(text)
+        assert scene.max_steps == 1 and scene.params.cutoff == 0.5  # initial params...
+        assert any(e.get("set", {}).get("cutoff") == 0.4 for e in scene.schedule)  # ...+ change
+        eng.play()
+        _until(lambda: eng.snapshot.step >= 3, "steps while playing")
+        eng.pause()
+        _until(lambda: not eng.playing, "pause")
+    finally:
+        eng.close()
+    assert not eng.alive
+
+
+def _until(cond, what, timeout=60.0):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
