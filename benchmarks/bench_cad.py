@@ -17,6 +17,7 @@ import numpy as np
 
 from cabbage.cad.pipeline import convert, write_outputs
 from cabbage.cad.samples import ruffled_disk
+from cabbage.cad.topology import boundary_halfedges
 
 
 def run_one(label: str, V: np.ndarray, F: np.ndarray, thickness: float, step: bool) -> None:
@@ -64,8 +65,12 @@ def _section(V: np.ndarray, T: np.ndarray, normal: np.ndarray) -> list[np.ndarra
     return segs
 
 
-def render(result, path: str) -> None:
-    """Save a picture: the quad sheet, the smooth closed solid, and a close-up of its rim."""
+def render(result, path: str, crest: bool = True) -> None:
+    """Save a picture: the quad sheet, the smooth closed solid, and a section through its rim.
+
+    ``crest``: the section runs along a crest of the analytic ruffled disk; otherwise it is the
+    vertical plane through the rim vertex of largest x, along x.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -105,19 +110,33 @@ def render(result, path: str) -> None:
         ax.view_init(elev=28, azim=-60)
         ax.set_axis_off()
         ax.set_title(title)
-    # a vertical section along the crest of one ruffle (theta = pi / 10, where the sheet is
-    # level across the section) near the rim: the thickness and the creased rim wall
-    th = np.pi / 10
-    along = np.array([np.cos(th), np.sin(th), 0.0])
+    # a vertical section near the rim: the thickness and the creased rim wall
+    if crest:  # along a crest of the ruffled disk, where the sheet is level across the plane
+        th = np.pi / 10
+        along = np.array([np.cos(th), np.sin(th), 0.0])
+        normal = np.array([-np.sin(th), np.cos(th), 0.0])
+        origin = np.zeros(3)
+    else:
+        rim = result.sheet.V[np.unique(boundary_halfedges(result.sheet.Q, result.sheet.V.shape[0]))]
+        origin = rim[np.argmax(rim[:, 0])]
+        along, normal = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
     ax = fig.add_subplot(1, 3, 3)
-    for seg in _section(Vs, Ts, np.array([-np.sin(th), np.cos(th), 0.0])):
-        if np.all(seg @ along > 0):
-            ax.plot(seg @ along, seg[:, 2], color=(0.55, 0.33, 0.12), lw=1.5)
-    ax.set_xlim(0.80, 1.02)
-    ax.set_ylim(0.08, 0.30)
+    s_rim = float(origin @ along) if not crest else 1.0
+    span = 0.2 * float(np.ptp(Vs, axis=0).max()) if not crest else 0.2
+    z_lo, z_hi = np.inf, -np.inf
+    for seg in _section(Vs - origin, Ts, normal):
+        seg = seg + origin
+        s_ = seg @ along
+        if np.all(s_ > s_rim - span) and np.all(s_ < s_rim + 0.1 * span):
+            ax.plot(s_, seg[:, 2], color=(0.55, 0.33, 0.12), lw=1.5)
+            z_lo, z_hi = min(z_lo, seg[:, 2].min()), max(z_hi, seg[:, 2].max())
+    ax.set_xlim(s_rim - span, s_rim + 0.1 * span)
+    if np.isfinite(z_lo):
+        mid = 0.5 * (z_lo + z_hi)
+        ax.set_ylim(mid - 0.55 * span, mid + 0.55 * span)
     ax.set_aspect("equal")
-    ax.set_title(f"section along a crest at the rim (thickness {result.solid.thickness:g})")
-    ax.set_xlabel("distance from centre")
+    ax.set_title(f"section at the rim (thickness {result.solid.thickness:g})")
+    ax.set_xlabel("x" if not crest else "distance from centre")
     ax.set_ylabel("z")
     fig.subplots_adjust(left=0, right=0.98, bottom=0.1, top=0.93, wspace=0.05)
     fig.savefig(path)
@@ -132,17 +151,22 @@ def main() -> None:
     ap.add_argument("--thickness", type=float, default=0.03)
     ap.add_argument("--picture", default=None, help="save a picture of the first input here")
     args = ap.parse_args()
-    if args.picture:
+    if args.picture and args.mesh:
+        from cabbage.mesh.io import read_mesh
+
+        m = read_mesh(args.mesh)
+        render(convert(m.V, m.F, args.thickness, side="outer"), args.picture, crest=False)
+    elif args.picture:
         render(convert(*ruffled_disk(h=0.04), args.thickness, side="outer"), args.picture)
     # warm the numba caches so the first row is not a compile time
     convert(*ruffled_disk(h=0.1), 0.03)
-    for h in [float(x) for x in args.sizes.split(",")]:
+    for h in [float(x) for x in args.sizes.split(",") if x.strip()]:
         run_one(f"ruffled disk h={h}", *ruffled_disk(h=h), args.thickness, args.step)
     if args.mesh:
-        import trimesh
+        from cabbage.mesh.io import read_mesh
 
-        m = trimesh.load(args.mesh, force="mesh", process=False)
-        run_one(args.mesh, np.asarray(m.vertices), np.asarray(m.faces), args.thickness, args.step)
+        m = read_mesh(args.mesh)
+        run_one(args.mesh, m.V, m.F, args.thickness, args.step)
 
 
 if __name__ == "__main__":

@@ -259,7 +259,8 @@ def safe_thicken(
     if inv:
         what.append(f"{inv} folded faces")
     safe = f"the largest safe thickness is about {lo:.4g}" if lo > 0 else (
-        "no thickness tried was safe (the sheet may already intersect itself)"
+        f"even {thickness / 2**steps:.3g} is not safe: the sheet has folds too sharp to offset "
+        "to this side (try --side both, --subdivide 1 or a larger --fraction)"
     )
     raise MeshError(
         f"thickness {thickness:g} ({side}) makes the shell intersect itself "

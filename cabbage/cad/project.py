@@ -100,17 +100,22 @@ def closest_points_on_segments(Pq, A, B):  # pragma: no cover - compiled
     out = np.empty_like(Pq)
     dist = np.empty(Pq.shape[0])
     for q in range(Pq.shape[0]):
+        px, py, pz = Pq[q, 0], Pq[q, 1], Pq[q, 2]
         best = np.inf
+        bx = by = bz = 0.0
         for s in range(A.shape[0]):
-            d = B[s] - A[s]
-            L2 = d @ d
+            ax, ay, az = A[s, 0], A[s, 1], A[s, 2]
+            dx, dy, dz = B[s, 0] - ax, B[s, 1] - ay, B[s, 2] - az
+            L2 = dx * dx + dy * dy + dz * dz
             t = 0.0
             if L2 > 0.0:
-                t = min(max((Pq[q] - A[s]) @ d / L2, 0.0), 1.0)
-            x = A[s] + t * d
-            e = (x[0] - Pq[q, 0]) ** 2 + (x[1] - Pq[q, 1]) ** 2 + (x[2] - Pq[q, 2]) ** 2
+                t = ((px - ax) * dx + (py - ay) * dy + (pz - az) * dz) / L2
+                t = min(max(t, 0.0), 1.0)
+            x, y, z = ax + t * dx, ay + t * dy, az + t * dz
+            e = (x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2
             if e < best:
                 best = e
-                out[q] = x
+                bx, by, bz = x, y, z
+        out[q, 0], out[q, 1], out[q, 2] = bx, by, bz
         dist[q] = np.sqrt(best)
     return out, dist

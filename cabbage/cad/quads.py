@@ -100,6 +100,9 @@ def _validate(
         raise MeshError("quad mesh has a different topology (Euler characteristic)")
     if len(boundary_loops(Qo, Vq.shape[0])) != loops:
         raise MeshError("quad mesh has a different number of boundary loops")
+    from cabbage.cad.offset import sheet_normals
+
+    sheet_normals(Vq, Qo)  # raises at a non-manifold vertex
     return Qo, orientable
 
 
@@ -240,10 +243,9 @@ def quad_remesh(
     if method == "split" or method == "auto":
         sources.append(_split_candidates(V, F, target))
     last = "no attempt"
+    best: tuple[int, QuadMesh] | None = None
     for Vq, Q in (cand for source in sources for cand in source):
         try:
-            if Q.shape[0] == 0 or Q.shape[1] != 4:
-                raise MeshError("quad remeshing returned no quads")
             Vq, Q = _clean(Vq, Q)
             Qo, orientable = _validate(Vq, Q, euler, loops)
             if not orientable_input and not 0.15 <= Vq.shape[0] / n <= 0.6:
@@ -251,26 +253,93 @@ def quad_remesh(
         except MeshError as exc:
             last = str(exc)
             continue
-        # back onto the surface, then the rim onto the input rim
-        Vq = closest_points_on_mesh(Vq, V, F)
+        # back onto the surface and the rim onto the input rim; where that makes the quads
+        # cross (closest points can jump between the layers of a tight curl), the rim alone,
+        # then the positions as remeshed
         qb = np.unique(boundary_halfedges(Qo, Vq.shape[0]))
-        snapped, _ = closest_points_on_segments(np.ascontiguousarray(Vq[qb]), A, Bend)
-        Vq[qb] = snapped
-        if check_intersections and self_intersecting_faces(Vq, triangulate_quads(Qo, Vq)).any():
-            last = "quad mesh intersects itself"
-            continue
-        E = polygon_edges(Qo, Vq.shape[0]).E
-        mean_edge = float(np.linalg.norm(Vq[E[:, 0]] - Vq[E[:, 1]], axis=1).mean())
-        return QuadMesh(
-            V=Vq,
-            Q=Qo,
-            orientable=orientable,
-            boundary_deviation=boundary_deviation(Vq, Qo, V, F),
-            mean_edge=mean_edge,
-        )
+        rim = np.zeros(Vq.shape[0], dtype=bool)
+        rim[qb] = True
+        projected = closest_points_on_mesh(Vq, V, F)
+        for base in (projected, Vq):
+            X = base.copy()
+            X[qb], _ = closest_points_on_segments(np.ascontiguousarray(X[qb]), A, Bend)
+            for Xv in [X, base] if base is Vq else [X]:
+                Xv = _untangle(Xv, Qo, V, F, rim)
+                E = polygon_edges(Qo, Xv.shape[0]).E
+                mean_edge = float(np.linalg.norm(Xv[E[:, 0]] - Xv[E[:, 1]], axis=1).mean())
+                dev = boundary_deviation(Xv, Qo, V, F)
+                if dev >= mean_edge:
+                    last = "quad rim more than one edge length from the input rim"
+                    continue
+                if check_intersections and self_intersecting_faces(
+                    Xv, triangulate_quads(Qo, Xv)
+                ).any():
+                    last = "quad mesh intersects itself"
+                    continue
+                folds = int(folded_corners(Xv, Qo).sum())
+                result = QuadMesh(
+                    V=Xv, Q=Qo, orientable=orientable, boundary_deviation=dev, mean_edge=mean_edge
+                )
+                if folds == 0:
+                    return result
+                if best is None or folds < best[0]:
+                    best = (folds, result)
+                last = "quad mesh has folded vertex umbrellas"
+                break  # the next variants only move vertices less carefully
+    if best is not None:
+        return best[1]  # a few sharp folds: the offset's safety check decides
     raise MeshError(
         f"quad remeshing failed ({last}); try --subdivide 1 or a finer input mesh"
     )
+
+
+def folded_corners(X: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(m, 4) bool: quad corners whose corner triangle turns against the vertex normal.
+
+    The corner triangle of corner ``c`` is ``(Q[c-1], Q[c], Q[c+1])``; its normal, signed by the
+    corner's umbrella sign, should point to the same side as the vertex normal.  A corner that
+    does not marks a folded vertex umbrella (faces sharing the vertex overlap), which the
+    self-intersection test does not see but the offset turns into crossings.
+    """
+    from cabbage.cad.offset import sheet_normals
+
+    N, S = sheet_normals(X, Q)
+    out = np.zeros(Q.shape, dtype=bool)
+    for c in range(4):
+        v, a, b = Q[:, c], Q[:, (c + 1) % 4], Q[:, (c - 1) % 4]
+        n = np.cross(X[a] - X[v], X[b] - X[v])
+        out[:, c] = np.einsum("ij,ij->i", n, N[v]) * S[:, c] <= 0.0
+    return out
+
+
+def _untangle(
+    X: np.ndarray, Q: np.ndarray, V: np.ndarray, F: np.ndarray, rim: np.ndarray, rounds: int = 6
+) -> np.ndarray:
+    """Move vertices at and around folded corners to their neighbours' mean, back on the surface.
+
+    Parameters: ``X`` (n', 3) quad positions, ``Q`` (m', 4), the input surface ``(V, F)``, and
+    ``rim`` (n',) bool for quad vertices on the rim (left in place).  Returns new positions.
+    """
+    X = X.copy()
+    E = polygon_edges(Q, X.shape[0]).E
+    for _ in range(rounds):
+        bad = np.unique(Q[folded_corners(X, Q)])
+        if bad.size == 0:
+            break
+        # grow the region by one ring so the neighbours make room too
+        sel = np.zeros(X.shape[0], dtype=bool)
+        sel[bad] = True
+        ring = sel[E[:, 0]] | sel[E[:, 1]]
+        sel[E[ring].reshape(-1)] = True
+        sel &= ~rim
+        acc = np.zeros_like(X)
+        cnt = np.zeros(X.shape[0])
+        np.add.at(acc, E[:, 0], X[E[:, 1]])
+        np.add.at(acc, E[:, 1], X[E[:, 0]])
+        np.add.at(cnt, E.reshape(-1), 1.0)
+        idx = np.flatnonzero(sel)
+        X[idx] = closest_points_on_mesh(acc[idx] / cnt[idx, None], V, F)
+    return X
 
 
 def boundary_deviation(Vq: np.ndarray, Q: np.ndarray, V: np.ndarray, F: np.ndarray) -> float:
