@@ -24,7 +24,14 @@ from cabbage.cad.project import (
     closest_points_on_mesh,
     closest_points_on_segments,
 )
-from cabbage.cad.quads import _split_quads, boundary_deviation, euler_characteristic, quad_remesh
+from cabbage.cad.quads import (
+    _split_quads,
+    _untangle,
+    boundary_deviation,
+    euler_characteristic,
+    folded_corners,
+    quad_remesh,
+)
 from cabbage.cad.samples import curled_strip, mobius_band, ruffled_disk
 from cabbage.cad.step import read_step_volume, write_step
 from cabbage.cad.subdivide import loop_subdivide
@@ -244,6 +251,26 @@ def test_quad_remesh_properties(disk, disk_quads):
     rim = np.unique(boundary_halfedges(qm.Q, qm.V.shape[0]))
     assert np.all(np.abs(np.hypot(qm.V[rim, 0], qm.V[rim, 1]) - 1.0) < 0.01)
     assert not self_intersecting_faces(qm.V, triangulate_quads(qm.Q, qm.V)).any()
+
+
+def test_folded_umbrella_found_and_untangled():
+    nu = nv = 7
+    x, y = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
+    V = np.c_[x.ravel(), y.ravel(), np.zeros(nu * nv)]
+    Q = grid_quads(nu, nv)
+    assert not folded_corners(V, Q).any()
+    X = V.copy()
+    v = 3 * nv + 3  # an interior vertex pushed past its right-hand neighbours
+    X[v, 0] += 2.5 / (nu - 1)
+    fc = folded_corners(X, Q)
+    assert fc.any() and v in Q[fc]
+    # the flat surface itself, as triangles, is what the vertices are put back onto
+    T = triangulate_quads(Q, V)
+    rim = np.zeros(nu * nv, dtype=bool)
+    rim[np.unique(boundary_halfedges(Q, nu * nv))] = True
+    Y = _untangle(X, Q, V, T, rim)
+    assert not folded_corners(Y, Q).any()
+    assert np.allclose(Y[:, 2], 0.0) and np.array_equal(Y[rim], X[rim])
 
 
 def test_quad_fraction_out_of_range(disk):
