@@ -65,28 +65,41 @@ def quads_to_brep(V: np.ndarray, Q: np.ndarray):
     MeshError
         If openNURBS cannot make a valid closed Brep of it.
     """
+
+    enc, raw = _bilinear_archive(V, Q)
+    enc["data"] = base64.b64encode(bytes(raw)).decode("ascii")
+    return _decoded_solid(enc, "")
+
+
+def _bilinear_archive(V: np.ndarray, Q: np.ndarray) -> tuple[dict, bytearray]:
+    """openNURBS' closed bilinear Brep of the quads, serialised, with edge tolerances set."""
     import rhino3dm
 
     mesh = rhino3dm.Mesh()
-    for x, y, z in np.asarray(V, dtype=np.float64):
-        mesh.Vertices.Add(float(x), float(y), float(z))
-    for a, b, c, d in np.asarray(Q, dtype=np.int64):
-        mesh.Faces.AddFace(int(a), int(b), int(c), int(d))
+    for x, y, z in np.asarray(V, dtype=np.float64).tolist():
+        mesh.Vertices.Add(x, y, z)
+    for a, b, c, d in np.asarray(Q, dtype=np.int64).tolist():
+        mesh.Faces.AddFace(a, b, c, d)
     brep = rhino3dm.Brep.CreateFromMesh(mesh, True)
     if brep is None:
         raise MeshError("openNURBS could not make a polysurface of the quad mesh")
-    enc = brep.Encode()
+    enc = dict(brep.Encode())
     raw = bytearray(base64.b64decode(enc["data"]))
     _set_unset_edge_tolerances(raw)
-    enc = dict(enc)
-    enc["data"] = base64.b64encode(bytes(raw)).decode("ascii")
-    fixed = rhino3dm.CommonObject.Decode(enc)
-    if fixed is None or not fixed.IsValid:
-        log = "" if fixed is None else fixed.IsValidWithLog[1].splitlines()[0]
-        raise MeshError(f"the NURBS polysurface is not valid: {log}")
-    if not fixed.IsSolid:
-        raise MeshError("the NURBS polysurface is not closed")
-    return fixed
+    return enc, raw
+
+
+def _decoded_solid(enc: dict, kind: str):
+    """Decode a serialised Brep and insist that it is valid and closed."""
+    import rhino3dm
+
+    brep = rhino3dm.CommonObject.Decode(enc)
+    if brep is None or not brep.IsValid:
+        log = "no object" if brep is None else brep.IsValidWithLog[1].splitlines()[0]
+        raise MeshError(f"the {kind}NURBS polysurface is not valid: {log}")
+    if not brep.IsSolid:
+        raise MeshError(f"the {kind}NURBS polysurface is not closed")
+    return brep
 
 
 def write_3dm(path: str, brep, sheet=None, name: str = "cabbage solid") -> None:
@@ -448,12 +461,9 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     MeshError
         If openNURBS cannot make a valid closed Brep of it.
     """
-    import rhino3dm
     from scipy.spatial import cKDTree
 
-    bilinear = quads_to_brep(V, Q)
-    enc = bilinear.Encode()
-    raw = bytearray(base64.b64decode(enc["data"]))
+    enc, raw = _bilinear_archive(V, Q)
     data_start, data_end, arrays_end, arrays = _brep_layout(raw)
     tree = cKDTree(V)
     scale = float(np.ptp(V, axis=0).max())
@@ -542,10 +552,4 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     data_chunk = struct.pack("<Iq", _TCODE_CLASS_DATA, len(content)) + content
     inner = bytes(raw[12:data_start]) + data_chunk + bytes(raw[data_end:])
     out = struct.pack("<Iq", _TCODE_CLASS, len(inner)) + inner
-    fixed = rhino3dm.CommonObject.Decode({**enc, "data": base64.b64encode(out).decode()})
-    if fixed is None or not fixed.IsValid:
-        log = "no object" if fixed is None else fixed.IsValidWithLog[1].splitlines()[0]
-        raise MeshError(f"the smooth NURBS polysurface is not valid: {log}")
-    if not fixed.IsSolid:
-        raise MeshError("the smooth NURBS polysurface is not closed")
-    return fixed
+    return _decoded_solid({**enc, "data": base64.b64encode(out).decode()}, "smooth ")

@@ -174,7 +174,7 @@ def convert(
     nets = None
     if smooth:
         nets = bezier_nets(solid)
-        Vs, Ts = bezier_solid_mesh(nets, res=3)
+        Vs, Ts = bezier_solid_mesh(nets, res=2)
         if self_intersecting_faces(Vs, Ts).any():
             raise MeshError(
                 f"the smooth patches of the {thickness:g} thick shell intersect each other; "
