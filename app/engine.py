@@ -9,9 +9,9 @@ talks to it over a pipe:
 * commands go down as ``("call", seq, method, args, kwargs)`` and are applied by the child's
   controller before its next step, in the order sent;
 * the child sends up ``("event", Event, state)`` for every controller event and
-  ``("snapshot", Snapshot, version, state)`` for the newest snapshot — but only after the
-  parent acknowledged the previous one, so a busy parent gets the latest snapshot, never a
-  queue of old ones, and the child never waits for it;
+  ``("snapshot", Snapshot, version, state)`` for the newest snapshot — at most two
+  unacknowledged at a time, so a busy parent gets the latest snapshot, never a queue of old
+  ones, and the child never waits for it;
 * ``state`` carries what the panel shows: the engine's parameters, playing, steps per second,
   the label and the sequence number of the last command applied.
 
@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import multiprocessing as mp
 import threading
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -75,18 +76,18 @@ def _child_main(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
         conn.send(("fatal", f"cannot start: {err}"))
         return
     ctrl.subscribe(lambda ev: conn.send(("event", ev, _state(ctrl, applied))))
-    can_send = True
+    credits = 2  # snapshots in flight: one being unpickled while the next is stepped
     sent = 0
     running = True
     while running:
-        timeout = 0.0 if ctrl._has_work() or (can_send and ctrl.version > sent) else 0.25
+        timeout = 0.0 if ctrl._has_work() or (credits and ctrl.version > sent) else 0.25
         reported = applied
         while running and conn.poll(timeout):
             timeout = 0.0
             msg = conn.recv()
             kind = msg[0]
             if kind == "ack":
-                can_send = True
+                credits += 1
             elif kind == "stop":
                 running = False
             elif kind == "call":
@@ -109,10 +110,10 @@ def _child_main(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
         except Exception as err:  # a bug; keep the process (and the last good mesh) alive
             ctrl.pause()
             ctrl._message("error", f"simulation stopped: {type(err).__name__}: {err}")
-        if can_send and ctrl.version > sent:
+        if credits and ctrl.version > sent:
             conn.send(("snapshot", ctrl.snapshot, ctrl.version, _state(ctrl, applied)))
             sent = ctrl.version
-            can_send = False
+            credits -= 1
         elif applied != reported:  # commands applied without a new snapshot (a slider moved)
             conn.send(("state", _state(ctrl, applied)))
     conn.close()
@@ -161,9 +162,17 @@ class EngineProcess:
         self._receiver = threading.Thread(target=self._receive, name="cabbage-engine-rx",
                                           daemon=True)
         self._receiver.start()
+        deadline = time.monotonic() + start_timeout
         with self._cond:
-            self._cond.wait_for(lambda: self._snapshot is not None or self._fatal is not None
-                                or self._closed, timeout=start_timeout)
+            while (self._snapshot is None and self._fatal is None and not self._closed
+                   and self._proc.is_alive() and time.monotonic() < deadline):
+                self._cond.wait(0.5)
+        if self._snapshot is None and self._fatal is None and not self._proc.is_alive():
+            self._fatal = (
+                f"the simulation process exited (code {self._proc.exitcode}) before its first "
+                "step; a script that starts the app must do so under "
+                "`if __name__ == '__main__':`"
+            )
         if self._fatal is not None:
             self.close()
             raise CabbageError(self._fatal)
@@ -292,8 +301,8 @@ class EngineProcess:
 
     @property
     def steps_per_second(self) -> float:
-        """The engine's step rate as it last reported it."""
-        return float(self._state["steps_per_second"])
+        """The engine's step rate as it last reported it (0 while paused)."""
+        return float(self._state["steps_per_second"]) if self.playing else 0.0
 
     def status(self) -> str:
         """The status line of the newest snapshot."""

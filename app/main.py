@@ -332,9 +332,9 @@ class App:
         centre = 0.5 * (lo + hi)
         radius = max(0.5 * float(np.linalg.norm(hi - lo)), 1e-6)
         self._framed_radius = radius
-        default = np.array([0.35, -0.75, 0.85])
+        default = np.array([0.4, -0.9, 0.75])
         default /= np.linalg.norm(default)
-        distance = 2.2 * radius
+        distance = 1.7 * radius
         self.server.initial_camera.position = tuple(centre + distance * default)
         self.server.initial_camera.look_at = tuple(centre)
         for client in self.server.get_clients().values():
@@ -344,8 +344,8 @@ class App:
                 if np.linalg.norm(d) > 0:
                     direction = d / np.linalg.norm(d)
             with client.atomic():
-                client.camera.look_at = tuple(centre)
                 client.camera.position = tuple(centre + distance * direction)
+                client.camera.look_at = tuple(centre)
 
     def _follow(self, frame: Frame) -> None:
         """Zoom out when the mesh has outgrown the framed view by a quarter."""

@@ -685,6 +685,8 @@ class MeshView:
         # add nothing to reading the shape; plain lights are enough.
         scene.configure_environment_map(None)
         scene.configure_default_lights(enabled=True, cast_shadow=False)
+        # Fill light, so that folds facing away from the key light do not turn black.
+        self.fill = scene.add_light_ambient("/cabbage/fill", intensity=0.9)
         self.mesh = scene.add_glb(
             "/cabbage/mesh", empty, visible=False, cast_shadow=False, receive_shadow=False
         )

@@ -548,3 +548,61 @@ def _until(cond, what, timeout=60.0):
             return
         time.sleep(0.05)
     raise AssertionError(f"timed out waiting for {what}")
+
+
+class _FakeClient:
+    """Stands in for a browser tab: records downloads, renders a flat image."""
+
+    def __init__(self) -> None:
+        self.files: dict[str, bytes] = {}
+        self.notes: list[str] = []
+        self.camera = type("Cam", (), {"image_height": 120, "image_width": 160})()
+
+    def send_file_download(self, name, data, save_immediately=False):
+        self.files[name] = data
+
+    def add_notification(self, title, body, **kw):
+        self.notes.append(body)
+
+    def get_render(self, h, w, transport_format="png", timeout=None):
+        img = np.zeros((h, w, 4), dtype=np.uint8)
+        img[..., 1] = 200
+        img[..., 3] = 255
+        return img
+
+
+def test_every_download_and_the_recording(app):
+    c = app.controller
+    c.request_step()
+    c.advance()
+    snap, version = c.snapshot, c.version
+    app.gui.record.value = True  # start recording before the frame is shown
+    app._display(snap, version)
+    client = _FakeClient()
+    for kind in ("PLY", "OBJ", "GLB", "TOML", "PNG"):
+        app._download(kind, client)
+    stem = f"cabbage_step{snap.step}"
+    assert set(client.files) == {stem + ext for ext in (".ply", ".obj", ".glb", ".toml", ".png")}
+    from cabbage.mesh.io import read_mesh
+
+    tmp = __import__("tempfile").mkdtemp()
+    for ext in (".ply", ".obj", ".glb"):
+        path = f"{tmp}/m{ext}"
+        open(path, "wb").write(client.files[stem + ext])
+        data = read_mesh(path)
+        assert len(data.V) == snap.n_vertices, ext
+    data = read_mesh(f"{tmp}/m.ply")
+    np.testing.assert_allclose(data.growth, snap.growth, rtol=1e-6)
+    np.testing.assert_array_equal(data.sources, snap.sources)
+    assert Scene.from_toml(client.files[stem + ".toml"].decode()).max_steps == snap.step
+    from PIL import Image
+
+    png = np.asarray(Image.open(io.BytesIO(client.files[stem + ".png"])))
+    assert png.shape == (120, 160, 4) and (png[..., 1] == 200).all()
+    # the recording: refused while still recording, then a standalone page
+    app._download_recording(client)
+    assert "untick" in client.notes[-1]
+    app.gui.record.value = False
+    app._download_recording(client)
+    html = client.files["cabbage_growth.html"].decode()
+    assert "__VISER_EMBED_DATA__" in html and html.startswith("<!doctype html>")
