@@ -96,6 +96,8 @@ class Params:
                           (0.5, 1.5))
     # remeshing (SPEC 1.8)
     k_collapse: float = _f(0.2, 0.0, 0.3, "L0", "collapse edges shorter than this", (0.1, 0.3))
+    fold_limit: float = _f(2.6, 1.0, 3.1416, "rad", "a hinge may not fold past this dihedral "
+                           "angle within a step (its motion is undone); pi = off")
     flip_fold_cos: float = _f(0.0, -1.0, 1.0, "", "refuse flips whose new faces meet at a "
                               "dihedral angle with cosine below this (no folding flips)")
     # symmetry breaking

@@ -26,7 +26,7 @@ from numba import njit
 
 from cabbage.collision.corrective import corrective_collision
 from cabbage.errors import MeshError, ParameterError, SimulationError
-from cabbage.forces.bending import add_bending_forces
+from cabbage.forces.bending import _edge_theta, add_bending_forces
 from cabbage.forces.external import add_gravity, add_torque
 from cabbage.forces.stretch import add_stretch_forces
 from cabbage.growth import GeodesicCache, growth_factor, normalised_closeness
@@ -104,6 +104,7 @@ class StepStats:
     collapses: int = 0
     ears: int = 0
     collision_pairs: int = 0
+    fold_reverts: int = 0
     geodesics_refreshed: bool = False
     dt: float = 0.0
     retries: int = 0
@@ -548,6 +549,7 @@ class Simulation:
         st["split"] = t2 - t1
         # 4. forces: stretch + bending (+ gravity, torque when on)
         V = t.V
+        V_start = V.copy() if p.fold_limit < np.pi else V
         force = np.zeros_like(V)
         if p.stretch_stiffness > 0:
             add_stretch_forces(V, t.E, 1.0, p.stretch_stiffness, force)
@@ -580,6 +582,15 @@ class Simulation:
             )
             V[:] = res.V_new
             pairs = res.n_pairs
+        # 7b. fold guard: a hinge may not fold past fold_limit within a step
+        reverted = 0
+        if p.fold_limit < np.pi:
+            moved = np.zeros(m.nv, dtype=np.bool_)
+            for _ in range(3):
+                r = _fold_guard(V_start, V, t.E, t.EO, p.fold_limit, moved)
+                reverted += r
+                if r == 0:
+                    break
         t5 = clock()
         st["collision"] = t5 - t4
         # 8. remeshing: Delaunay flips, short-edge collapses, ear removal
@@ -598,6 +609,7 @@ class Simulation:
             n_picked=int((m.attr[: m.nv, col["picked"]] > 0.5).sum()),
             splits=splits, flips=flips, collapses=collapses, ears=ears,
             collision_pairs=pairs, geodesics_refreshed=refreshed, dt=dt,
+            fold_reverts=reverted,
         )
         stats.stage_seconds = st
         stats.seconds = clock() - t0
@@ -631,6 +643,37 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+@njit(cache=True)
+def _fold_guard(V0, V, E, EO, limit, moved):  # pragma: no cover - compiled
+    """Undo this step's motion of the four vertices of every hinge that folded past ``limit``.
+
+    A hinge (interior edge with its two wings) whose dihedral angle |theta| exceeds ``limit`` and
+    grew during the step gets its vertices put back to ``V0`` (their positions at the start of
+    the step's motion).  Adjacent faces then never fold onto each other, which vertex-vertex
+    collision cannot prevent because it ignores neighbours.  Returns the number of hinges undone.
+    """
+    count = 0
+    for i in range(E.shape[0]):
+        c = EO[i, 0]
+        d = EO[i, 1]
+        if d < 0:
+            continue
+        a = E[i, 0]
+        b = E[i, 1]
+        new = abs(_edge_theta(V, a, b, c, d))
+        if not new > limit:
+            continue
+        old = abs(_edge_theta(V0, a, b, c, d))
+        if old >= new:
+            continue
+        for v in (a, b, c, d):
+            for k in range(3):
+                V[v, k] = V0[v, k]
+            moved[v] = True
+        count += 1
+    return count
 
 
 @njit(cache=True)

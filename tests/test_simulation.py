@@ -219,3 +219,28 @@ def test_gravity_pulls_low_growth_regions_down():
     zf = flat.snapshot().V[:, 2].mean()
     zh = heavy.snapshot().V[:, 2].mean()
     assert zh < zf - 1e-3
+
+
+def test_fold_guard_undoes_only_hinges_folding_past_the_limit():
+    from cabbage.simulation import _fold_guard
+
+    # hinge along x: x0=(0,0,0) -> x1=(1,0,0), wings at y = +-1
+    V0 = np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0]], dtype=float)
+    E = np.array([[0, 1]])
+    EO = np.array([[2, 3]])
+
+    def folded(angle):
+        V = V0.copy()
+        V[3] = [0.5, -np.cos(angle), np.sin(angle)]  # rotate one wing about the hinge
+        return V
+
+    for angle, undone in ((1.0, False), (2.0, False), (2.9, True)):
+        V = folded(angle)
+        moved = np.zeros(4, dtype=bool)
+        n = _fold_guard(V0, V, E, EO, 2.6, moved)
+        assert (n == 1) == undone
+        assert np.array_equal(V, V0) == undone and moved.all() == undone
+    # a hinge that was already folded and unfolds a little is left alone
+    start = folded(3.0)
+    V = folded(2.8)
+    assert _fold_guard(start, V, E, EO, 2.6, np.zeros(4, dtype=bool)) == 0
