@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import itertools
 import multiprocessing as mp
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -67,7 +68,22 @@ def _state(ctrl: Controller, applied: int) -> dict[str, Any]:
 
 def _child_main(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
                 playing: bool) -> None:  # pragma: no cover - runs in the child process
-    """The child process: a Controller stepping, fed by and reporting to ``conn``."""
+    """The child process: a Controller stepping, fed by and reporting to ``conn``.
+
+    Ctrl-C is left to the parent, which stops the child through the pipe; if the parent dies
+    the pipe closes and the child ends too.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        _child_loop(conn, scene, steps_per_frame, max_vertices, playing)
+    except (EOFError, BrokenPipeError, ConnectionResetError):
+        pass  # the parent went away
+    finally:
+        conn.close()
+
+
+def _child_loop(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
+                playing: bool) -> None:  # pragma: no cover - runs in the child process
     applied = 0
     try:
         ctrl = Controller(scene, steps_per_frame=steps_per_frame, max_vertices=max_vertices,
@@ -116,7 +132,6 @@ def _child_main(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
             credits -= 1
         elif applied != reported:  # commands applied without a new snapshot (a slider moved)
             conn.send(("state", _state(ctrl, applied)))
-    conn.close()
 
 
 class EngineProcess:

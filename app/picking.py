@@ -7,8 +7,8 @@ the hit triangle nearest to the hit point.
 The intersection is the Möller–Trumbore test ("Fast, minimum storage ray/triangle
 intersection", 1997): solve ``o + t d = (1 - u - v) a + u b + v c`` for ``(t, u, v)`` by
 Cramer's rule with scalar triple products.  It is two-sided (an open surface is clicked from
-either side) and keeps the nearest hit in front of the origin.  Brute force over all faces is
-about a millisecond for 100k faces, which is what a click needs.
+either side) and keeps the nearest hit in front of the origin.  Brute force over all faces takes
+a few milliseconds for the 200k faces of a 100k-vertex mesh, which is all a click needs.
 """
 
 from __future__ import annotations

@@ -14,13 +14,13 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "app",
         help="grow a surface interactively in the browser",
         description="Start the Cabbage web app: the surface grows at once in a background "
-        "thread and streams to every browser tab that opens the printed address.",
+        "process and streams to every browser tab that opens the printed address.",
     )
     src = p.add_mutually_exclusive_group()
     src.add_argument("--init", metavar="SHAPE", default=None,
                      help="built-in initial shape: disk (default), annulus, mobius, "
                      "punctured-torus")
-    src.add_argument("--mesh", metavar="FILE", help="initial mesh file (.obj .ply .stl .off)")
+    src.add_argument("--mesh", metavar="FILE", help="initial mesh file (.obj .ply .stl .off .glb)")
     src.add_argument("--scene", metavar="FILE.toml", help="scene file with the whole setup")
     p.add_argument("--seed", type=int, default=None,
                    help="random variation of the --init shape (omit for the canonical one)")
