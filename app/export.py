@@ -4,7 +4,8 @@
   ``source`` and ``picked`` (0/1 bytes) and the persistent vertex ``id`` (int);
 * OBJ: positions and 1-based faces, nothing else;
 * GLB: the mesh as the browser shows it (vertex colours of the chosen colouring, normals);
-* PNG: a screenshot image array encoded with Pillow.
+* PNG: a screenshot image array encoded with Pillow;
+* 3DM: the CAD stage's closed NURBS solid (:mod:`cabbage.cad`), built in a worker process.
 """
 
 from __future__ import annotations
@@ -22,7 +23,11 @@ from app.view import (
     srgb_to_linear,
 )
 
-__all__ = ["glb_bytes", "obj_bytes", "ply_bytes", "png_bytes"]
+__all__ = ["cad_3dm_bytes", "default_thickness", "glb_bytes", "obj_bytes", "ply_bytes",
+           "png_bytes"]
+
+#: Default CAD thickness as a fraction of the mean edge length of the mesh.
+THICKNESS_PER_EDGE = 0.3
 
 
 def ply_bytes(snapshot) -> bytes:
@@ -93,3 +98,44 @@ def png_bytes(image: np.ndarray) -> bytes:
     buf = io.BytesIO()
     Image.fromarray(np.ascontiguousarray(image, dtype=np.uint8)).save(buf, format="PNG")
     return buf.getvalue()
+
+
+def default_thickness(snapshot) -> float:
+    """The CAD thickness used when none is set: 0.3 of the mean edge length (input units)."""
+    V, F = np.asarray(snapshot.V), np.asarray(snapshot.F)
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    return THICKNESS_PER_EDGE * float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
+
+
+def cad_3dm_bytes(V: np.ndarray, F: np.ndarray, thickness: float) -> bytes:
+    """The closed NURBS solid of a grown surface as a Rhino ``.3dm`` file.
+
+    Parameters
+    ----------
+    V : (n, 3) float64, F : (m, 3) int64
+        The grown open surface.
+    thickness : float
+        Solid thickness, in the unit of ``V``.
+
+    Returns
+    -------
+    bytes
+        The ``.3dm`` file (:func:`cabbage.cad.convert` then :func:`cabbage.cad.write_outputs`).
+
+    Raises
+    ------
+    MeshError, ParameterError
+        What the CAD stage refuses (a closed surface, a thickness it cannot offset safely...).
+    """
+    import os
+    import tempfile
+
+    from cabbage.cad import convert, write_outputs
+
+    result = convert(np.asarray(V, dtype=np.float64), np.asarray(F, dtype=np.int64),
+                     float(thickness))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "solid.3dm")
+        write_outputs(result, out_3dm=path)
+        with open(path, "rb") as fh:
+            return fh.read()

@@ -63,7 +63,7 @@ SLIDERS: dict[str, tuple[SliderSpec, ...]] = {
 }
 
 #: Labels of the download buttons (one button group).
-DOWNLOADS: tuple[str, ...] = ("PLY", "OBJ", "GLB", "TOML", "PNG")
+DOWNLOADS: tuple[str, ...] = ("PLY", "OBJ", "GLB", "TOML", "PNG", "3DM")
 
 
 @dataclasses.dataclass
@@ -93,6 +93,7 @@ class GuiHandles:
     plot_vertices: Any  # uplot
     plot_quality: Any  # uplot
     downloads: Any  # button group
+    cad_thickness: Any  # number, 0 = automatic
     record: Any  # checkbox
     download_recording: Any  # button
 
@@ -196,6 +197,10 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         )
     with gui.add_folder("Download"):
         downloads = gui.add_button_group("download", DOWNLOADS)
+        cad_thickness = gui.add_number(
+            "CAD thickness", initial_value=0.0, min=0.0, step=0.001,
+            hint="Thickness of the 3DM solid in the mesh's unit; 0: 0.3 of the mean edge length",
+        )
         record = gui.add_checkbox("record growth", initial_value=False,
                                   hint="Record the scene as it grows, for playback in a browser")
         download_recording = gui.add_button("Download recording", icon="movie", disabled=True)
@@ -205,6 +210,7 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         seed=seed_h, upload=upload, sources=sources_h, clear_picks=clear_picks, params=sliders,
         colouring=colouring, show_boundary=show_boundary, show_sources=show_sources,
         legend=legend, follow=follow, frame_camera=frame_camera, plot_vertices=plot_vertices,
-        plot_quality=plot_quality, downloads=downloads, record=record,
+        plot_quality=plot_quality, downloads=downloads, cad_thickness=cad_thickness,
+        record=record,
         download_recording=download_recording,
     )

@@ -25,7 +25,14 @@ import viser
 
 from app.controller import Controller, Event, status_line
 from app.engine import EngineProcess
-from app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
+from app.export import (
+    cad_3dm_bytes,
+    default_thickness,
+    glb_bytes,
+    obj_bytes,
+    ply_bytes,
+    png_bytes,
+)
 from app.gui import GuiHandles, build_gui
 from app.view import Frame, MeshView, build_frame
 from cabbage.errors import CabbageError, MeshError
@@ -187,6 +194,7 @@ class App:
         self._reframe = True
         self._framed_radius = np.inf
         self._recorder: Any = None
+        self._cad_pool: Any = None
         self._recorded_bytes = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -228,6 +236,8 @@ class App:
         self._redraw.set()
         for t in self._threads:
             t.join(timeout=30)
+        if self._cad_pool is not None:
+            self._cad_pool.shutdown(wait=False, cancel_futures=True)
         self.server.stop()
 
     def serve_forever(self) -> None:
@@ -519,6 +529,8 @@ class App:
                 name, data = stem + ".glb", glb_bytes(snap, self._colouring)
             elif kind == "TOML":
                 name, data = stem + ".toml", self.scene_toml(snap).encode()
+            elif kind == "3DM":
+                name, data = stem + ".3dm", self._cad(snap, client)
             elif kind == "PNG":
                 cam = client.camera
                 h, w = max(int(cam.image_height), 64), max(int(cam.image_width), 64)
@@ -529,7 +541,32 @@ class App:
         except (CabbageError, TimeoutError) as err:
             self._show_message("warning", f"{kind} download failed: {err}", client=client)
             return
+        except Exception as err:  # a worker that crashed, a browser that went away
+            self._show_message("error", f"{kind} download failed: {type(err).__name__}: {err}",
+                               client=client)
+            return
         client.send_file_download(name, data, save_immediately=True)
+
+    def _cad(self, snap: Snapshot, client: Any) -> bytes:
+        """Build the CAD solid in a worker process (it holds the interpreter for seconds)."""
+        import concurrent.futures
+        import multiprocessing
+
+        thickness = float(self.gui.cad_thickness.value) or default_thickness(snap)
+        note = None
+        if client is not None and hasattr(client, "add_notification"):
+            note = client.add_notification(
+                "Building the CAD solid", f"{snap.n_vertices:,} vertices, thickness "
+                f"{thickness:.3g}; this takes a while", loading=True, with_close_button=False)
+        try:
+            if self._cad_pool is None:
+                self._cad_pool = concurrent.futures.ProcessPoolExecutor(
+                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+            return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness).result(
+                timeout=1800)
+        finally:
+            if note is not None:
+                note.remove()
 
     def scene_toml(self, snap: Snapshot | None = None) -> str:
         """The scene file that reproduces the current run up to the shown step."""

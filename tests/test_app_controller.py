@@ -606,3 +606,21 @@ def test_every_download_and_the_recording(app):
     app._download_recording(client)
     html = client.files["cabbage_growth.html"].decode()
     assert "__VISER_EMBED_DATA__" in html and html.startswith("<!doctype html>")
+
+
+def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
+    from cabbage.cad.nurbs import read_3dm
+
+    c = app.controller
+    c.request_step()
+    c.advance()
+    snap = c.snapshot
+    app._display(snap, c.version)
+    client = _FakeClient()
+    app._download("3DM", client)
+    name = f"cabbage_step{snap.step}.3dm"
+    assert set(client.files) == {name}, client.notes
+    path = tmp_path / name
+    path.write_bytes(client.files[name])
+    report = read_3dm(str(path))
+    assert report.n_breps == 1 and report.valid and report.solid and report.volume > 0
