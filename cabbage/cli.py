@@ -16,7 +16,9 @@ from collections.abc import Sequence
 from cabbage.errors import CabbageError
 
 #: Subcommand modules in the order ``cabbage --help`` lists them.
-COMMANDS: tuple[str, ...] = ("shape", "check", "grow", "metrics", "evaluate", "cad")
+COMMANDS: tuple[str, ...] = (
+    "shape", "check", "grow", "metrics", "evaluate", "cad", "app",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
