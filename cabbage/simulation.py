@@ -217,7 +217,7 @@ class Simulation:
         for vid in picked:
             self._set_pick(int(vid), True)
         self._good = self._save()
-        self._snapshot = self._make_snapshot(np.zeros(m.nv, dtype=bool))
+        self._snapshot = self._make_snapshot()
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -356,33 +356,31 @@ class Simulation:
         """The state published at the end of the last step (never blocks)."""
         return self._snapshot
 
-    def _make_snapshot(self, sources: np.ndarray) -> Snapshot:
+    def _make_snapshot(self) -> Snapshot:
+        """The current state; ``sources`` are the sources the next step will use."""
         m = self.mesh
         n, nf = m.nv, m.nf
         E, EF, _ = edges_from_corners(m.F, m.O, np.int64(nf))
+        picked = m.attr[:n, self._col["picked"]] > 0.5
+        mode = self._params.sources
+        sources = np.zeros(n, dtype=bool) if mode == "picked" else boundary_vertex_mask(
+            E, EF, np.int64(n))
+        if mode != "boundary":
+            sources = sources | picked
         return Snapshot(
             V=m.V[:n] * self.L0,
             F=m.F[:nf].copy(),
             growth=m.attr[:n, self._col["growth"]].copy(),
-            sources=sources[:n].copy(),
-            picked=m.attr[:n, self._col["picked"]] > 0.5,
+            sources=sources,
+            picked=picked,
             ids=m.vid[:n].copy(),
             boundary_edges=E[EF[:, 1] < 0].copy(),
             step=self.step_count,
         )
 
     def _refresh_snapshot_flags(self) -> None:
-        s = self._snapshot
-        m = self.mesh
-        if s.n_vertices != m.nv:
-            return
-        picked = m.attr[: m.nv, self._col["picked"]] > 0.5
-        mode = self._params.sources
-        sources = s.sources.copy()
-        if mode != "boundary":
-            sources = sources | picked
-        self._snapshot = Snapshot(s.V, s.F, s.growth, sources, picked, s.ids,
-                                  s.boundary_edges, s.step)
+        if self._snapshot.n_vertices == self.mesh.nv:
+            self._snapshot = self._make_snapshot()
 
     def _save(self) -> tuple[Any, ...]:
         m = self.mesh
@@ -630,11 +628,7 @@ class Simulation:
                     "collision_stiffness")
         if not worst >= p.min_face_quality:
             return ("degenerate-face", f"a face has quality {worst:.2g} (2r/R)", "dt")
-        # publish
-        sources = m.attr[: m.nv, self._col["source"]] > 0.5
-        if p.sources != "boundary":
-            sources = sources | (m.attr[: m.nv, self._col["picked"]] > 0.5)
-        self._snapshot = self._make_snapshot(sources)
+        self._snapshot = self._make_snapshot()
         self._guard_seconds = time.perf_counter() - t0
         return None
 
