@@ -44,6 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CabbageError as exc:
         print(f"cabbage {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into e.g. `head`: not an error
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"cabbage {args.command}: interrupted", file=sys.stderr)
         return 130

@@ -122,7 +122,7 @@ def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
     sim, max_vertices, max_steps = build_simulation(args)
     bar = None
-    if not args.quiet:
+    if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
 
         total = max_vertices if max_vertices is not None else max_steps
