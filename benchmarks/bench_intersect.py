@@ -12,12 +12,13 @@ Prints the time per call of ``self_intersecting_faces`` and ``any_self_intersect
   filter to exact expansion arithmetic (the worst case of the predicates).
 
 Run from the repository root: ``python benchmarks/bench_intersect.py``.  Each number is the
-fastest of several calls after a warm-up call (numba compile excluded); the minimum is robust
-to other load on the machine.
+fastest of several calls after a warm-up call (numba compile excluded), as wall time and as
+process CPU time; the minimum is robust to other load on the machine.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -75,27 +76,35 @@ def tilted_flat(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
 SCENES = {"ruffled": ruffled, "layers": layers, "tilted-flat": tilted_flat}
 
 
-def best_time(fn, repeats: int) -> float:
-    """Fastest of ``repeats`` calls after a warm-up, in milliseconds."""
+def best_time(fn, repeats: int) -> tuple[float, float]:
+    """Fastest of ``repeats`` calls after a warm-up: (wall ms, process CPU ms).
+
+    On a machine shared with other jobs the CPU time (``time.process_time``) is the better
+    measure of the work done; on an idle machine the two agree (the kernels are serial).
+    """
     fn()
-    best = np.inf
+    wall = cpu = np.inf
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return 1e3 * best
+        wall = min(wall, time.perf_counter() - t0)
+        cpu = min(cpu, time.process_time() - c0)
+    return 1e3 * wall, 1e3 * cpu
 
 
 def main() -> None:
-    print(f"{'scene':12s} {'faces':>8s} {'crossing':>8s} {'faces_ms':>9s} {'any_ms':>8s}")
+    print(f"load average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    head = ("scene", "faces", "crossing", "faces_ms", "faces_cpu", "any_ms", "any_cpu")
+    print(f"{head[0]:12s}" + "".join(f"{h:>10s}" for h in head[1:]))
     for name, make in SCENES.items():
         for target in (5_000, 50_000, 150_000):
             V, F = make(target)
             crossing = int(self_intersecting_faces(V, F).sum())
             repeats = 7 if target <= 50_000 else 3
-            t_faces = best_time(lambda V=V, F=F: self_intersecting_faces(V, F), repeats)
-            t_any = best_time(lambda V=V, F=F: any_self_intersection(V, F), repeats)
-            print(f"{name:12s} {F.shape[0]:8d} {crossing:8d} {t_faces:9.1f} {t_any:8.1f}")
+            tf = best_time(lambda V=V, F=F: self_intersecting_faces(V, F), repeats)
+            ta = best_time(lambda V=V, F=F: any_self_intersection(V, F), repeats)
+            row = (F.shape[0], crossing, *tf, *ta)
+            print(f"{name:12s}{row[0]:10d}{row[1]:10d}" + "".join(f"{x:10.1f}" for x in row[2:]))
 
 
 if __name__ == "__main__":

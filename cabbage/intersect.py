@@ -253,7 +253,7 @@ def orient2d_sign(ax, ay, bx, by, cx, cy):  # pragma: no cover - compiled
 @njit(cache=True)
 def _o3d(V, a, b, c, d, e):  # pragma: no cover - compiled
     # Orientation of vertex d against the plane of vertices (a, b, c), by index.
-    if d == a or d == b or d == c:
+    if (d == a) | (d == b) | (d == c):
         return 0
     return _orient3d(
         V[a, 0], V[a, 1], V[a, 2], V[b, 0], V[b, 1], V[b, 2],
@@ -264,7 +264,7 @@ def _o3d(V, a, b, c, d, e):  # pragma: no cover - compiled
 @njit(cache=True)
 def _o2d(V, i, j, a, b, c, e):  # pragma: no cover - compiled
     # Orientation of vertices (a, b, c) projected on coordinate axes (i, j), by index.
-    if a == b or b == c or a == c:
+    if (a == b) | (b == c) | (a == c):
         return 0
     return _orient2d(V[a, i], V[a, j], V[b, i], V[b, j], V[c, i], V[c, j], e)
 
@@ -324,22 +324,18 @@ def _side_float(V, F, N, P, g, d):  # pragma: no cover - compiled
     # Orientation of vertex d against the plane of face g from g's float normal N[g] and its
     # permanent terms P[g] (the same arithmetic, hence the same error bound, as _orient3d with
     # a = F[g, 0]); _UNSURE when the bound cannot certify the sign.
+    # (Branch-light on purpose: short-circuit tests before the arithmetic cost 10x here.)
     a = F[g, 0]
-    if d == a or d == F[g, 1] or d == F[g, 2]:
-        return 0
+    same = (d == a) | (d == F[g, 1]) | (d == F[g, 2])
     wx = V[d, 0] - V[a, 0]
     wy = V[d, 1] - V[a, 1]
     wz = V[d, 2] - V[a, 2]
     det = wx * N[g, 0] + wy * N[g, 1] + wz * N[g, 2]
     perm = abs(wx) * P[g, 0] + abs(wy) * P[g, 1] + abs(wz) * P[g, 2]
     bound = _O3D_BOUND * perm
-    if det > bound:
-        return 1
-    if -det > bound:
-        return -1
-    if perm == 0.0:
-        return 0
-    return _UNSURE
+    det = 0.0 if same else det
+    zero = same | (perm == 0.0)
+    return 1 if det > bound else (-1 if -det > bound else (0 if zero else _UNSURE))
 
 
 @njit(cache=True)
@@ -401,7 +397,7 @@ def _lone(s0, s1, s2):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _straddles(s0, s1, s2):  # pragma: no cover - compiled
-    return (s0 > 0 or s1 > 0 or s2 > 0) and (s0 < 0 or s1 < 0 or s2 < 0)
+    return ((s0 > 0) | (s1 > 0) | (s2 > 0)) & ((s0 < 0) | (s1 < 0) | (s2 < 0))
 
 
 @njit(cache=True)
@@ -422,7 +418,7 @@ def _sides(V, F, N, P, axis, f, g, e):  # pragma: no cover - compiled
     s0 = _side_float(V, F, N, P, g, F[f, 0])
     s1 = _side_float(V, F, N, P, g, F[f, 1])
     s2 = _side_float(V, F, N, P, g, F[f, 2])
-    if s0 == _UNSURE or s1 == _UNSURE or s2 == _UNSURE:
+    if (s0 == _UNSURE) | (s1 == _UNSURE) | (s2 == _UNSURE):
         if _share_vertex(F, f, g) and _projections_overlap(V, F, f, g, axis[f], e) == 0:
             return -9, -9, -9
         if s0 == _UNSURE:
@@ -442,7 +438,7 @@ def _faces_cross(V, F, N, P, axis, f, g, e):  # pragma: no cover - compiled
     s0, s1, s2 = _sides(V, F, N, P, axis, f, g, e)
     if s0 == -9:
         return False
-    if s0 == 0 and s1 == 0 and s2 == 0:  # coplanar
+    if (s0 == 0) & (s1 == 0) & (s2 == 0):  # coplanar
         return _projections_overlap(V, F, f, g, axis[f], e) == 1
     if not _straddles(s0, s1, s2):
         return False
@@ -484,6 +480,71 @@ def _cross_pairs(V, F, Q):  # pragma: no cover - compiled
         if f != g and axis[f] >= 0 and axis[g] >= 0:
             out[t] = _faces_cross(V, F, N, P, axis, f, g, e)
     return out
+
+
+_CHUNK = 4096  # candidate pairs gathered by the broad phase before the staged test
+
+
+@njit(cache=True)
+def _record(mark, pairs, npairs, f, g):  # pragma: no cover - compiled
+    # Marks faces f, g and appends the pair; returns the (possibly grown) pair buffer.
+    mark[f] = True
+    mark[g] = True
+    if npairs == pairs.shape[0]:
+        grown = np.empty((2 * npairs, 2), dtype=np.int64)
+        grown[:npairs] = pairs
+        pairs = grown
+    pairs[npairs, 0] = min(f, g)
+    pairs[npairs, 1] = max(f, g)
+    return pairs
+
+
+@njit(cache=True)
+def _test_chunk(V, F, N, P, axis, cf, cg, k, w1, w2, e, mark, pairs, npairs):  # pragma: no cover
+    # Runs _faces_cross on the k candidate pairs (cf[i], cg[i]) in stages over the whole chunk
+    # -- sides of f against g's plane for all pairs, then sides of g against f's plane for the
+    # pairs that straddle, then the chord test for the few left -- so that the common early
+    # exits are tight loops without unpredictable branches.  w1, w2: (>= k,) int64 work lists.
+    # Returns (pairs, npairs).
+    n1 = 0
+    n2 = 0
+    for i in range(k):
+        f = cf[i]
+        g = cg[i]
+        s0 = _side_float(V, F, N, P, g, F[f, 0])
+        s1 = _side_float(V, F, N, P, g, F[f, 1])
+        s2 = _side_float(V, F, N, P, g, F[f, 2])
+        if (s0 == _UNSURE) | (s1 == _UNSURE) | (s2 == _UNSURE):
+            s0, s1, s2 = _sides(V, F, N, P, axis, f, g, e)
+        w1[n1] = i
+        n1 += _straddles(s0, s1, s2)
+        w2[n2] = i
+        n2 += (s0 == 0) & (s1 == 0) & (s2 == 0)
+    n3 = 0
+    for r in range(n1):
+        i = w1[r]
+        f = cf[i]
+        g = cg[i]
+        t0 = _side_float(V, F, N, P, f, F[g, 0])
+        t1 = _side_float(V, F, N, P, f, F[g, 1])
+        t2 = _side_float(V, F, N, P, f, F[g, 2])
+        if (t0 == _UNSURE) | (t1 == _UNSURE) | (t2 == _UNSURE):
+            t0, t1, t2 = _sides(V, F, N, P, axis, g, f, e)
+        w1[n3] = i
+        n3 += _straddles(t0, t1, t2)
+    for r in range(n3):
+        f = cf[w1[r]]
+        g = cg[w1[r]]
+        if _faces_cross(V, F, N, P, axis, f, g, e):
+            pairs = _record(mark, pairs, npairs, f, g)
+            npairs += 1
+    for r in range(n2):
+        f = cf[w2[r]]
+        g = cg[w2[r]]
+        if _projections_overlap(V, F, f, g, axis[f], e) == 1:
+            pairs = _record(mark, pairs, npairs, f, g)
+            npairs += 1
+    return pairs, npairs
 
 
 # --------------------------------------------------------------------------------------------
@@ -570,6 +631,11 @@ def _self_intersections(V, F, stop_early):  # pragma: no cover - compiled
     if m < 2:
         return mark, pairs[:0], axis < 0
     lo, hi, clo, chi, total = _grid_setup(V, F, axis, 64, _CELL_SCALE)
+    cf = np.empty(_CHUNK, dtype=np.int64)
+    cg = np.empty(_CHUNK, dtype=np.int64)
+    w1 = np.empty(_CHUNK, dtype=np.int64)
+    w2 = np.empty(_CHUNK, dtype=np.int64)
+    k = 0
     nb = 1
     while nb < 2 * total:  # about half the buckets empty: few collisions to skip
         nb *= 2
@@ -607,35 +673,30 @@ def _self_intersections(V, F, stop_early):  # pragma: no cover - compiled
             iy = (key >> _BITS) & cmask
             iz = key >> (2 * _BITS)
             for t in range(s + 1, start[b + 1]):
-                if ent_key[t] != key:
-                    continue
                 g = ent_face[t]
-                # boxes overlap (closed)?
-                if (
-                    lo[f, 0] > hi[g, 0] or lo[g, 0] > hi[f, 0]
-                    or lo[f, 1] > hi[g, 1] or lo[g, 1] > hi[f, 1]
-                    or lo[f, 2] > hi[g, 2] or lo[g, 2] > hi[f, 2]
-                ):  # fmt: skip
-                    continue
-                # test each pair once: in the cell of the low corner of the boxes' overlap
-                if (
-                    max(clo[f, 0], clo[g, 0]) != ix
-                    or max(clo[f, 1], clo[g, 1]) != iy
-                    or max(clo[f, 2], clo[g, 2]) != iz
-                ):
-                    continue
-                if _faces_cross(V, F, N, P, axis, f, g, e):
-                    mark[f] = True
-                    mark[g] = True
-                    if npairs == pairs.shape[0]:
-                        grown = np.empty((2 * npairs, 2), dtype=np.int64)
-                        grown[:npairs] = pairs
-                        pairs = grown
-                    pairs[npairs, 0] = min(f, g)
-                    pairs[npairs, 1] = max(f, g)
-                    npairs += 1
-                    if stop_early:
+                # same cell (not a hash collision), boxes overlap (closed), and this is the
+                # cell of the low corner of the boxes' overlap (so each pair is tested once);
+                # one combined test, since every unpredictable branch costs here
+                skip = (
+                    (ent_key[t] != key)
+                    | (lo[f, 0] > hi[g, 0]) | (lo[g, 0] > hi[f, 0])
+                    | (lo[f, 1] > hi[g, 1]) | (lo[g, 1] > hi[f, 1])
+                    | (lo[f, 2] > hi[g, 2]) | (lo[g, 2] > hi[f, 2])
+                    | (max(clo[f, 0], clo[g, 0]) != ix)
+                    | (max(clo[f, 1], clo[g, 1]) != iy)
+                    | (max(clo[f, 2], clo[g, 2]) != iz)
+                )  # fmt: skip
+                cf[k] = f
+                cg[k] = g
+                k += not skip
+                if k == _CHUNK:
+                    pairs, npairs = _test_chunk(
+                        V, F, N, P, axis, cf, cg, k, w1, w2, e, mark, pairs, npairs
+                    )
+                    k = 0
+                    if stop_early and npairs > 0:
                         return mark, pairs[:npairs], axis < 0
+    pairs, npairs = _test_chunk(V, F, N, P, axis, cf, cg, k, w1, w2, e, mark, pairs, npairs)
     return mark, pairs[:npairs], axis < 0
 
 

@@ -203,6 +203,11 @@ def test_pair_test_matches_rational_reference(mode):
     # symmetric in the two faces and in the order of each face's vertices
     swapped = faces_cross(V, F[:, ::-1], P[:, ::-1])
     np.testing.assert_array_equal(swapped, ref)
+    # the whole-mesh path (broad phase and staged test) on the same pairs, spaced apart
+    Vs = V + 10.0 * np.repeat(np.arange(k), 6)[:, None] * np.array([1.0, 0.0, 0.0])
+    ref_s = np.array([reference_cross(Vs[F[2 * t]], Vs[F[2 * t + 1]]) for t in range(k)])
+    expected = {(2 * t, 2 * t + 1) for t in np.flatnonzero(ref_s)}
+    assert _pairs(Vs, F) == expected
 
 
 # ---------------------------------------------------------------------------------------------
