@@ -64,11 +64,12 @@ _STEP_STAGES = STAGE_COLUMNS[1:-1]
 #: Columns of ``results.csv``, in order.
 CSV_COLUMNS: tuple[str, ...] = (
     "run", "label", "topology", "seed", "target_vertices", "initial_vertices", "vertices",
-    "faces", "steps", "seconds", "seconds_per_step", "reached_target", "self_intersection",
+    "faces", "steps", "seconds", "seconds_per_step", "cpu_seconds", "cpu_seconds_per_step",
+    "reached_target", "self_intersection",
     "first_intersection_step", "final_self_intersecting_faces", "failed", "error",
     "face_quality_mean", "face_quality_min", "dihedral_sq_mean", "dihedral_abs_max",
-    "valence_mean", "geodesic_solves", "strict_retries", "metrics_seconds", *STAGE_COLUMNS,
-    "worker",
+    "valence_mean", "boundary_edges", "euler", "geodesic_solves", "strict_retries",
+    "metrics_seconds", *STAGE_COLUMNS, "worker",
 )
 
 #: The paper's Table 3 row for Cabbage: (1) % runs with self-intersection, (2) % failed runs,
@@ -140,11 +141,12 @@ def benchmark_specs(
     monitor_interval: int = 10,
     params: dict[str, Any] | None = None,
     label: str = "",
+    topologies: Sequence[str] = TOPOLOGIES,
 ) -> list[RunSpec]:
     """The runs of the benchmark: ``count`` meshes spread evenly over the four topologies.
 
-    Run ``i`` has topology ``TOPOLOGIES[i % 4]`` and seed ``seed0 + i`` (so ``count = 120``
-    gives 30 of each type, every one a different random variant).
+    Run ``i`` has topology ``topologies[i % len(topologies)]`` and seed ``seed0 + i`` (so
+    ``count = 120`` gives 30 of each type, every one a different random variant).
 
     Parameters
     ----------
@@ -162,6 +164,8 @@ def benchmark_specs(
         :class:`Params` overrides applied to every run (validated here).
     label : str
         Tag for the ``label`` column.
+    topologies : sequence of str
+        The topology types to cycle through (default all four, :data:`TOPOLOGIES`).
 
     Returns
     -------
@@ -172,9 +176,14 @@ def benchmark_specs(
     _check_int("seed0", seed0, 0)
     _check_int("max_steps", max_steps, 1)
     _check_int("monitor_interval", monitor_interval, 0)
+    topologies = tuple(topologies)
+    bad = [t for t in topologies if t not in TOPOLOGIES]
+    if bad or not topologies:
+        raise ParameterError(f"unknown topology {bad[0] if bad else ''!r}; allowed: "
+                             f"{', '.join(TOPOLOGIES)}")
     items = tuple(sorted((params or {}).items()))
     specs = [
-        RunSpec(i, TOPOLOGIES[i % len(TOPOLOGIES)], seed0 + i, max_vertices, max_steps,
+        RunSpec(i, topologies[i % len(topologies)], seed0 + i, max_vertices, max_steps,
                 monitor_interval, items, label)
         for i in range(count)
     ]
@@ -225,33 +234,42 @@ def run_one(spec: RunSpec, observer: Any = None) -> dict[str, Any]:
     row["worker"] = _worker_name()
     sim = None
     observed = 0.0
+    observed_cpu = 0.0
     start = time.perf_counter()
+    cpu_start = time.process_time()
     loop_start = start
+    cpu_loop_start = cpu_start
     try:
         params = spec.make_params()
         V, F = make_shape(spec.topology, seed=spec.seed)
         row["initial_vertices"] = int(V.shape[0])
         sim = Simulation.from_arrays(V, F, params)
         loop_start = time.perf_counter()
+        cpu_loop_start = time.process_time()
         callback = None
         if observer is not None:
             def callback(stats: Any) -> None:
-                nonlocal observed
-                t = time.perf_counter()
+                nonlocal observed, observed_cpu
+                t, c = time.perf_counter(), time.process_time()
                 observer(sim, stats)
                 observed += time.perf_counter() - t
+                observed_cpu += time.process_time() - c
         sim.run(max_vertices=spec.max_vertices, max_steps=spec.max_steps, callback=callback)
     except Exception as err:  # a failed run is a result, not a crash of the evaluation
         row["failed"] = 1
         row["error"] = _one_line(err)
     end = time.perf_counter() - observed
+    cpu_end = time.process_time() - observed_cpu
     row["seconds"] = end - start
+    row["cpu_seconds"] = cpu_end - cpu_start
     row["t_setup"] = loop_start - start
     if observer is not None and hasattr(observer, "results"):
         row.update(observer.results())
     if sim is None:
         return row
     _fill_from_simulation(row, sim, spec, end - loop_start)
+    if row["steps"]:
+        row["cpu_seconds_per_step"] = (cpu_end - cpu_loop_start) / row["steps"]
     t0 = time.perf_counter()
     try:
         snap = sim.snapshot()
@@ -261,7 +279,8 @@ def run_one(spec: RunSpec, observer: Any = None) -> dict[str, Any]:
             faces=m["faces"], final_self_intersecting_faces=final_bad,
             face_quality_mean=m["face_quality_mean"], face_quality_min=m["face_quality_min"],
             dihedral_sq_mean=m["dihedral_sq_mean"], dihedral_abs_max=m["dihedral_abs_max"],
-            valence_mean=m["valence_mean"],
+            valence_mean=m["valence_mean"], boundary_edges=m["boundary_edges"],
+            euler=m["euler"],
         )
         if final_bad and row["first_intersection_step"] is None:
             row["first_intersection_step"] = int(sim.step_count)
@@ -367,6 +386,14 @@ def _open_client(jobs: int, scheduler: str | None) -> tuple[Any, Any]:
     return client, cluster
 
 
+def warm_up() -> str:
+    """Load (or compile) every numba kernel a run uses: a few steps of each topology with
+    monitoring and the final metrics.  Returns the worker's name."""
+    for i, topology in enumerate(TOPOLOGIES):
+        run_one(RunSpec(i, topology, 0, max_vertices=600, max_steps=3, monitor_interval=1))
+    return _worker_name()
+
+
 def run_specs(
     specs: Sequence[RunSpec],
     fn: Callable[[RunSpec], dict[str, Any]] = run_one,
@@ -376,6 +403,7 @@ def run_specs(
     progress: bool = True,
     on_result: Callable[[dict[str, Any]], None] | None = None,
     desc: str = "runs",
+    warm: bool = False,
 ) -> list[dict[str, Any]]:
     """Run ``fn(spec)`` for every spec, in parallel through dask, and collect the rows.
 
@@ -398,6 +426,9 @@ def run_specs(
         Called with each row as it arrives (in completion order).
     desc : str
         Progress bar label.
+    warm : bool
+        First run :func:`warm_up` on every worker (or here), so that no timed run pays for
+        loading or compiling numba kernels.
 
     Returns
     -------
@@ -422,6 +453,8 @@ def run_specs(
 
     try:
         if in_process or not specs:
+            if warm and specs:
+                warm_up()
             for pos, spec in enumerate(specs):
                 accept(pos, _safe_call(fn, spec))
         else:
@@ -429,6 +462,8 @@ def run_specs(
 
             client, cluster = _open_client(jobs, scheduler)
             try:
+                if warm:
+                    client.run(warm_up)
                 futures = client.map(fn, list(specs), pure=False)
                 where = {f.key: pos for pos, f in enumerate(futures)}
                 for future in as_completed(futures):
@@ -572,7 +607,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         ``seconds_mean``, ``seconds_median``, ``steps_mean``, ``seconds_per_step_mean``.
 
     ``seconds`` is the wall time of one run including setup; ``seconds_per_step`` is the
-    stepping loop's time divided by the steps.
+    stepping loop's time divided by the steps; ``cpu_seconds*`` are the same in CPU time of
+    the worker process (robust against other jobs on a shared machine).
     """
     n = len(rows)
     ok = [r for r in rows if not r.get("failed")]
@@ -592,6 +628,9 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["seconds_total"] = sum(secs)
     out["steps_mean"] = _mean(r.get("steps") for r in ok)
     out["seconds_per_step_mean"] = _mean(r.get("seconds_per_step") for r in ok)
+    out["cpu_seconds_mean"] = _mean(r.get("cpu_seconds") for r in rows)
+    out["cpu_seconds_total"] = sum(float(r["cpu_seconds"]) for r in rows
+                                   if r.get("cpu_seconds") is not None)
     out["vertices_mean"] = _mean(r.get("vertices") for r in ok)
     return out
 
@@ -653,8 +692,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
     lines.append(table_row(f"**This implementation** ({total['runs']} meshes)", total))
     lines += ["", "Per topology (mean ± standard deviation over runs):", "",
               "| Topology | runs | (1) % | (2) % | (3) face quality | (4) mean θ² | "
-              "(5) valence | reached target % | steps | seconds / run |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+              "(5) valence | reached target % | steps | seconds / run | CPU s / run |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     groups = [(t, [r for r in rows if r.get("topology") == t]) for t in TOPOLOGIES]
     groups.append(("all", list(rows)))
     for name, group in groups:
@@ -671,7 +710,7 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
             f"| {name} | {s['runs']} | {s['self_intersection_pct']:.1f} | "
             f"{s['failed_pct']:.1f} | {pm('face_quality_mean')} | {pm('dihedral_sq_mean')} | "
             f"{pm('valence_mean')} | {s['reached_pct']:.0f} | {_fmt(s['steps_mean'])} | "
-            f"{_fmt(s['seconds_mean'])} |"
+            f"{_fmt(s['seconds_mean'])} | {_fmt(s.get('cpu_seconds_mean'))} |"
         )
     ok = [r for r in rows if not r.get("failed")]
     if ok:
@@ -797,6 +836,7 @@ def evaluate(
     max_steps: int = 5000,
     monitor_interval: int = 10,
     params: dict[str, Any] | None = None,
+    topologies: Sequence[str] = TOPOLOGIES,
     in_process: bool = False,
     resume: bool = False,
     progress: bool = True,
@@ -808,7 +848,7 @@ def evaluate(
     ----------
     out : path
         Output directory (created).
-    count, max_vertices, seed0, max_steps, monitor_interval, params
+    count, max_vertices, seed0, max_steps, monitor_interval, params, topologies
         See :func:`benchmark_specs`.
     jobs : int
         Local worker processes (ignored with ``scheduler``).
@@ -836,7 +876,8 @@ def evaluate(
     _check_int("jobs", jobs, 1)
     if scheduler:
         check_scheduler_address(scheduler)
-    specs = benchmark_specs(count, max_vertices, seed0, max_steps, monitor_interval, params)
+    specs = benchmark_specs(count, max_vertices, seed0, max_steps, monitor_interval, params,
+                            topologies=topologies)
     out_dir = prepare_out_dir(out)
     csv_path = out_dir / "results.csv"
     done: dict[int, dict[str, Any]] = {}
@@ -859,7 +900,7 @@ def evaluate(
     if done:
         write_csv_atomic(csv_path, (done[k] for k in sorted(done)))
     run_specs(todo, run_one, jobs=jobs, scheduler=scheduler, in_process=in_process,
-              progress=progress, on_result=save, desc="evaluate")
+              progress=progress, on_result=save, desc="evaluate", warm=True)
     wall = time.perf_counter() - start
     rows = [done[k] for k in sorted(done)]
     write_csv_atomic(csv_path, rows)
@@ -873,16 +914,18 @@ def evaluate(
         "runs": f"{len(rows)} ({len(todo)} run now, {len(rows) - len(todo)} kept from an "
                 "earlier run)" if len(todo) < len(rows) else str(len(rows)),
         "target": f"{max_vertices} vertices (step limit {max_steps})",
-        "seeds": f"{seed0} .. {seed0 + count - 1}; run i: topology {'/'.join(TOPOLOGIES)}"
-                 "[i mod 4], make_shape(topology, seed), Params(seed=seed)",
+        "seeds": f"{seed0} .. {seed0 + count - 1}; run i: topology "
+                 f"{'/'.join(topologies)}[i mod {len(tuple(topologies))}], "
+                 "make_shape(topology, seed), Params(seed=seed)",
         "monitoring": f"exact self-intersection check every {monitor_interval} steps and "
                       "of the final mesh" if monitor_interval else "final mesh only",
         "parameter overrides": ", ".join(f"{k}={v}" for k, v in changed.items()) or
                                "none (Params defaults)",
         "executor": executor,
         "code": code,
-        "wall time": f"{wall:.0f} s for the runs done now "
-                     f"(sum of per-run times {summary.get('seconds_total', 0.0):.0f} s)",
+        "wall time": f"{wall:.0f} s for the runs done now (sum of per-run wall times "
+                     f"{summary.get('seconds_total', 0.0):.0f} s, of CPU times "
+                     f"{summary.get('cpu_seconds_total', 0.0):.0f} s)",
     }
     summary_path = out_dir / "summary.md"
     text = summary_markdown(rows, meta)
@@ -932,5 +975,5 @@ __all__ = [
     "CSV_COLUMNS", "PAPER_TABLE3", "STAGE_COLUMNS", "TOPOLOGIES", "EvaluationResult", "RunSpec",
     "benchmark_specs", "check_scheduler_address", "code_version", "empty_row", "evaluate",
     "parse_overrides", "plot_results", "prepare_out_dir", "read_csv", "run_one", "run_specs",
-    "summarize", "summary_markdown", "write_csv_atomic",
+    "summarize", "summary_markdown", "warm_up", "write_csv_atomic",
 ]

@@ -62,12 +62,18 @@ def test_csv_is_well_formed(small_eval):
         assert r["failed"] == 0 and r["error"] == ""
         assert r["reached_target"] == 1 and r["vertices"] >= TARGET
         assert r["vertices"] > r["initial_vertices"]
-        assert r["steps"] >= 1 and r["seconds"] > 0
+        assert r["steps"] >= 1 and r["seconds"] > 0 and r["cpu_seconds"] > 0
+        assert r["cpu_seconds_per_step"] * r["steps"] <= r["cpu_seconds"] + 1e-9
         assert 0.0 < r["face_quality_mean"] <= 1.0
         assert r["face_quality_min"] <= r["face_quality_mean"]
         assert r["dihedral_sq_mean"] >= 0.0
         assert r["dihedral_sq_mean"] <= r["dihedral_abs_max"] ** 2 + 1e-12
         assert 3.0 <= r["valence_mean"] <= 7.0
+        # Euler's formula with 3 F = 2 E - B: mean valence = 6 - (2 B + 6 chi) / V
+        assert r["valence_mean"] == pytest.approx(
+            6.0 - (2.0 * r["boundary_edges"] + 6.0 * r["euler"]) / r["vertices"], rel=1e-12)
+        assert r["euler"] == {"disk": 1, "annulus": 0, "mobius": 0, "punctured-torus": -1}[
+            r["topology"]]
         # self-intersection flag agrees with what the checks recorded
         crossed = r["first_intersection_step"] is not None
         assert r["self_intersection"] == int(crossed)
@@ -228,6 +234,14 @@ def test_unreachable_scheduler_is_a_parameter_error(monkeypatch):
     monkeypatch.setattr(cabbage.evaluate, "CONNECT_TIMEOUT", "2s")
     with pytest.raises(ParameterError, match="cannot connect to the dask scheduler"):
         run_specs(benchmark_specs(1, TARGET), scheduler="tcp://127.0.0.1:9", progress=False)
+
+
+def test_topology_subset():
+    specs = benchmark_specs(5, TARGET, seed0=7, topologies=("mobius", "disk"))
+    assert [(s.topology, s.seed) for s in specs] == [
+        ("mobius", 7), ("disk", 8), ("mobius", 9), ("disk", 10), ("mobius", 11)]
+    with pytest.raises(ParameterError, match="unknown topology 'torus'"):
+        benchmark_specs(2, TARGET, topologies=("torus",))
 
 
 def test_scheduler_address_and_overrides_parsing():

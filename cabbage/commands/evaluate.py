@@ -32,6 +32,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--in-process", action="store_true",
                    help="run sequentially in this process, without dask")
     p.add_argument("--seed0", type=int, default=0, help="seed of run 0; run i uses seed0 + i")
+    p.add_argument("--topologies", default=None, metavar="LIST",
+                   help="comma-separated topology types to cycle through (default all four: "
+                   "disk,annulus,mobius,punctured-torus)")
     p.add_argument("--monitor-interval", type=int, default=10,
                    help="check self-intersection every N steps (default 10; 0 = final mesh "
                    "only)")
@@ -49,7 +52,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark; exit status 0 (even when some runs failed: they are results)."""
-    from cabbage.evaluate import evaluate, parse_overrides
+    from cabbage.evaluate import TOPOLOGIES, evaluate, parse_overrides
 
     if args.count < 1:
         raise ParameterError(f"--count must be at least 1, got {args.count}")
@@ -64,10 +67,14 @@ def run(args: argparse.Namespace) -> int:
     if args.seed0 < 0:
         raise ParameterError(f"--seed0 must be >= 0, got {args.seed0}")
     overrides = parse_overrides(_dash_to_underscore(item) for item in args.set)
+    topologies = TOPOLOGIES
+    if args.topologies is not None:
+        topologies = tuple(t.strip() for t in args.topologies.split(",") if t.strip())
     result = evaluate(
         args.out, count=args.count, max_vertices=args.max_vertices, jobs=args.jobs,
         scheduler=args.scheduler, seed0=args.seed0, max_steps=args.max_steps,
-        monitor_interval=args.monitor_interval, params=overrides, in_process=args.in_process,
+        monitor_interval=args.monitor_interval, params=overrides, topologies=topologies,
+        in_process=args.in_process,
         resume=args.resume, progress=not args.quiet, plots=not args.no_plots,
     )
     if not args.quiet:

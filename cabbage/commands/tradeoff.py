@@ -1,0 +1,75 @@
+"""``cabbage tradeoff``: measure what each speed/accuracy knob of the simulation trades."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from cabbage.errors import ParameterError
+
+
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``tradeoff`` subcommand to ``sub``."""
+    p = sub.add_parser(
+        "tradeoff",
+        help="time per step against accuracy for the geodesic refresh, dt and collision",
+        description="Sweep one knob at a time from the defaults (geodesic refresh interval and "
+        "growth tolerance, time step, corrective collision on/off, stiffness and radius) on "
+        "seeded meshes of the four topologies, measuring time per step, self-intersections, "
+        "quality metrics and the growth-field error of carrying g between geodesic refreshes; "
+        "and compare the heat method with the exact geodesic distance (needs the optional "
+        "package pygeodesic). Writes DIR/tradeoff.csv, DIR/geodesics.csv, DIR/tradeoff.md "
+        "and plots.",
+    )
+    p.add_argument("--knobs", default=None, metavar="SPEC",
+                   help="knobs and values, e.g. 'dt=0.005,0.02;geodesic_refresh=1,50' "
+                   "(a bare name takes the built-in values; 'none': only the baseline and "
+                   "--presets); default: all built-in sweeps")
+    p.add_argument("--meshes-per-topology", type=int, default=1,
+                   help="seeded initial meshes of each topology (default 1)")
+    p.add_argument("--max-vertices", type=int, default=3000,
+                   help="vertex target of every run (default 3000)")
+    p.add_argument("--seed0", type=int, default=1000, help="first mesh seed (default 1000)")
+    p.add_argument("--jobs", type=int, default=2, help="local dask workers (default 2)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="address of a running dask scheduler, e.g. tcp://10.0.0.5:8786")
+    p.add_argument("--in-process", action="store_true", help="run sequentially, without dask")
+    p.add_argument("--presets", default="", metavar="LIST",
+                   help="also run these presets as whole parameter sets, e.g. preview,final")
+    p.add_argument("--no-geodesics", action="store_true",
+                   help="skip the heat-method vs exact geodesic comparison")
+    p.add_argument("--no-plots", action="store_true", help="do not write plots")
+    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study; exit status 0."""
+    from cabbage.evaluate import check_scheduler_address
+    from cabbage.tradeoff import parse_knobs, tradeoff
+
+    if args.meshes_per_topology < 1:
+        raise ParameterError(
+            f"--meshes-per-topology must be at least 1, got {args.meshes_per_topology}")
+    if args.jobs < 1:
+        raise ParameterError(f"--jobs must be at least 1, got {args.jobs}")
+    if args.max_vertices < 4:
+        raise ParameterError(f"--max-vertices must be at least 4, got {args.max_vertices}")
+    if args.seed0 < 0:
+        raise ParameterError(f"--seed0 must be >= 0, got {args.seed0}")
+    if args.scheduler:
+        check_scheduler_address(args.scheduler)
+    knobs = parse_knobs(args.knobs) if args.knobs is not None else None
+    result = tradeoff(
+        args.out, knobs=knobs, meshes_per_topology=args.meshes_per_topology,
+        max_vertices=args.max_vertices, seed0=args.seed0, jobs=args.jobs,
+        scheduler=args.scheduler, in_process=args.in_process, geodesics=not args.no_geodesics,
+        progress=not args.quiet, plots=not args.no_plots,
+        presets=tuple(x.strip() for x in args.presets.split(",") if x.strip()),
+    )
+    if not args.quiet:
+        print(f"{len(result.rows)} runs in {result.wall_seconds:.0f} s; wrote "
+              + ", ".join(str(p) for p in result.paths), file=sys.stderr)
+    return 0
