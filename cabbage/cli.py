@@ -17,7 +17,7 @@ from cabbage.errors import CabbageError
 
 #: Subcommand modules in the order ``cabbage --help`` lists them.
 COMMANDS: tuple[str, ...] = (
-    "shape", "check", "grow", "metrics", "evaluate", "cad", "app",
+    "shape", "check", "grow", "metrics", "evaluate", "tradeoff", "cad", "app",
 )
 
 
