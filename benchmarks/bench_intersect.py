@@ -1,10 +1,12 @@
 """Benchmark of exact self-intersection detection (``cabbage.intersect``).
 
 Prints the time per call of ``self_intersecting_faces`` and ``any_self_intersection`` at about
-5k, 50k and 150k faces on three scenes, none of which self-intersects:
+5k, 50k and 150k faces on three scenes, none of which self-intersects, then the time of the
+whole ``mesh_metrics`` on the first scene:
 
 * ``ruffled``: the typical grown sheet -- a jittered triangular lattice of edge 1 cut to a disk,
-  buckled out of plane with ruffles whose amplitude grows toward the rim;
+  buckled out of plane with ruffles whose amplitude grows toward the rim and small bumps (mean
+  squared dihedral angle about 0.015 rad^2; SPEC section 1 expects about 0.02 of grown meshes);
 * ``layers``: two copies of the ruffled sheet 0.15 apart (every face has close neighbours from
   the other sheet, so the broad phase passes many more pairs to the exact test);
 * ``tilted-flat``: a flat lattice rotated off the coordinate axes, so that adjacent faces are
@@ -24,6 +26,7 @@ import time
 import numpy as np
 
 from cabbage.intersect import any_self_intersection, self_intersecting_faces
+from cabbage.metrics import mesh_metrics
 
 
 def lattice_disk(n_faces: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -54,10 +57,21 @@ def lattice_disk(n_faces: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 def ruffled(n_faces: int) -> tuple[np.ndarray, np.ndarray]:
     V, F = lattice_disk(n_faces)
-    r = np.linalg.norm(V[:, :2], axis=1)
-    t = np.arctan2(V[:, 1], V[:, 0])
-    R = r.max()
-    V[:, 2] = 0.12 * r * (r / R) * np.sin(7 * t + 0.3 * r) + 0.02 * r**1.5 / np.sqrt(R)
+    rng = np.random.default_rng(1)
+    x, y = V[:, 0], V[:, 1]
+    r = np.hypot(x, y)
+    t = np.arctan2(y, x)
+    u = r / r.max()
+    # A graph z(x, y), hence embedded: two families of rim ruffles growing toward the rim on a
+    # shallow bowl, bumps of wavelength about 13 edges, and a little vertex noise.  Mean squared
+    # dihedral angle about 0.015 rad^2, face quality about 0.98, as grown meshes have.
+    V[:, 2] = (
+        0.04 * r * u * np.sin(7 * t)
+        + 0.02 * r * u**2 * np.sin(19 * t + 1.0)
+        + 0.0005 * r**2
+        + 1.5 * (0.3 + 0.7 * u**2) * np.sin(x / 2) * np.sin(y / 2.3)
+        + rng.uniform(-0.06, 0.06, len(V))
+    )
     return V, F
 
 
@@ -105,6 +119,13 @@ def main() -> None:
             ta = best_time(lambda V=V, F=F: any_self_intersection(V, F), repeats)
             row = (F.shape[0], crossing, *tf, *ta)
             print(f"{name:12s}{row[0]:10d}{row[1]:10d}" + "".join(f"{x:10.1f}" for x in row[2:]))
+    print("\nmesh_metrics (all metrics, intersection test included) on the ruffled sheet")
+    print(f"{'faces':>8s}{'wall_ms':>10s}{'cpu_ms':>10s}{'dihedral_sq_mean':>18s}")
+    for target in (5_000, 50_000, 150_000):
+        V, F = ruffled(target)
+        wall, cpu = best_time(lambda V=V, F=F: mesh_metrics(V, F), 3)
+        d2 = mesh_metrics(V, F)["dihedral_sq_mean"]
+        print(f"{F.shape[0]:8d}{wall:10.1f}{cpu:10.1f}{d2:18.4f}")
 
 
 if __name__ == "__main__":
