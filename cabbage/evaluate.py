@@ -272,8 +272,15 @@ def run_one(spec: RunSpec, observer: Any = None) -> dict[str, Any]:
         row["cpu_seconds_per_step"] = (cpu_end - cpu_loop_start) / row["steps"]
     t0 = time.perf_counter()
     try:
-        snap = sim.snapshot()
-        m = mesh_metrics(snap.V, snap.F)
+        if row["failed"]:
+            # the state the simulation rolled back to; after a strict-mode failure the last
+            # published snapshot is the rejected state, so read the mesh itself
+            mesh = sim.mesh
+            Vf, Ff = mesh.V[: mesh.nv] * sim.L0, mesh.F[: mesh.nf]
+        else:
+            snap = sim.snapshot()
+            Vf, Ff = snap.V, snap.F
+        m = mesh_metrics(Vf, Ff)
         final_bad = int(m["self_intersecting_faces"])
         row.update(
             faces=m["faces"], final_self_intersecting_faces=final_bad,
