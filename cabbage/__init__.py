@@ -8,7 +8,14 @@ The public API, imported lazily so that ``cabbage --help`` stays fast::
 from __future__ import annotations
 
 import importlib
+import os
 from typing import Any
+
+# The engine's parallel kernels run on numba's OpenMP pool.  With libgomp's default (active)
+# wait policy its idle threads spin after every parallel loop and slow the serial kernels that
+# follow by up to a third on two cores; passive waiting gives that time back.  Set before numba
+# first loads libgomp; a value the user exported wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 __version__ = "0.1.0"
 

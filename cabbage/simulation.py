@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.collision.corrective import corrective_collision
 from cabbage.errors import MeshError, ParameterError, SimulationError
@@ -44,6 +44,7 @@ from cabbage.mesh.surface import (
     SPLIT_MEAN,
     SPLIT_ZERO,
     SurfaceMesh,
+    boundary_edges_from_corners,
     edges_from_corners,
 )
 from cabbage.params import Params
@@ -360,11 +361,12 @@ class Simulation:
         """The current state; ``sources`` are the sources the next step will use."""
         m = self.mesh
         n, nf = m.nv, m.nf
-        E, EF, _ = edges_from_corners(m.F, m.O, np.int64(nf))
+        boundary = boundary_edges_from_corners(m.F, m.O, nf)
         picked = m.attr[:n, self._col["picked"]] > 0.5
         mode = self._params.sources
-        sources = np.zeros(n, dtype=bool) if mode == "picked" else boundary_vertex_mask(
-            E, EF, np.int64(n))
+        sources = np.zeros(n, dtype=bool)
+        if mode != "picked":
+            sources[boundary.ravel()] = True
         if mode != "boundary":
             sources = sources | picked
         return Snapshot(
@@ -374,7 +376,7 @@ class Simulation:
             sources=sources,
             picked=picked,
             ids=m.vid[:n].copy(),
-            boundary_edges=E[EF[:, 1] < 0].copy(),
+            boundary_edges=boundary,
             step=self.step_count,
         )
 
@@ -584,11 +586,7 @@ class Simulation:
         reverted = 0
         if p.fold_limit < np.pi:
             moved = np.zeros(m.nv, dtype=np.bool_)
-            for _ in range(3):
-                r = _fold_guard(V_start, V, t.E, t.EO, p.fold_limit, moved)
-                reverted += r
-                if r == 0:
-                    break
+            reverted = _fold_guard(V_start, V, t.E, t.EO, p.fold_limit, moved)
         t5 = clock()
         st["collision"] = t5 - t4
         # 8. remeshing: Delaunay flips, short-edge collapses, ear removal
@@ -639,21 +637,66 @@ class Simulation:
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
 
 
+@njit(cache=True, parallel=True)
+def _fold_candidates(V, E, EO, cos_limit, flag):  # pragma: no cover - compiled
+    """Flag the interior edges whose hinge may be folded past the limit; returns their count.
+
+    ``|theta| > limit`` is ``cos(theta) < cos(limit)``, tested as ``N1 . N2 < cos_limit |N1||N2|``
+    on the same face normals as ``_edge_theta`` (no arctangent), with a small margin so that no
+    edge the exact test would catch is missed; degenerate hinges are flagged too and left to
+    the exact test.  One gather per edge, so it runs in parallel.
+    """
+    m = E.shape[0]
+    for i in prange(m):
+        flag[i] = False
+        d = EO[i, 1]
+        if d < 0:
+            continue
+        a = E[i, 0]
+        b = E[i, 1]
+        c = EO[i, 0]
+        e0x = V[b, 0] - V[a, 0]
+        e0y = V[b, 1] - V[a, 1]
+        e0z = V[b, 2] - V[a, 2]
+        e1x = V[c, 0] - V[a, 0]
+        e1y = V[c, 1] - V[a, 1]
+        e1z = V[c, 2] - V[a, 2]
+        e2x = V[d, 0] - V[a, 0]
+        e2y = V[d, 1] - V[a, 1]
+        e2z = V[d, 2] - V[a, 2]
+        n1x = e0y * e1z - e0z * e1y
+        n1y = e0z * e1x - e0x * e1z
+        n1z = e0x * e1y - e0y * e1x
+        n2x = e2y * e0z - e2z * e0y
+        n2y = e2z * e0x - e2x * e0z
+        n2z = e2x * e0y - e2y * e0x
+        dot = n1x * n2x + n1y * n2y + n1z * n2z
+        nn = math.sqrt((n1x * n1x + n1y * n1y + n1z * n1z) * (n2x * n2x + n2y * n2y + n2z * n2z))
+        if not dot >= (cos_limit + 1e-6) * nn:
+            flag[i] = True
+    count = 0
+    for i in range(m):
+        if flag[i]:
+            count += 1
+    return count
+
+
 @njit(cache=True)
-def _fold_guard(V0, V, E, EO, limit, moved):  # pragma: no cover - compiled
-    """Undo this step's motion of the four vertices of every hinge that folded past ``limit``.
+def _fold_revert(V0, V, E, EO, limit, flag, moved):  # pragma: no cover - compiled
+    """Undo this step's motion of the four vertices of every flagged hinge folded past ``limit``.
 
     A hinge (interior edge with its two wings) whose dihedral angle |theta| exceeds ``limit`` and
     grew during the step gets its vertices put back to ``V0`` (their positions at the start of
     the step's motion).  Adjacent faces then never fold onto each other, which vertex-vertex
-    collision cannot prevent because it ignores neighbours.  Returns the number of hinges undone.
+    collision cannot prevent because it ignores neighbours.  Edges are visited in order (a revert
+    changes the hinges after it), so the result is deterministic.  Returns the number undone.
     """
     count = 0
     for i in range(E.shape[0]):
+        if not flag[i]:
+            continue
         c = EO[i, 0]
         d = EO[i, 1]
-        if d < 0:
-            continue
         a = E[i, 0]
         b = E[i, 1]
         new = abs(_edge_theta(V, a, b, c, d))
@@ -668,6 +711,24 @@ def _fold_guard(V0, V, E, EO, limit, moved):  # pragma: no cover - compiled
             moved[v] = True
         count += 1
     return count
+
+
+def _fold_guard(V0, V, E, EO, limit, moved, passes=3):
+    """Fold guard (stage 7b): up to ``passes`` rounds of candidate flagging and exact reverts.
+
+    Returns the number of hinges undone.  A round that undoes nothing ends the loop.
+    """
+    flag = np.empty(E.shape[0], dtype=np.bool_)
+    cos_limit = math.cos(limit)
+    total = 0
+    for _ in range(passes):
+        if _fold_candidates(V, E, EO, cos_limit, flag) == 0:
+            break
+        r = _fold_revert(V0, V, E, EO, limit, flag, moved)
+        total += r
+        if r == 0:
+            break
+    return total
 
 
 @njit(cache=True)

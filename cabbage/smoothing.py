@@ -20,7 +20,7 @@ contribute nothing; an interior vertex whose faces are all degenerate stays put.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.errors import MeshError, ParameterError
 
@@ -28,11 +28,11 @@ from cabbage.errors import MeshError, ParameterError
 _DEGENERATE_SINE = 1e-12
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _smooth_boundary_kernel(V, bnbr, coeff, mask, out):  # pragma: no cover - compiled
     # V: (n, 3) float64, bnbr: (n, 2) int64 (-1 off the boundary), coeff: float64,
     # mask: (n,) bool, out: (n, 3) float64, rows of moved vertices overwritten
-    for v in range(V.shape[0]):
+    for v in prange(V.shape[0]):
         a = bnbr[v, 0]
         b = bnbr[v, 1]
         if a < 0 or b < 0 or not mask[v]:
@@ -42,13 +42,13 @@ def _smooth_boundary_kernel(V, bnbr, coeff, mask, out):  # pragma: no cover - co
             out[v, k] = V[v, k] + coeff * (mid - V[v, k])
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _face_centres(V, F, vb):  # pragma: no cover - compiled
     # -> W: (m,) face areas (0 for degenerate faces), C: (m, 3) area * phi(f)
     m = F.shape[0]
     W = np.zeros(m)
     C = np.zeros((m, 3))
-    for f in range(m):
+    for f in prange(m):
         i = F[f, 0]
         j = F[f, 1]
         q = F[f, 2]
@@ -84,13 +84,13 @@ def _face_centres(V, F, vb):  # pragma: no cover - compiled
     return W, C
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _smooth_odt_kernel(V, F, vb, fptr, fidx, alpha, mask, out):  # pragma: no cover - compiled
     # V: (n, 3) float64, F: (m, 3) int64, vb: (n,) bool boundary vertices, fptr: (n+1,) int64,
     # fidx: (3m,) int64 vertex-face CSR, alpha: float64, mask: (n,) bool,
     # out: (n, 3) float64, rows of moved vertices overwritten
     W, C = _face_centres(V, F, vb)
-    for v in range(V.shape[0]):
+    for v in prange(V.shape[0]):
         if vb[v] or not mask[v]:
             continue
         wsum = 0.0

@@ -334,3 +334,79 @@ def test_validator_reports_broken_invariants():
         m.valence[: m.nv] == 2).any() else None
     wrong = type(t)(t.vertices, t.edges, t.faces, t.euler + 1, t.boundary_loops, t.orientable)
     assert any("euler" in e for e in validate(m, expected=wrong))
+
+
+def _reference_split_pass(m: SurfaceMesh, k_split: float, L0: float) -> int:
+    """The split pass visiting every face (no prefilter), with the same budget."""
+    flag = np.ones(m.nf, dtype=bool)
+    O = m.O[: 3 * m.nf]
+    n_edges = int(np.count_nonzero((O < 0) | (np.arange(3 * m.nf) < O)))
+    m.reserve(n_edges, 2 * n_edges)
+    counts = np.array([m.nv, m.nf, m.next_id], dtype=np.int64)
+    n = ops.split_pass(
+        m.V, m.F, m.O, m.vcorner, m.valence, m.valive, m.falive, m.vid, m.attr, m.split_rules,
+        counts, np.int64(m.attribute_index("growth")), float(k_split), float(L0),
+        np.int64(n_edges), flag,
+    )
+    m.nv, m.nf, m.next_id = (int(x) for x in counts)
+    return int(n)
+
+
+def _reference_flip_pass(m: SurfaceMesh, min_fold_cos: float) -> int:
+    """The flip pass visiting every face (no prefilter)."""
+    corners = np.empty(ops.RING_MAX, dtype=np.int64)
+    return int(ops.flip_pass(
+        m.V, m.F, m.O, m.vcorner, m.valence, m.falive, np.int64(m.nf), float(min_fold_cos),
+        corners, np.ones(m.nf, dtype=bool),
+    ))
+
+
+def _same_mesh(a: SurfaceMesh, b: SurfaceMesh) -> bool:
+    return (a.nv, a.nf) == (b.nv, b.nf) and all(
+        np.array_equal(getattr(a, k)[:n], getattr(b, k)[:n])
+        for k, n in (("V", a.nv), ("F", a.nf), ("O", 3 * a.nf), ("vid", a.nv), ("attr", a.nv),
+                     ("valence", a.nv), ("falive", a.nf))
+    )
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])
+def test_prefiltered_passes_equal_the_reference(kind):
+    """The parallel prefilters of the split and flip passes change nothing: the passes give
+    the same mesh, bit for bit, as visiting every face."""
+    m = shape_mesh(kind)
+    rng = np.random.default_rng(11)
+    total_splits = total_flips = 0
+    for _ in range(5):
+        m.attr[: m.nv, 0] = rng.random(m.nv)
+        # jitter so that many edges are non-Delaunay and flips interact
+        m.V[: m.nv] += rng.normal(0, 0.08, (m.nv, 3)) * np.array([1, 1, 0.3])
+        ref = m.copy()
+        splits = ops.mesh_split_pass(m, 1.0, 0.8, growth="growth")
+        assert splits == _reference_split_pass(ref, 1.0, 0.8)
+        assert _same_mesh(m, ref)
+        ref = m.copy()
+        flips = ops.mesh_flip_pass(m, -0.5)
+        assert flips == _reference_flip_pass(ref, -0.5)
+        assert _same_mesh(m, ref)
+        assert_valid(m)
+        total_splits += splits
+        total_flips += flips
+    assert total_splits > 0 and total_flips > 0
+
+
+@pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])
+def test_edge_tables_from_corners_match_edge_table(kind):
+    """The parallel corner-table edge builder agrees with the independent sort-based
+    ``edge_table`` and its boundary rows with ``boundary_edges_from_corners``."""
+    from cabbage.mesh.adjacency import edge_table
+    from cabbage.mesh.surface import boundary_edges_from_corners, edges_from_corners
+
+    m = shape_mesh(kind)
+    ops.mesh_split_pass(m, 1.0, 0.8)
+    E, EF, EO = edges_from_corners(m.F, m.O, np.int64(m.nf))
+    ref = edge_table(m.F[: m.nf], m.nv)
+    key = {tuple(e): (frozenset(f), frozenset(o)) for e, f, o in zip(E, EF, EO, strict=True)}
+    rkey = {tuple(e): (frozenset(f), frozenset(o)) for e, f, o in zip(ref.E, ref.EF, ref.EO,
+                                                                       strict=True)}
+    assert key == rkey and len(key) == len(E)
+    assert np.array_equal(boundary_edges_from_corners(m.F, m.O, m.nf), E[EF[:, 1] < 0])

@@ -244,3 +244,30 @@ def test_fold_guard_undoes_only_hinges_folding_past_the_limit():
     start = folded(3.0)
     V = folded(2.8)
     assert _fold_guard(start, V, E, EO, 2.6, np.zeros(4, dtype=bool)) == 0
+
+
+def test_fold_candidates_cover_every_hinge_past_the_limit():
+    """The parallel cosine prefilter of the fold guard never misses a hinge the exact
+    arctangent test folds past the limit, and flags little else."""
+    from cabbage.forces.bending import dihedral_angles
+    from cabbage.simulation import _fold_candidates
+
+    rng = np.random.default_rng(3)
+    m = 4000
+    # independent random hinges, angles spread over [0, pi] with many near the limit
+    V = np.zeros((4 * m, 3))
+    angle = np.concatenate([rng.uniform(0, np.pi, m // 2), 2.6 + rng.normal(0, 1e-4, m // 2)])
+    V[1::4] = [1, 0, 0]
+    V[2::4] = np.c_[rng.uniform(0.2, 0.8, m), rng.uniform(0.5, 2, m), np.zeros(m)]
+    r = rng.uniform(0.5, 2, m)
+    V[3::4] = np.c_[rng.uniform(0.2, 0.8, m), -r * np.cos(angle), r * np.sin(angle)]
+    base = 4 * np.arange(m)
+    E = np.c_[base, base + 1]
+    EO = np.c_[base + 2, base + 3]
+    for limit in (2.6, 2.0, 1.0):
+        flag = np.zeros(m, dtype=bool)
+        count = _fold_candidates(V, E, EO, np.cos(limit), flag)
+        exact = np.abs(dihedral_angles(V, E, EO)) > limit
+        assert count == flag.sum()
+        assert not (exact & ~flag).any()
+        assert (flag & ~exact).sum() <= 0.01 * m

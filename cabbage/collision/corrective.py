@@ -58,7 +58,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs
 from cabbage.errors import MeshError, ParameterError
@@ -76,7 +76,7 @@ __all__ = [
 #: Hash cell side over the largest interaction radius.  A query box of half-width ``reach``
 #: then meets at most 2 cells per axis; 2 balances cells visited against points scanned
 #: (``benchmarks/bench_collision.py``).
-CELL_PER_REACH = 2.0
+CELL_PER_REACH = 1.0
 
 
 class CollisionResult(NamedTuple):
@@ -99,67 +99,75 @@ class CollisionForces(NamedTuple):
 # kernels
 
 
-@njit(cache=True)
-def _tangent_radii(V, ptr, idx, rt_factor, fallback, buf, out):  # pragma: no cover - compiled
-    # V: (n, 3); ptr: (n + 1,), idx: (2 e,) one-ring CSR; buf: (max valence,) workspace;
+#: Vertices per parallel task of ``_tangent_radii`` (each task sorts in its own buffer).
+_RADII_CHUNK = 2048
+
+
+@njit(cache=True, parallel=True)
+def _tangent_radii(V, ptr, idx, rt_factor, fallback, width, out):  # pragma: no cover - compiled
+    # V: (n, 3); ptr: (n + 1,), idx: (2 e,) one-ring CSR; width: the largest valence;
     # out: (n,) receives rt_factor * median of incident edge lengths (the mean of the two middle
     # values for an even count, as numpy.median), or ``fallback`` for an isolated vertex.
     n = V.shape[0]
-    for i in range(n):
-        c = ptr[i + 1] - ptr[i]
-        if c == 0:
-            out[i] = fallback
-            continue
-        for t in range(c):  # squared lengths, insertion-sorted (valences are small)
-            j = idx[ptr[i] + t]
-            dx = V[j, 0] - V[i, 0]
-            dy = V[j, 1] - V[i, 1]
-            dz = V[j, 2] - V[i, 2]
-            x = dx * dx + dy * dy + dz * dz
-            s = t
-            while s > 0 and buf[s - 1] > x:
-                buf[s] = buf[s - 1]
-                s -= 1
-            buf[s] = x
-        h = c // 2
-        if c % 2 == 1:
-            med = math.sqrt(buf[h])
-        else:
-            med = 0.5 * (math.sqrt(buf[h - 1]) + math.sqrt(buf[h]))
-        out[i] = rt_factor * med
+    n_chunks = (n + _RADII_CHUNK - 1) // _RADII_CHUNK
+    for chunk in prange(n_chunks):
+        buf = np.empty(max(width, 1))
+        for i in range(chunk * _RADII_CHUNK, min(n, (chunk + 1) * _RADII_CHUNK)):
+            c = ptr[i + 1] - ptr[i]
+            if c == 0:
+                out[i] = fallback
+                continue
+            for t in range(c):  # squared lengths, insertion-sorted (valences are small)
+                j = idx[ptr[i] + t]
+                dx = V[j, 0] - V[i, 0]
+                dy = V[j, 1] - V[i, 1]
+                dz = V[j, 2] - V[i, 2]
+                x = dx * dx + dy * dy + dz * dz
+                s = t
+                while s > 0 and buf[s - 1] > x:
+                    buf[s] = buf[s - 1]
+                    s -= 1
+                buf[s] = x
+            h = c // 2
+            if c % 2 == 1:
+                med = math.sqrt(buf[h])
+            else:
+                med = 0.5 * (math.sqrt(buf[h - 1]) + math.sqrt(buf[h]))
+            out[i] = rt_factor * med
 
 
-@njit(cache=True)
-def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk,
-            Ps, mark, f, events, up):  # fmt: skip
+@njit(cache=True, parallel=True)
+def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk, Ps, Ns,
+            f, events, up):  # fmt: skip
     # pragma: no cover - compiled
-    # V, N: (n, 3) positions and unit normals; rt: (n,) tangent radii; rn: normal radius;
-    # k: stiffness; ptr, idx: one-ring CSR.  reach >= max(rn, max rt) bounds every interaction
-    # distance.  cell .. Ps: the fields of a SpatialHash of V.  mark: (n,) int64 workspace
-    # holding -1 (mark[j] == i flags j as i or a neighbour of i while i is processed).
+    # rt: (n,) tangent radii (vertex order); rn: normal radius; k: stiffness; ptr, idx: one-ring
+    # CSR.  reach >= max(rn, max rt) bounds every interaction distance.  cell .. Ps: the fields
+    # of a SpatialHash of the positions; Ns: (n, 3) unit normals in the hash's slot order.
     # Writes f (n, 3) raw forces (eq. 11), events (n,) and up (n,) = events with j > i.
-    # Vertex i only writes row i (gather), in the hash's fixed visiting order.
-    n = V.shape[0]
+    # Queries run in slot order, so consecutive ones read the same cells (cache-friendly); the
+    # query of vertex i writes only row i and visits its candidates in the hash's fixed order,
+    # so the result is the same, bit for bit, whatever the number of threads.
+    n = order.shape[0]
     inv_rn2 = 1.0 / (rn * rn)
     reach2 = reach * reach
     inv = 1.0 / cell
-    for i in range(n):
-        xi = V[i, 0]
-        yi = V[i, 1]
-        zi = V[i, 2]
+    for s_i in prange(n):
+        i = order[s_i]
+        xi = Ps[s_i, 0]
+        yi = Ps[s_i, 1]
+        zi = Ps[s_i, 2]
         ilo = np.int64(math.floor((xi - reach - origin[0]) * inv))
         ihi = np.int64(math.floor((xi + reach - origin[0]) * inv))
         jlo = np.int64(math.floor((yi - reach - origin[1]) * inv))
         jhi = np.int64(math.floor((yi + reach - origin[1]) * inv))
         klo = np.int64(math.floor((zi - reach - origin[2]) * inv))
         khi = np.int64(math.floor((zi + reach - origin[2]) * inv))
-        nxi = N[i, 0]
-        nyi = N[i, 1]
-        nzi = N[i, 2]
+        nxi = Ns[s_i, 0]
+        nyi = Ns[s_i, 1]
+        nzi = Ns[s_i, 2]
         rti = rt[i]
-        mark[i] = i
-        for s in range(ptr[i], ptr[i + 1]):
-            mark[idx[s]] = i
+        r0 = ptr[i]
+        r1 = ptr[i + 1]
         fx = 0.0
         fy = 0.0
         fz = 0.0
@@ -183,18 +191,26 @@ def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start
                         ck = ijk[t, 2]
                         if ijk[t, 0] != ci or ijk[t, 1] != cj or ck < klo or ck > khi:
                             continue
-                        j = order[t]
-                        if mark[j] == i:  # i itself or one of its neighbours
+                        if t == s_i:
                             continue
+                        j = order[t]
                         Rt = max(rti, rt[j])
                         inv_rt2 = 1.0 / (Rt * Rt)
                         a = dx * nxi + dy * nyi + dz * nzi  # |dn| with the normal of i
                         a2 = a * a
                         p_ij = a2 * inv_rn2 + (d2 - a2) * inv_rt2
-                        c = dx * N[j, 0] + dy * N[j, 1] + dz * N[j, 2]  # with the normal of j
+                        c = dx * Ns[t, 0] + dy * Ns[t, 1] + dz * Ns[t, 2]  # normal of j
                         c2 = c * c
                         p_ji = c2 * inv_rn2 + (d2 - c2) * inv_rt2
                         if p_ij >= 1.0 and p_ji >= 1.0:
+                            continue
+                        # only now (few candidates get here) rule out the neighbours of i
+                        adjacent = False
+                        for s in range(r0, r1):
+                            if idx[s] == j:
+                                adjacent = True
+                                break
+                        if adjacent:
                             continue
                         ev += 1
                         if j > i:
@@ -211,12 +227,12 @@ def _forces(V, N, rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start
         up[i] = ev_up
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _apply_smoothed_forces(V, f, ptr, idx, beta, cap, out):  # pragma: no cover - compiled
     # out_i = V_i + clamp(g_i, cap), g_i = (1 - beta) f_i + beta * mean_{N(i)} f_j.
     n = V.shape[0]
     cap2 = cap * cap
-    for i in range(n):
+    for i in prange(n):
         gx = f[i, 0]
         gy = f[i, 1]
         gz = f[i, 2]
@@ -244,7 +260,7 @@ def _apply_smoothed_forces(V, f, ptr, idx, beta, cap, out):  # pragma: no cover 
         out[i, 2] = V[i, 2] + gz
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _smooth_neighbours(V, V1, events, ptr, idx, gamma, out):  # pragma: no cover - compiled
     # V, V1: (n, 3) positions before and after the collision displacement; events: (n,).
     # Every vertex with events == 0 that has a neighbour with events > 0 moves its displacement
@@ -252,7 +268,7 @@ def _smooth_neighbours(V, V1, events, ptr, idx, gamma, out):  # pragma: no cover
     # V, V1, writes out, which the caller initialises to V1).  Returns the number moved.
     n = V.shape[0]
     moved = 0
-    for v in range(n):
+    for v in prange(n):
         if events[v] > 0:
             continue
         near = False
@@ -307,9 +323,9 @@ def _check_one_ring(ptr: np.ndarray, idx: np.ndarray, n: int) -> tuple[np.ndarra
     return ptr, idx
 
 
-def _sort_buffer(ptr: np.ndarray) -> np.ndarray:
-    """Workspace for the median of incident edge lengths: (max valence,) float64."""
-    return np.empty(max(int(np.diff(ptr).max(initial=0)), 1))
+def _max_valence(ptr: np.ndarray) -> int:
+    """The largest vertex valence of a one-ring CSR (the sort width of ``_tangent_radii``)."""
+    return max(int(np.diff(ptr).max(initial=0)), 1)
 
 
 def _check_positive(value: float, name: str) -> float:
@@ -345,7 +361,7 @@ def tangent_radii(
     rt_factor = _check_positive(rt_factor, "rt_factor")
     L0 = _check_positive(L0, "L0")
     out = np.empty(V.shape[0])
-    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _sort_buffer(ptr), out)
+    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _max_valence(ptr), out)
     return out
 
 
@@ -417,9 +433,9 @@ def _collision_forces(V, N, ptr, idx, rn, rt, k, grid):
         grid = build_hash(V, CELL_PER_REACH * reach)
     up = np.zeros(n, dtype=np.int64)
     _forces(
-        V, N, rt, rn, k, ptr, idx, reach,
+        rt, rn, k, ptr, idx, reach,
         grid.cell, grid.origin, grid.strides, np.int64(grid.mask), grid.start, grid.order,
-        grid.ijk, grid.P, np.full(n, -1, dtype=np.int64), f, events, up,
+        grid.ijk, grid.P, N[grid.order], f, events, up,
     )  # fmt: skip
     return CollisionForces(f, events, int(up.sum()))
 
@@ -530,7 +546,7 @@ def corrective_collision(
     if n == 0:
         return CollisionResult(V.copy(), 0, 0)
     rt = np.empty(n)
-    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _sort_buffer(ptr), rt)
+    _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _max_valence(ptr), rt)
 
     # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
     grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))

@@ -37,9 +37,10 @@ skipped as well: their angle and gradient are not defined.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.errors import MeshError, ParameterError
+from cabbage.forces.chunks import N_CHUNKS, add_chunks, chunk_range
 from cabbage.forces.stretch import _edges, _force_buffer, _nonnegative, _positions
 
 # Faces whose sine of the angle at x0 is below this are treated as degenerate and skipped.
@@ -113,10 +114,26 @@ def _bending_energy_kernel(V, E, EO, w):  # pragma: no cover - compiled
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _bending_forces_kernel(V, E, EO, w, out):  # pragma: no cover - compiled
-    # V: (n, 3) float64, E, EO: (e, 2) int64, w: float64, out: (n, 3) float64 (accumulated)
-    for i in range(E.shape[0]):
+    # V: (n, 3) float64, E, EO: (e, 2) int64, w: float64, out: (n, 3) float64 (accumulated).
+    # Fixed edge chunks in parallel (cabbage.forces.chunks): chunk 0 into out, the rest into
+    # buffers added in order afterwards.
+    m = E.shape[0]
+    bufs = np.zeros((N_CHUNKS - 1, V.shape[0], 3))
+    for chunk in prange(N_CHUNKS):
+        lo, hi = chunk_range(m, chunk, N_CHUNKS)
+        if chunk == 0:
+            _bending_range(V, E, EO, w, lo, hi, out)
+        else:
+            _bending_range(V, E, EO, w, lo, hi, bufs[chunk - 1])
+    add_chunks(out, bufs)
+
+
+@njit(cache=True)
+def _bending_range(V, E, EO, w, lo, hi, out):  # pragma: no cover - compiled
+    # the bending forces of hinges lo .. hi - 1, added into out (n, 3)
+    for i in range(lo, hi):
         i0 = E[i, 0]
         i1 = E[i, 1]
         i2 = EO[i, 0]

@@ -14,9 +14,10 @@ terms.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.errors import MeshError, ParameterError
+from cabbage.forces.chunks import N_CHUNKS, add_chunks, chunk_range
 
 
 def _positions(V: np.ndarray) -> np.ndarray:
@@ -70,10 +71,26 @@ def _stretch_energy_kernel(V, E, L0, k):  # pragma: no cover - compiled
     return total
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def _stretch_forces_kernel(V, E, L0, k, out):  # pragma: no cover - compiled
-    # V: (n, 3) float64, E: (e, 2) int64, L0, k: float64, out: (n, 3) float64 (accumulated)
-    for i in range(E.shape[0]):
+    # V: (n, 3) float64, E: (e, 2) int64, L0, k: float64, out: (n, 3) float64 (accumulated).
+    # Fixed edge chunks in parallel (cabbage.forces.chunks): chunk 0 into out, the rest into
+    # buffers added in order afterwards.
+    m = E.shape[0]
+    bufs = np.zeros((N_CHUNKS - 1, V.shape[0], 3))
+    for chunk in prange(N_CHUNKS):
+        lo, hi = chunk_range(m, chunk, N_CHUNKS)
+        if chunk == 0:
+            _stretch_range(V, E, L0, k, lo, hi, out)
+        else:
+            _stretch_range(V, E, L0, k, lo, hi, bufs[chunk - 1])
+    add_chunks(out, bufs)
+
+
+@njit(cache=True)
+def _stretch_range(V, E, L0, k, lo, hi, out):  # pragma: no cover - compiled
+    # the stretch forces of edges lo .. hi - 1, added into out (n, 3)
+    for i in range(lo, hi):
         a = E[i, 0]
         b = E[i, 1]
         dx = V[b, 0] - V[a, 0]

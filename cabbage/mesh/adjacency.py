@@ -21,7 +21,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 @njit(cache=True)
@@ -166,7 +166,7 @@ def boundary_neighbours(E, EF, n_vertices):  # pragma: no cover - compiled
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def vertex_normals(V, F, fptr, fidx):  # pragma: no cover - compiled
     """(n, 3) unit vertex normals, orientation-agnostic.
 
@@ -177,7 +177,7 @@ def vertex_normals(V, F, fptr, fidx):  # pragma: no cover - compiled
     n = V.shape[0]
     m = F.shape[0]
     FN = np.empty((m, 3))
-    for f in range(m):
+    for f in prange(m):
         a = F[f, 0]
         b = F[f, 1]
         c = F[f, 2]
@@ -191,7 +191,7 @@ def vertex_normals(V, F, fptr, fidx):  # pragma: no cover - compiled
         FN[f, 1] = uz * wx - ux * wz
         FN[f, 2] = ux * wy - uy * wx
     out = np.zeros((n, 3))
-    for v in range(n):
+    for v in prange(n):
         best = -1.0
         ref = -1
         for t in range(fptr[v], fptr[v + 1]):

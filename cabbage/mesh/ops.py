@@ -22,8 +22,10 @@ update the counters.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.mesh.surface import (
     COLLAPSE_KEEP,
@@ -35,7 +37,6 @@ from cabbage.mesh.surface import (
     SPLIT_MIN,
     SPLIT_ZERO,
     SurfaceMesh,
-    count_edges,
 )
 
 RING_MAX = 256  #: largest one-ring an operation will walk; larger vertices are left alone
@@ -538,22 +539,61 @@ def _edge_length(V, a, b):  # pragma: no cover - compiled
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
+@njit(cache=True, inline="always")
+def _split_threshold(attr, g_col, a, b, k_split, L0):  # pragma: no cover - compiled
+    g = 0.0
+    if g_col >= 0:
+        g = 0.5 * (attr[a, g_col] + attr[b, g_col])
+    return k_split * L0 / (1.0 + g)
+
+
+@njit(cache=True, parallel=True)
+def split_candidates(V, F, O, falive, attr, g_col, k_split, L0, nf, flag, n_edges):
+    """Flag the faces with an edge the split criterion accepts; a parallel prefilter.
+
+    ``flag[f]`` (bool, (nf,)) is set when an edge of alive face ``f`` is longer than its split
+    threshold and ``n_edges[f]`` (int64, (nf,)) counts those edges that ``f`` owns (each edge is
+    owned by one face), so ``n_edges.sum()`` is the number of edges the pass may split.
+    """  # pragma: no cover - compiled
+    for f in prange(nf):
+        hit = False
+        own = 0
+        if falive[f]:
+            for k in range(3):
+                a = F[f, (k + 1) % 3]
+                b = F[f, (k + 2) % 3]
+                if _edge_length(V, a, b) > _split_threshold(attr, g_col, a, b, k_split, L0):
+                    hit = True
+                    c = 3 * f + k
+                    if O[c] < 0 or c < O[c]:
+                        own += 1
+        flag[f] = hit
+        n_edges[f] = own
+
+
 @njit(cache=True)
 def split_pass(
     V, F, O, vcorner, valence, valive, falive, vid, attr, split_rules, counts, g_col, k_split,
-    L0, max_splits,
+    L0, max_splits, flag,
 ):  # pragma: no cover - compiled
     """One pass of growth-driven splits (SPEC stage 3); returns the number of splits.
 
     Edges are visited in storage order; an edge is split when its length exceeds
     ``k_split * L0 / (1 + (g(v1) + g(v2)) / 2)`` with ``g = attr[:, g_col]`` (``g_col < 0``:
     g = 0).  Edges with an endpoint created in this pass are not split again.
+
+    ``flag`` (bool, one per face at the start of the pass) skips the faces that
+    ``split_candidates`` found without a candidate edge; all True visits every face (the
+    reference).  Both give the same result: a split only moves original edges into the new
+    faces it appends (which are always visited) and never moves an original vertex, so the
+    criterion of an original edge does not change during the pass.
     """
     nv0 = counts[NV]
+    nf0 = counts[NF]
     done = 0
     f = 0
     while f < counts[NF]:
-        if falive[f]:
+        if falive[f] and (f >= nf0 or flag[f]):
             for k in range(3):
                 if done >= max_splits:
                     return done
@@ -561,10 +601,7 @@ def split_pass(
                 b = F[f, (k + 2) % 3]
                 if a >= nv0 or b >= nv0:
                     continue
-                g = 0.0
-                if g_col >= 0:
-                    g = 0.5 * (attr[a, g_col] + attr[b, g_col])
-                if _edge_length(V, a, b) > k_split * L0 / (1.0 + g):
+                if _edge_length(V, a, b) > _split_threshold(attr, g_col, a, b, k_split, L0):
                     m = split_edge(
                         V, F, O, vcorner, valence, valive, falive, vid, attr, split_rules,
                         counts, 3 * f + k,
@@ -616,34 +653,105 @@ def _fold_cos(V, p, a, b, q):  # pragma: no cover - compiled
     return (n1x * n2x + n1y * n2y + n1z * n2z) / (l1 * l2)
 
 
+@njit(cache=True, inline="always")
+def _wants_flip(V, F, O, f, k, min_fold_cos):  # pragma: no cover - compiled
+    # The geometric flip test of the edge owned by corner 3 f + k (False if f does not own it).
+    c = 3 * f + k
+    o = O[c]
+    if o < 0 or o < c:
+        return False
+    p = F[f, k]
+    a = F[f, (k + 1) % 3]
+    b = F[f, (k + 2) % 3]
+    q = F[o // 3, o % 3]
+    if _angle_at(V, p, a, b) + _angle_at(V, q, a, b) <= np.pi + 1e-9:
+        return False
+    # the new faces (p, a, q) and (q, b, p) across the new edge p-q
+    return _fold_cos(V, a, p, q, b) >= min_fold_cos
+
+
+@njit(cache=True, inline="always")
+def _sine_and_cosine_norm(V, p, a, b):  # pragma: no cover - compiled
+    # (|u x w|, u . w) for u = a - p, w = b - p: |u||w| (sin, cos) of the angle at p
+    ux = V[a, 0] - V[p, 0]
+    uy = V[a, 1] - V[p, 1]
+    uz = V[a, 2] - V[p, 2]
+    wx = V[b, 0] - V[p, 0]
+    wy = V[b, 1] - V[p, 1]
+    wz = V[b, 2] - V[p, 2]
+    cx = uy * wz - uz * wy
+    cy = uz * wx - ux * wz
+    cz = ux * wy - uy * wx
+    scale = math.sqrt((ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
+    return math.sqrt(cx * cx + cy * cy + cz * cz), ux * wx + uy * wy + uz * wz, scale
+
+
+@njit(cache=True, parallel=True)
+def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
+    """``flag[f]``: alive face ``f`` owns an interior edge whose opposite angles may sum to
+    more than pi; a parallel, conservative prefilter for ``flip_pass``.
+
+    With both angles in [0, pi], ``alpha + beta > pi`` implies ``sin(alpha + beta) < 0``, which
+    needs no arctangent: ``sin a cos b + cos a sin b < 0``.  A margin of 1e-6 keeps every edge
+    the exact test (``_wants_flip``) accepts, whatever the rounding.  Returns the number flagged.
+    """
+    for f in prange(nf):
+        hit = False
+        if falive[f]:
+            for k in range(3):
+                c = 3 * f + k
+                o = O[c]
+                if o < 0 or o < c:
+                    continue
+                p = F[f, k]
+                a = F[f, (k + 1) % 3]
+                b = F[f, (k + 2) % 3]
+                q = F[o // 3, o % 3]
+                s1, c1, n1 = _sine_and_cosine_norm(V, p, a, b)
+                s2, c2, n2 = _sine_and_cosine_norm(V, q, a, b)
+                if s1 * c2 + c1 * s2 < 1e-6 * n1 * n2:
+                    hit = True
+                    break
+        flag[f] = hit
+    count = 0
+    for f in range(nf):
+        if flag[f]:
+            count += 1
+    return count
+
+
 @njit(cache=True)
-def flip_pass(V, F, O, vcorner, valence, falive, nf, min_fold_cos, corners):  # pragma: no cover
+def flip_pass(
+    V, F, O, vcorner, valence, falive, nf, min_fold_cos, corners, flag
+):  # pragma: no cover - compiled
     """Delaunay flips, each edge considered once per pass (SPEC stage 8).
 
     An interior edge flips when its two opposite angles sum to more than pi, provided the two
     new faces do not fold against each other sharply (cosine of their dihedral angle at least
     ``min_fold_cos``) -- flipping across a crease would fold the surface.  Returns the count.
+
+    Only faces with ``flag[f]`` set are visited (all True: every face, the reference); a flip
+    sets the flag of its two faces and of every face across their edges, the only edges whose
+    test it changes, so the conservative ``flip_candidates`` flags give the reference's result.
     """
     done = 0
     for f in range(nf):
-        if not falive[f]:
+        if not falive[f] or not flag[f]:
             continue
         for k in range(3):
             c = 3 * f + k
+            if not _wants_flip(V, F, O, f, k, min_fold_cos):
+                continue
             o = O[c]
-            if o < 0 or o < c:
-                continue
-            p = F[f, k]
-            a = F[f, (k + 1) % 3]
-            b = F[f, (k + 2) % 3]
-            q = F[o // 3, o % 3]
-            if _angle_at(V, p, a, b) + _angle_at(V, q, a, b) <= np.pi + 1e-9:
-                continue
-            # the new faces (p, a, q) and (q, b, p) across the new edge p-q
-            if _fold_cos(V, a, p, q, b) < min_fold_cos:
-                continue
+            g = o // 3
             if flip_edge(F, O, vcorner, valence, falive, c, corners):
                 done += 1
+                for h in (f, g):
+                    flag[h] = True
+                    for j in range(3):
+                        x = O[3 * h + j]
+                        if x >= 0:
+                            flag[x // 3] = True
                 break  # face f changed; move on
     return done
 
@@ -755,15 +863,24 @@ def mesh_split_pass(
     max_splits: int | None = None,
 ) -> int:
     """Run one split pass (see :func:`split_pass`); returns the number of splits."""
-    n_edges = count_edges(mesh)  # each edge splits at most once per pass
+    g_col = mesh.attribute_index(growth) if growth else -1
+    nf = mesh.nf
+    flag = np.empty(nf, dtype=np.bool_)
+    owned = np.empty(nf, dtype=np.int64)
+    split_candidates(
+        mesh.V, mesh.F, mesh.O, mesh.falive, mesh.attr, np.int64(g_col), float(k_split),
+        float(L0), np.int64(nf), flag, owned,
+    )
+    n_edges = int(owned.sum())  # each candidate edge splits at most once per pass
+    if n_edges == 0:
+        return 0
     budget = n_edges if max_splits is None else min(max_splits, n_edges)
     mesh.reserve(budget, 2 * budget)
     counts = _counts(mesh)
-    g_col = mesh.attribute_index(growth) if growth else -1
     n = split_pass(
         mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.valive, mesh.falive, mesh.vid,
         mesh.attr, mesh.split_rules, counts, np.int64(g_col), float(k_split), float(L0),
-        np.int64(budget),
+        np.int64(budget), flag,
     )
     _store(mesh, counts)
     return int(n)
@@ -772,10 +889,14 @@ def mesh_split_pass(
 def mesh_flip_pass(mesh: SurfaceMesh, min_fold_cos: float = -1.0) -> int:
     """Run one Delaunay flip pass; returns the number of flips."""
     corners, _, _ = _scratch()
+    nf = np.int64(mesh.nf)
+    flag = np.empty(mesh.nf, dtype=np.bool_)
+    if flip_candidates(mesh.V, mesh.F, mesh.O, mesh.falive, nf, flag) == 0:
+        return 0
     return int(
         flip_pass(
-            mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.falive, np.int64(mesh.nf),
-            float(min_fold_cos), corners,
+            mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.falive, nf,
+            float(min_fold_cos), corners, flag,
         )
     )
 

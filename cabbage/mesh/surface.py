@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.errors import MeshError
 
@@ -339,40 +339,65 @@ def _grow(a: np.ndarray, cap: int, fill: float | int | bool = 0) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def edges_from_corners(F, O, nf):  # pragma: no cover - compiled
     """Edge tables of a compact mesh straight from its corner table, O(m).
 
     Returns ``E`` (e, 2), ``EF`` (e, 2), ``EO`` (e, 2) with the conventions of
     :mod:`cabbage.mesh.adjacency` (``E[i, 0] < E[i, 1]``; ``-1`` where there is no second face),
-    edges in corner storage order.
+    edges in corner storage order.  An edge is owned by its boundary corner or by the lower of
+    its two corners; faces are counted and filled in parallel from a prefix sum of the owned
+    corners, so the tables do not depend on the number of threads.
     """
-    ne = 0
-    for c in range(3 * nf):
-        if O[c] < 0 or c < O[c]:
-            ne += 1
+    start = np.empty(nf + 1, dtype=np.int64)
+    start[0] = 0
+    for f in prange(nf):
+        own = 0
+        for k in range(3):
+            c = 3 * f + k
+            if O[c] < 0 or c < O[c]:
+                own += 1
+        start[f + 1] = own
+    for f in range(nf):
+        start[f + 1] += start[f]
+    ne = start[nf]
     E = np.empty((ne, 2), dtype=np.int64)
-    EF = np.full((ne, 2), -1, dtype=np.int64)
-    EO = np.full((ne, 2), -1, dtype=np.int64)
-    i = 0
-    for c in range(3 * nf):
-        o = O[c]
-        if o < 0 or c < o:
-            f = c // 3
-            k = c % 3
-            a = F[f, (k + 1) % 3]
-            b = F[f, (k + 2) % 3]
-            if a > b:
-                a, b = b, a
-            E[i, 0] = a
-            E[i, 1] = b
-            EF[i, 0] = f
-            EO[i, 0] = F[f, k]
-            if o >= 0:
-                EF[i, 1] = o // 3
-                EO[i, 1] = F[o // 3, o % 3]
-            i += 1
+    EF = np.empty((ne, 2), dtype=np.int64)
+    EO = np.empty((ne, 2), dtype=np.int64)
+    for f in prange(nf):
+        i = start[f]
+        for k in range(3):
+            c = 3 * f + k
+            o = O[c]
+            if o < 0 or c < o:
+                a = F[f, (k + 1) % 3]
+                b = F[f, (k + 2) % 3]
+                if a > b:
+                    a, b = b, a
+                E[i, 0] = a
+                E[i, 1] = b
+                EF[i, 0] = f
+                EO[i, 0] = F[f, k]
+                if o >= 0:
+                    EF[i, 1] = o // 3
+                    EO[i, 1] = F[o // 3, o % 3]
+                else:
+                    EF[i, 1] = -1
+                    EO[i, 1] = -1
+                i += 1
     return E, EF, EO
+
+
+def boundary_edges_from_corners(F: np.ndarray, O: np.ndarray, nf: int) -> np.ndarray:
+    """Boundary edges ``(b, 2)`` of a compact mesh, ``[i, 0] < [i, 1]``, in corner order.
+
+    The rows of ``edges_from_corners``'s ``E`` with no second face, without building the rest.
+    """
+    c = np.flatnonzero(O[: 3 * nf] < 0)
+    f, k = c // 3, c % 3
+    a = F[f, (k + 1) % 3]
+    b = F[f, (k + 2) % 3]
+    return np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1).astype(np.int64)
 
 
 def count_edges(mesh: SurfaceMesh) -> int:
