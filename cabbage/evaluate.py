@@ -375,9 +375,13 @@ def _open_client(jobs: int, scheduler: str | None) -> tuple[Any, Any]:
             ) from None
         cluster = None
     else:
+        # the engine's kernels are parallel: share the cores among the worker processes
+        # instead of letting every worker start a thread per core
+        threads = max(1, (os.cpu_count() or 1) // jobs)
         cluster = LocalCluster(
             n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
             silence_logs=logging.ERROR,
+            env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)},
         )
         client = Client(cluster)
     try:

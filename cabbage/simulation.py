@@ -454,6 +454,8 @@ class Simulation:
                     step=step_no, check=check, cause=cause,
                 )
             assert stats is not None
+            # publish only a state that passed every check (strict mode included)
+            self._snapshot = self._make_snapshot()
             stats.retries = retries
             stats.dt = dt
             if (params.monitor_interval and not params.strict
@@ -626,7 +628,6 @@ class Simulation:
                     "collision_stiffness")
         if not worst >= p.min_face_quality:
             return ("degenerate-face", f"a face has quality {worst:.2g} (2r/R)", "dt")
-        self._snapshot = self._make_snapshot()
         self._guard_seconds = time.perf_counter() - t0
         return None
 

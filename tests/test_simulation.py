@@ -271,3 +271,59 @@ def test_fold_candidates_cover_every_hinge_past_the_limit():
         assert count == flag.sum()
         assert not (exact & ~flag).any()
         assert (flag & ~exact).sum() <= 0.01 * m
+
+
+def _fake_crossings(sim: Simulation, counts: list[int]) -> list[int]:
+    """Make the strict check report ``counts`` crossing faces, one value per call (then 0)."""
+    calls: list[int] = []
+
+    def count() -> int:
+        calls.append(len(calls))
+        return counts[len(calls) - 1] if len(calls) <= len(counts) else 0
+
+    sim._count_intersections = count  # type: ignore[method-assign]
+    return calls
+
+
+def test_strict_mode_retries_with_half_dt_and_publishes_only_the_accepted_state():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(strict=True))
+    sim.run(max_steps=3)
+    calls = _fake_crossings(sim, [7, 7])
+    published = []
+    original = sim._make_snapshot
+
+    def spy():
+        snap = original()
+        published.append(snap.step)
+        return snap
+
+    sim._make_snapshot = spy  # type: ignore[method-assign]
+    stats = sim.step()
+    assert len(calls) == 3 and stats.retries == 2
+    assert stats.dt == pytest.approx(Params().dt / 4)
+    # rejected attempts are never published: one snapshot, of the accepted step
+    assert published == [4] and sim.snapshot().step == 4 == sim.step_count
+
+
+def test_strict_mode_gives_up_and_keeps_the_last_good_snapshot():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(strict=True, strict_retries=2))
+    sim.run(max_steps=3)
+    before = sim.snapshot()
+    _fake_crossings(sim, [5, 5, 5])
+    with pytest.raises(SimulationError) as info:
+        sim.step()
+    assert info.value.check == "self-intersection" and sim.step_count == 3
+    after = sim.snapshot()
+    assert after.step == 3 and np.array_equal(after.V, before.V)
+    assert np.array_equal(after.F, before.F)
+
+
+def test_strict_mode_runs_clean_on_the_disk():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(strict=True))
+    stats = sim.run(max_steps=40)
+    assert all(s.self_intersections == 0 for s in stats)
+    s = sim.snapshot()
+    assert not self_intersecting_faces(s.V, s.F).any()
