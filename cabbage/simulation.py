@@ -26,7 +26,7 @@ from numba import njit, prange
 
 from cabbage.collision.corrective import corrective_collision
 from cabbage.errors import MeshError, ParameterError, SimulationError
-from cabbage.forces.bending import _edge_theta, add_bending_forces
+from cabbage.forces.bending import _edge_theta, add_bending_forces, hinge_vectors
 from cabbage.forces.external import add_gravity, add_torque
 from cabbage.forces.stretch import add_stretch_forces
 from cabbage.growth import GeodesicCache, growth_factor, normalised_closeness
@@ -653,24 +653,8 @@ def _fold_candidates(V, E, EO, cos_limit, flag):  # pragma: no cover - compiled
         d = EO[i, 1]
         if d < 0:
             continue
-        a = E[i, 0]
-        b = E[i, 1]
-        c = EO[i, 0]
-        e0x = V[b, 0] - V[a, 0]
-        e0y = V[b, 1] - V[a, 1]
-        e0z = V[b, 2] - V[a, 2]
-        e1x = V[c, 0] - V[a, 0]
-        e1y = V[c, 1] - V[a, 1]
-        e1z = V[c, 2] - V[a, 2]
-        e2x = V[d, 0] - V[a, 0]
-        e2y = V[d, 1] - V[a, 1]
-        e2z = V[d, 2] - V[a, 2]
-        n1x = e0y * e1z - e0z * e1y
-        n1y = e0z * e1x - e0x * e1z
-        n1z = e0x * e1y - e0y * e1x
-        n2x = e2y * e0z - e2z * e0y
-        n2y = e2z * e0x - e2x * e0z
-        n2z = e2x * e0y - e2y * e0x
+        _, _, _, n1x, n1y, n1z, n2x, n2y, n2z, _, _, _, _, _ = hinge_vectors(
+            V, E[i, 0], E[i, 1], EO[i, 0], d)
         dot = n1x * n2x + n1y * n2y + n1z * n2z
         nn = math.sqrt((n1x * n1x + n1y * n1y + n1z * n1z) * (n2x * n2x + n2y * n2y + n2z * n2z))
         if not dot >= (cos_limit + 1e-6) * nn:

@@ -53,9 +53,15 @@ def bending_weight(kb: float, L0: float) -> float:
     return kb * 3.0 * L0 * L0 / (2.0 * rest_area)
 
 
-@njit(cache=True)
-def _edge_theta(V, a, b, c, d):  # pragma: no cover - compiled
-    # Dihedral angle of hinge x0=V[a] -> x1=V[b] with wings x2=V[c], x3=V[d]; nan if degenerate.
+@njit(cache=True, inline="always")
+def hinge_vectors(V, a, b, c, d):  # pragma: no cover - compiled
+    """The vectors of hinge ``x0 = V[a] -> x1 = V[b]`` with wings ``x2 = V[c]``, ``x3 = V[d]``.
+
+    Returns ``e0 = x1 - x0``, ``N1 = e0 x e1``, ``N2 = e2 x e0`` (nine floats) with
+    ``e1 = x2 - x0``, ``e2 = x3 - x0``; the squared lengths of ``e0``, ``e1``, ``e2``; and the
+    products ``e0 . e1``, ``e0 . e2``.  The angle between ``N1`` and ``N2`` about ``e0`` is the
+    signed dihedral angle of SPEC section 1.
+    """
     e0x = V[b, 0] - V[a, 0]
     e0y = V[b, 1] - V[a, 1]
     e0z = V[b, 2] - V[a, 2]
@@ -65,22 +71,37 @@ def _edge_theta(V, a, b, c, d):  # pragma: no cover - compiled
     e2x = V[d, 0] - V[a, 0]
     e2y = V[d, 1] - V[a, 1]
     e2z = V[d, 2] - V[a, 2]
-    # N1 = e0 x e1, N2 = e2 x e0
     n1x = e0y * e1z - e0z * e1y
     n1y = e0z * e1x - e0x * e1z
     n1z = e0x * e1y - e0y * e1x
     n2x = e2y * e0z - e2z * e0y
     n2y = e2z * e0x - e2x * e0z
     n2z = e2x * e0y - e2y * e0x
-    l0sq = e0x * e0x + e0y * e0y + e0z * e0z
+    return (
+        e0x, e0y, e0z, n1x, n1y, n1z, n2x, n2y, n2z,
+        e0x * e0x + e0y * e0y + e0z * e0z,
+        e1x * e1x + e1y * e1y + e1z * e1z,
+        e2x * e2x + e2y * e2y + e2z * e2z,
+        e0x * e1x + e0y * e1y + e0z * e1z,
+        e0x * e2x + e0y * e2y + e0z * e2z,
+    )  # fmt: skip
+
+
+@njit(cache=True, inline="always")
+def _degenerate(l0sq, n1sq, n2sq, e1sq, e2sq):  # pragma: no cover - compiled
+    # a zero-length hinge or a wing with (numerically) no area
+    tol = _DEGENERATE_SINE * _DEGENERATE_SINE * l0sq
+    return l0sq <= 0.0 or n1sq <= tol * e1sq or n2sq <= tol * e2sq
+
+
+@njit(cache=True)
+def _edge_theta(V, a, b, c, d):  # pragma: no cover - compiled
+    # Dihedral angle of hinge x0=V[a] -> x1=V[b] with wings x2=V[c], x3=V[d]; nan if degenerate.
+    e0x, e0y, e0z, n1x, n1y, n1z, n2x, n2y, n2z, l0sq, e1sq, e2sq, _, _ = hinge_vectors(
+        V, a, b, c, d)
     n1sq = n1x * n1x + n1y * n1y + n1z * n1z
     n2sq = n2x * n2x + n2y * n2y + n2z * n2z
-    tol = _DEGENERATE_SINE * _DEGENERATE_SINE * l0sq
-    if (
-        l0sq <= 0.0
-        or n1sq <= tol * (e1x * e1x + e1y * e1y + e1z * e1z)
-        or n2sq <= tol * (e2x * e2x + e2y * e2y + e2z * e2z)
-    ):
+    if _degenerate(l0sq, n1sq, n2sq, e1sq, e2sq):
         return np.nan
     # (N1 x N2) . e0 / |e0| and N1 . N2 share the positive factor |N1||N2|, which atan2 ignores.
     cx = n1y * n2z - n1z * n2y
@@ -140,30 +161,11 @@ def _bending_range(V, E, EO, w, lo, hi, out):  # pragma: no cover - compiled
         i3 = EO[i, 1]
         if i2 < 0 or i3 < 0:
             continue
-        e0x = V[i1, 0] - V[i0, 0]
-        e0y = V[i1, 1] - V[i0, 1]
-        e0z = V[i1, 2] - V[i0, 2]
-        e1x = V[i2, 0] - V[i0, 0]
-        e1y = V[i2, 1] - V[i0, 1]
-        e1z = V[i2, 2] - V[i0, 2]
-        e2x = V[i3, 0] - V[i0, 0]
-        e2y = V[i3, 1] - V[i0, 1]
-        e2z = V[i3, 2] - V[i0, 2]
-        n1x = e0y * e1z - e0z * e1y
-        n1y = e0z * e1x - e0x * e1z
-        n1z = e0x * e1y - e0y * e1x
-        n2x = e2y * e0z - e2z * e0y
-        n2y = e2z * e0x - e2x * e0z
-        n2z = e2x * e0y - e2y * e0x
-        l0sq = e0x * e0x + e0y * e0y + e0z * e0z
+        (e0x, e0y, e0z, n1x, n1y, n1z, n2x, n2y, n2z,
+         l0sq, e1sq, e2sq, d01, d02) = hinge_vectors(V, i0, i1, i2, i3)  # fmt: skip
         n1sq = n1x * n1x + n1y * n1y + n1z * n1z
         n2sq = n2x * n2x + n2y * n2y + n2z * n2z
-        tol = _DEGENERATE_SINE * _DEGENERATE_SINE * l0sq
-        if (
-            l0sq <= 0.0
-            or n1sq <= tol * (e1x * e1x + e1y * e1y + e1z * e1z)
-            or n2sq <= tol * (e2x * e2x + e2y * e2y + e2z * e2z)
-        ):
+        if _degenerate(l0sq, n1sq, n2sq, e1sq, e2sq):
             continue
         l0 = np.sqrt(l0sq)
         cx = n1y * n2z - n1z * n2y
@@ -175,8 +177,6 @@ def _bending_range(V, E, EO, w, lo, hi, out):  # pragma: no cover - compiled
         a1 = s / n1sq
         a2 = s / n2sq
         # e0.e3 = e0.e1 - |e0|^2 and e0.e4 = e0.e2 - |e0|^2 (e3 = e1 - e0, e4 = e2 - e0)
-        d01 = e0x * e1x + e0y * e1y + e0z * e1z
-        d02 = e0x * e2x + e0y * e2y + e0z * e2z
         c0_1 = -(d01 - l0sq) / l0 * a1
         c0_2 = -(d02 - l0sq) / l0 * a2
         c1_1 = d01 / l0 * a1

@@ -613,8 +613,11 @@ def split_pass(
     return done
 
 
-@njit(cache=True)
-def _angle_at(V, p, a, b):  # pragma: no cover - compiled
+
+
+@njit(cache=True, inline="always")
+def _sine_and_cosine_norm(V, p, a, b):  # pragma: no cover - compiled
+    # (|u x w|, u . w) for u = a - p, w = b - p: |u||w| (sin, cos) of the angle at p
     ux = V[a, 0] - V[p, 0]
     uy = V[a, 1] - V[p, 1]
     uz = V[a, 2] - V[p, 2]
@@ -624,7 +627,15 @@ def _angle_at(V, p, a, b):  # pragma: no cover - compiled
     cx = uy * wz - uz * wy
     cy = uz * wx - ux * wz
     cz = ux * wy - uy * wx
-    return np.arctan2(np.sqrt(cx * cx + cy * cy + cz * cz), ux * wx + uy * wy + uz * wz)
+    scale = math.sqrt((ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
+    return math.sqrt(cx * cx + cy * cy + cz * cz), ux * wx + uy * wy + uz * wz, scale
+
+
+@njit(cache=True)
+def _angle_at(V, p, a, b):  # pragma: no cover - compiled
+    # the angle at p of triangle (p, a, b)
+    s, c, _ = _sine_and_cosine_norm(V, p, a, b)
+    return np.arctan2(s, c)
 
 
 @njit(cache=True)
@@ -668,22 +679,6 @@ def _wants_flip(V, F, O, f, k, min_fold_cos):  # pragma: no cover - compiled
         return False
     # the new faces (p, a, q) and (q, b, p) across the new edge p-q
     return _fold_cos(V, a, p, q, b) >= min_fold_cos
-
-
-@njit(cache=True, inline="always")
-def _sine_and_cosine_norm(V, p, a, b):  # pragma: no cover - compiled
-    # (|u x w|, u . w) for u = a - p, w = b - p: |u||w| (sin, cos) of the angle at p
-    ux = V[a, 0] - V[p, 0]
-    uy = V[a, 1] - V[p, 1]
-    uz = V[a, 2] - V[p, 2]
-    wx = V[b, 0] - V[p, 0]
-    wy = V[b, 1] - V[p, 1]
-    wz = V[b, 2] - V[p, 2]
-    cx = uy * wz - uz * wy
-    cy = uz * wx - ux * wz
-    cz = ux * wy - uy * wx
-    scale = math.sqrt((ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
-    return math.sqrt(cx * cx + cy * cy + cz * cz), ux * wx + uy * wy + uz * wz, scale
 
 
 @njit(cache=True, parallel=True)
