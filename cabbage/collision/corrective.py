@@ -45,11 +45,12 @@ Response, in this order (the paper's text after eq. 11):
 Broad phase: the uniform spatial hash of ``cabbage.collision.spatial_hash``.  ``p_ij < 1``
 implies ``|d| < max(rn, rt_i, rt_j) <= reach = max(rn, max_i rt_i)`` (the condition is linear
 in ``|dn|^2`` and ``|dt|^2``), so each vertex scans the cells that meet the box of half-width
-``reach`` around it; with the cell side ``2 reach`` that is at most 8 cells.
+``reach`` around it; with the cell side ``reach`` that is at most 3 x 3 columns of 3 cells.
 
 Everything is deterministic: each vertex gathers its own force in the hash's fixed visiting
-order and writes only its own row (the kernels are serial; they would parallelise over
-vertices unchanged).
+order and writes only its own row, so the parallel kernels give the same result on any number
+of threads.  Queries run in the hash's slot order (neighbouring queries read the same cells)
+and the one-ring test is done only for the few candidates inside an ellipsoid.
 """
 
 from __future__ import annotations
@@ -74,8 +75,9 @@ __all__ = [
 
 
 #: Hash cell side over the largest interaction radius.  A query box of half-width ``reach``
-#: then meets at most 2 cells per axis; 2 balances cells visited against points scanned
-#: (``benchmarks/bench_collision.py``).
+#: then meets at most 3 cells per axis.  On a grown 100k-vertex disk 1 scans 56 candidates per
+#: vertex against 167 for 2 and is about 1.4 times faster (the narrow phase costs more per
+#: candidate than a column costs to visit); 0.5 is slower again (hashed layout, 25 columns).
 CELL_PER_REACH = 1.0
 
 

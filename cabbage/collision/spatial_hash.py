@@ -18,8 +18,9 @@ cell's column, so no point is reported twice and a bucket collision costs a comp
 wrong answer.
 
 A ball query of radius ``r`` visits the cells that meet the ball's bounding box: at most
-``2**3`` when ``r <= cell / 2`` (``cell = 2 r``, the fastest choice measured on surfaces and the
-default here), at most ``3**3`` when ``r <= cell``, more for larger ``r`` (still correct).
+``2**3`` when ``r <= cell / 2`` (``cell = 2 r``, the default of ``pairs_within`` and
+``neighbour_lists``), at most ``3**3`` when ``r <= cell`` (what the collision narrow phase uses,
+see ``CELL_PER_REACH`` there), more for larger ``r`` (still correct).
 
 Layout (``SpatialHash``; "slot" = position in the sorted order):
 
