@@ -231,6 +231,26 @@ class Params:
         return cls().replace(**d)
 
 
+#: Recommended parameter sets (overrides of :class:`Params`), from the measurements in
+#: docs/tradeoff.md.  ``preview``: for exploring parameters interactively -- the same growth
+#: dynamics (dt unchanged) with geodesics refreshed rarely and no self-intersection
+#: monitoring, about 1.5 times faster per step.  ``final``: geodesics refreshed twice as often
+#: as the default (carrying error below the heat method's own error) and strict mode, so that
+#: no state with crossing faces is ever accepted (a step that cannot avoid one stops the run
+#: with SimulationError); about twice the cost of the default.
+PRESETS: dict[str, dict[str, Any]] = {
+    "preview": {"geodesic_refresh": 50, "geodesic_growth_tol": 1.0, "monitor_interval": 0},
+    "final": {"geodesic_refresh": 5, "strict": True},
+}
+
+
+def preset(name: str) -> dict[str, Any]:
+    """The overrides of preset ``name`` (a copy); ParameterError naming the allowed ones."""
+    if name not in PRESETS:
+        raise ParameterError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
+    return dict(PRESETS[name])
+
+
 def coerce(name: str, value: Any) -> Any:
     """Convert a value (possibly a command-line string) to the type of field ``name``."""
     spec = Params.field_specs().get(name)

@@ -52,6 +52,7 @@ from cabbage.evaluate import (
     run_specs,
     write_csv_atomic,
 )
+from cabbage.params import PRESETS as _PRESETS
 from cabbage.params import Params
 
 #: The sweeps: knob -> values tried (the default of each is in the list and is the baseline).
@@ -70,16 +71,8 @@ COMPANIONS: dict[str, dict[str, Any]] = {
     "geodesic_refresh": {"geodesic_refresh_vertices": 0},
 }
 
-#: Recommended parameter sets (overrides of :class:`Params`), from the measurements in
-#: docs/tradeoff.md.  ``preview``: for exploring parameters interactively -- the same growth
-#: dynamics (dt unchanged) with geodesics refreshed rarely and no self-intersection
-#: monitoring.  ``final``: geodesics refreshed twice as often as the default (carrying error
-#: below the heat method's own error) and strict mode, so that no state with crossing faces
-#: is ever accepted (a step that cannot avoid one stops the run with SimulationError).
-PRESETS: dict[str, dict[str, Any]] = {
-    "preview": {"geodesic_refresh": 50, "geodesic_growth_tol": 1.0, "monitor_interval": 0},
-    "final": {"geodesic_refresh": 5, "strict": True},
-}
+#: The recommended parameter sets, defined with the parameters (re-exported here).
+PRESETS = _PRESETS
 
 #: Extra columns of ``tradeoff.csv`` (after :data:`CSV_COLUMNS`).
 KNOB_COLUMNS: tuple[str, ...] = (

@@ -58,6 +58,7 @@ def test_grow_scene(tmp_path):
         (["--set", "dt"], "KEY=VALUE"),
         (["--set", "steepness=1.5"], "steepness"),
         (["--max-vertices", "2"], "max-vertices"),
+        (["--preset", "fastest"], "unknown preset 'fastest'; allowed: preview, final"),
     ],
 )
 def test_grow_refuses_bad_input_with_one_line(tmp_path, capsys, args, needle):
@@ -87,3 +88,22 @@ def test_grow_subprocess_exit_status_and_no_traceback(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "allowed:" in r.stderr
+
+
+def test_grow_preset_sets_its_parameters_and_set_wins(tmp_path):
+    from cabbage.cli import build_parser
+    from cabbage.commands.grow import build_simulation
+    from cabbage.params import PRESETS
+
+    parser_args = ["grow", "--init", "disk", "--out", str(tmp_path / "x.ply")]
+    args = build_parser().parse_args([*parser_args, "--preset", "final"])
+    sim, _, _ = build_simulation(args)
+    assert all(getattr(sim.params, k) == v for k, v in PRESETS["final"].items())
+    args = build_parser().parse_args([*parser_args, "--preset", "final", "--set",
+                                      "strict=false"])
+    sim, _, _ = build_simulation(args)
+    assert sim.params.strict is False and sim.params.geodesic_refresh == 5
+    out = tmp_path / "p.ply"
+    assert main(["grow", "--init", "disk", "--preset", "preview", "--max-steps", "15",
+                 "--out", str(out), "--quiet"]) == 0
+    assert read_mesh(out).V.shape[0] > make_shape("disk")[0].shape[0]

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from cabbage.errors import ParameterError, SimulationError
-from cabbage.params import Params, coerce
+from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
 MAIN_KEYS = ("bending_stiffness", "stretch_stiffness", "collision_stiffness", "dt", "steepness",
@@ -31,6 +31,10 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="random variation of the --init shape and seed of the initial jitter")
     p.add_argument("--vertices", type=int, default=None,
                    help="approximate vertex count of the --init shape")
+    p.add_argument("--preset", default=None, metavar="NAME",
+                   help="start from a recommended parameter set: preview (faster, for "
+                        "exploring) or final (strict: never accepts crossing faces); --set "
+                        "values win over it")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help=f"set a parameter, e.g. {', '.join(MAIN_KEYS)} (repeatable)")
     p.add_argument("--max-vertices", type=int, default=None,
@@ -72,7 +76,8 @@ def build_simulation(args: argparse.Namespace):
     """The Simulation the arguments describe (validated)."""
     from cabbage.scene import Scene
 
-    changes = parse_sets(args.set)
+    changes = preset(args.preset) if getattr(args, "preset", None) else {}
+    changes.update(parse_sets(args.set))
     if args.seed is not None and args.seed < 0:
         raise ParameterError(f"--seed must be >= 0, got {args.seed}")
     if args.scene:
