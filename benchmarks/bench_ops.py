@@ -57,6 +57,7 @@ def main() -> None:
     ops.mesh_collapse_pass(m, 0.3)
     ops.mesh_ear_pass(m)
     m.compact()
+    edges_from_corners(m.F, m.O, np.int64(m.nf))
 
     V, F = grid(args.vertices, 0.12)
     t = time.perf_counter()
