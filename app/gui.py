@@ -14,7 +14,7 @@ import numpy as np
 
 from app.view import COLOURINGS
 from cabbage.mesh.shapes import SHAPES
-from cabbage.params import SOURCE_MODES, Params
+from cabbage.params import PRESETS, SOURCE_MODES, Params
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,6 +62,36 @@ SLIDERS: dict[str, tuple[SliderSpec, ...]] = {
     ),
 }
 
+#: Choices of the "quality" dropdown: the engine's defaults or one of its presets.
+QUALITY_MODES: tuple[str, ...] = ("standard", *PRESETS)
+
+#: Hint of the "quality" dropdown.
+QUALITY_HINT = (
+    "standard: the paper's settings. preview: geodesics refreshed rarely, no crossing checks, "
+    "about 1.5x faster. final: strict mode, never accepts a state whose faces cross, about 2x "
+    "slower."
+)
+
+
+def quality_changes(mode: str) -> dict[str, Any]:
+    """The parameter changes that select quality ``mode`` (``standard`` restores defaults)."""
+    if mode not in QUALITY_MODES:
+        raise ValueError(f"unknown quality {mode!r}; allowed: {', '.join(QUALITY_MODES)}")
+    if mode == "standard":
+        defaults = Params()
+        keys = sorted({k for changes in PRESETS.values() for k in changes})
+        return {k: getattr(defaults, k) for k in keys}
+    return dict(PRESETS[mode])
+
+
+def quality_of(params: Params) -> str | None:
+    """The quality mode ``params`` are in, or None when they match none of them."""
+    for mode in QUALITY_MODES:
+        if all(getattr(params, k) == v for k, v in quality_changes(mode).items()):
+            return mode
+    return None
+
+
 #: Labels of the download buttons (one button group).
 DOWNLOADS: tuple[str, ...] = ("PLY", "OBJ", "GLB", "TOML", "PNG", "3DM")
 
@@ -78,6 +108,7 @@ class GuiHandles:
     reset: Any  # button
     steps_per_frame: Any  # slider
     max_vertices: Any  # number
+    quality: Any  # dropdown standard / preview / final
     shape: Any  # dropdown
     seed: Any  # number, -1 = canonical shape
     upload: Any  # upload button
@@ -149,6 +180,9 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
             "stop at", initial_value=max_vertices, min=100, max=1_000_000, step=1000,
             hint="Pause when the mesh reaches this many vertices",
         )
+        quality_h = gui.add_dropdown("quality", QUALITY_MODES,
+                                     initial_value=quality_of(params) or "standard",
+                                     hint=QUALITY_HINT)
     with gui.add_folder("Initial shape"):
         shape_h = gui.add_dropdown("shape", SHAPES, initial_value=shape,
                                    hint="Built-in initial surface used by Reset")
@@ -206,7 +240,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         download_recording = gui.add_button("Download recording", icon="movie", disabled=True)
     return GuiHandles(
         status=status, rates=rates, message=message, play=play, step=step, reset=reset,
-        steps_per_frame=steps_per_frame_h, max_vertices=max_vertices_h, shape=shape_h,
+        steps_per_frame=steps_per_frame_h, max_vertices=max_vertices_h, quality=quality_h,
+        shape=shape_h,
         seed=seed_h, upload=upload, sources=sources_h, clear_picks=clear_picks, params=sliders,
         colouring=colouring, show_boundary=show_boundary, show_sources=show_sources,
         legend=legend, follow=follow, frame_camera=frame_camera, plot_vertices=plot_vertices,

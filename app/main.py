@@ -33,7 +33,7 @@ from app.export import (
     ply_bytes,
     png_bytes,
 )
-from app.gui import GuiHandles, build_gui
+from app.gui import GuiHandles, build_gui, quality_changes, quality_of
 from app.view import Frame, MeshView, build_frame
 from cabbage.errors import CabbageError, MeshError
 from cabbage.scene import Scene
@@ -405,6 +405,9 @@ class App:
                 slider.value = value
         if self.gui.sources.value != p.sources:
             self.gui.sources.value = p.sources
+        mode = quality_of(p)
+        if mode is not None and self.gui.quality.value != mode:
+            self.gui.quality.value = mode
 
     # ------------------------------------------------------------------ callbacks
     def _wire(self) -> None:
@@ -429,6 +432,12 @@ class App:
 
         for name, slider in g.params.items():
             slider.on_update(self._param_callback(name, slider))
+
+        @g.quality.on_update
+        def _(ev) -> None:
+            mode = str(g.quality.value)
+            if quality_of(c.params) != mode:
+                self._guarded(lambda: c.set_params(**quality_changes(mode)), ev)
 
         @g.sources.on_update
         def _(ev) -> None:

@@ -624,3 +624,27 @@ def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
     path.write_bytes(client.files[name])
     report = read_3dm(str(path))
     assert report.n_breps == 1 and report.valid and report.solid and report.volume > 0
+
+
+def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
+    from app.gui import QUALITY_MODES, quality_changes, quality_of
+    from cabbage.params import PRESETS, Params
+
+    assert QUALITY_MODES == ("standard", *PRESETS) and app.gui.quality.value == "standard"
+    assert quality_of(Params()) == "standard"
+    app.gui.quality.value = "final"  # what a browser's dropdown event does
+    assert app.controller.params.strict is True and app.controller.params.geodesic_refresh == 5
+    app.controller.advance()
+    assert app.controller.sim.params.strict is True
+    assert quality_of(app.controller.sim.params) == "final"
+    app.gui.quality.value = "standard"
+    app.controller.advance()
+    assert app.controller.sim.params == Params().replace(
+        **{k: getattr(app.controller.sim.params, k) for k in ("seed",)})
+    # a parameter set from elsewhere (a scene, another tab) moves the dropdown
+    app.controller.set_params(**quality_changes("preview"))
+    app.controller.advance()
+    app._sync_params()
+    assert app.gui.quality.value == "preview"
+    with pytest.raises(ValueError, match="allowed: standard, preview, final"):
+        quality_changes("ultra")
