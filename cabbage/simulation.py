@@ -217,7 +217,6 @@ class Simulation:
         self._initial_picked = [int(v) for v in picked]
         for vid in picked:
             self._set_pick(int(vid), True)
-        self._good = self._save()
         self._snapshot = self._make_snapshot()
 
     # ------------------------------------------------------------------ construction
@@ -419,7 +418,9 @@ class Simulation:
         with self.lock:
             self._apply_scheduled()
             params = self._params
-            saved = self._good
+            # the state to roll back to: taken now, so that picks made since the last step and
+            # scheduled events just applied survive a rollback or a strict-mode retry
+            saved = self._save()
             dt = params.dt
             retries = 0
             while True:
@@ -463,7 +464,6 @@ class Simulation:
                 stats.self_intersections = self._count_intersections()
             if stats.self_intersections > 0 and self.first_intersection_step is None:
                 self.first_intersection_step = self.step_count
-            self._good = self._save()
             self.last_stats = stats
             self.history.append(stats)
             log.debug(
@@ -644,8 +644,8 @@ def _fold_candidates(V, E, EO, cos_limit, flag):  # pragma: no cover - compiled
 
     ``|theta| > limit`` is ``cos(theta) < cos(limit)``, tested as ``N1 . N2 < cos_limit |N1||N2|``
     on the same face normals as ``_edge_theta`` (no arctangent), with a small margin so that no
-    edge the exact test would catch is missed; degenerate hinges are flagged too and left to
-    the exact test.  One gather per edge, so it runs in parallel.
+    edge the exact test would catch is missed (an exactly degenerate hinge is not flagged: its
+    exact angle is NaN, which never counts as folded).  One gather per edge, in parallel.
     """
     m = E.shape[0]
     for i in prange(m):
@@ -667,23 +667,29 @@ def _fold_candidates(V, E, EO, cos_limit, flag):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _fold_revert(V0, V, E, EO, limit, flag, moved):  # pragma: no cover - compiled
-    """Undo this step's motion of the four vertices of every flagged hinge folded past ``limit``.
+def _fold_revert(V0, V, E, EO, limit, flag, moved, touched, round_id):  # pragma: no cover
+    """Undo this step's motion of the four vertices of every hinge folded past ``limit``.
 
     A hinge (interior edge with its two wings) whose dihedral angle |theta| exceeds ``limit`` and
     grew during the step gets its vertices put back to ``V0`` (their positions at the start of
     the step's motion).  Adjacent faces then never fold onto each other, which vertex-vertex
-    collision cannot prevent because it ignores neighbours.  Edges are visited in order (a revert
-    changes the hinges after it), so the result is deterministic.  Returns the number undone.
+    collision cannot prevent because it ignores neighbours.  Edges are visited in order; an edge
+    is tested when ``_fold_candidates`` flagged it or when one of its vertices was put back
+    earlier in this round (``touched[v] == round_id``), the only way its hinge can have changed
+    since the flags were computed, so a round gives the same result as testing every edge.
+    Returns the number undone.
     """
     count = 0
     for i in range(E.shape[0]):
-        if not flag[i]:
-            continue
         c = EO[i, 0]
         d = EO[i, 1]
+        if d < 0:
+            continue
         a = E[i, 0]
         b = E[i, 1]
+        if not flag[i] and not (touched[a] == round_id or touched[b] == round_id
+                                or touched[c] == round_id or touched[d] == round_id):
+            continue
         new = abs(_edge_theta(V, a, b, c, d))
         if not new > limit:
             continue
@@ -694,6 +700,7 @@ def _fold_revert(V0, V, E, EO, limit, flag, moved):  # pragma: no cover - compil
             for k in range(3):
                 V[v, k] = V0[v, k]
             moved[v] = True
+            touched[v] = round_id
         count += 1
     return count
 
@@ -704,12 +711,13 @@ def _fold_guard(V0, V, E, EO, limit, moved, passes=3):
     Returns the number of hinges undone.  A round that undoes nothing ends the loop.
     """
     flag = np.empty(E.shape[0], dtype=np.bool_)
+    touched = np.full(V.shape[0], -1, dtype=np.int64)
     cos_limit = math.cos(limit)
     total = 0
-    for _ in range(passes):
+    for round_id in range(passes):
         if _fold_candidates(V, E, EO, cos_limit, flag) == 0:
             break
-        r = _fold_revert(V0, V, E, EO, limit, flag, moved)
+        r = _fold_revert(V0, V, E, EO, limit, flag, moved, touched, np.int64(round_id))
         total += r
         if r == 0:
             break

@@ -363,7 +363,7 @@ def _reference_flip_pass(m: SurfaceMesh, min_fold_cos: float) -> int:
 
 def _same_mesh(a: SurfaceMesh, b: SurfaceMesh) -> bool:
     return (a.nv, a.nf) == (b.nv, b.nf) and all(
-        np.array_equal(getattr(a, k)[:n], getattr(b, k)[:n])
+        np.array_equal(getattr(a, k)[:n], getattr(b, k)[:n], equal_nan=k in ("V", "attr"))
         for k, n in (("V", a.nv), ("F", a.nf), ("O", 3 * a.nf), ("vid", a.nv), ("attr", a.nv),
                      ("valence", a.nv), ("falive", a.nf))
     )
@@ -410,3 +410,23 @@ def test_edge_tables_from_corners_match_edge_table(kind):
                                                                        strict=True)}
     assert key == rkey and len(key) == len(E)
     assert np.array_equal(boundary_edges_from_corners(m.F, m.O, m.nf), E[EF[:, 1] < 0])
+
+
+def test_flip_prefilter_keeps_degenerate_and_nan_faces():
+    """A zero-length side (the exact test sees an angle of pi) and NaN positions are flagged
+    by the parallel prefilter, so the pass still equals the reference on them."""
+    for broken in ("coincident", "nan"):
+        m = shape_mesh("disk")
+        rng = np.random.default_rng(5)
+        m.V[: m.nv] += rng.normal(0, 0.05, (m.nv, 3)) * np.array([1, 1, 0])
+        a, b = (int(x) for x in m.F[0, :2])
+        if broken == "coincident":
+            m.V[b] = m.V[a]
+        else:
+            m.V[a] = np.nan
+        ref = m.copy()
+        flag = np.zeros(m.nf, dtype=bool)
+        ops.flip_candidates(m.V, m.F, m.O, m.falive, np.int64(m.nf), flag)
+        assert flag[0], broken
+        assert ops.mesh_flip_pass(m, -1.0) == _reference_flip_pass(ref, -1.0)
+        assert _same_mesh(m, ref)

@@ -327,3 +327,69 @@ def test_strict_mode_runs_clean_on_the_disk():
     assert all(s.self_intersections == 0 for s in stats)
     s = sim.snapshot()
     assert not self_intersecting_faces(s.V, s.F).any()
+
+
+def _reference_fold_guard(V0, V, E, EO, limit, moved, passes=3):
+    """The fold guard as plainly as possible: whole passes over every hinge, in order."""
+    from cabbage.forces.bending import dihedral_angles
+
+    total = 0
+    for _ in range(passes):
+        count = 0
+        for i in range(len(E)):
+            if EO[i, 1] < 0:
+                continue
+            quad = [E[i, 0], E[i, 1], EO[i, 0], EO[i, 1]]
+            hinge = (np.array([[0, 1]]), np.array([[2, 3]]))
+            new = abs(dihedral_angles(V[quad], *hinge)[0])
+            if not new > limit:
+                continue
+            if abs(dihedral_angles(V0[quad], *hinge)[0]) >= new:
+                continue
+            V[quad] = V0[quad]
+            moved[quad] = True
+            count += 1
+        total += count
+        if count == 0:
+            break
+    return total
+
+
+def test_fold_guard_equals_the_plain_reference_on_violent_motion():
+    """Flagging in parallel and testing only flagged hinges (and hinges a revert touched)
+    gives exactly the plain whole-pass guard, even when reverts cascade."""
+    from cabbage.mesh.surface import SurfaceMesh, edges_from_corners
+    from cabbage.simulation import _fold_guard
+
+    V, F = make_shape("disk", vertices=60)
+    m = SurfaceMesh.from_arrays(V, F)
+    E, _, EO = edges_from_corners(m.F, m.O, np.int64(m.nf))
+    rng = np.random.default_rng(0)
+    L = np.median(np.linalg.norm(V[E[:, 0]] - V[E[:, 1]], axis=1))
+    cascades = 0
+    for _ in range(300):
+        V0 = V + 0.1 * L * rng.standard_normal(V.shape)
+        V1 = V0 + 0.8 * L * rng.standard_normal(V.shape)
+        Va, Vb = V1.copy(), V1.copy()
+        ma, mb = np.zeros(len(V), bool), np.zeros(len(V), bool)
+        ra = _reference_fold_guard(V0, Va, E, EO, 2.0, ma)
+        rb = _fold_guard(V0, Vb, E, EO, 2.0, mb)
+        assert ra == rb and np.array_equal(Va, Vb) and np.array_equal(ma, mb)
+        cascades += ra > 1
+    assert cascades > 50
+
+
+def test_a_pick_made_between_steps_survives_a_rollback():
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F)
+    sim.run(max_steps=2)
+    vid = int(sim.snapshot().ids[5])
+    sim.pick(vid)
+    good = Params()
+    sim._force_params(Params.unchecked(dt=50.0))  # an absurd dt: the step must fail
+    with pytest.raises(SimulationError):
+        sim.step()
+    assert sim.picked_ids == frozenset({vid}) and sim.snapshot().picked.sum() == 1
+    sim._force_params(good)
+    sim.step()
+    assert vid in sim.picked_ids

@@ -688,7 +688,9 @@ def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
 
     With both angles in [0, pi], ``alpha + beta > pi`` implies ``sin(alpha + beta) < 0``, which
     needs no arctangent: ``sin a cos b + cos a sin b < 0``.  A margin of 1e-6 keeps every edge
-    the exact test (``_wants_flip``) accepts, whatever the rounding.  Returns the number flagged.
+    the exact test (``_wants_flip``) accepts, whatever the rounding; degenerate triangles (a
+    zero-length side) and NaN are flagged and left to the exact test.  Returns the number
+    flagged.
     """
     for f in prange(nf):
         hit = False
@@ -704,7 +706,10 @@ def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
                 q = F[o // 3, o % 3]
                 s1, c1, n1 = _sine_and_cosine_norm(V, p, a, b)
                 s2, c2, n2 = _sine_and_cosine_norm(V, q, a, b)
-                if s1 * c2 + c1 * s2 < 1e-6 * n1 * n2:
+                # also flag what the exact test may accept without a usable angle: a zero
+                # scale (coincident points give atan2(0, -0.0) = pi) or NaN
+                scale = n1 * n2
+                if not s1 * c2 + c1 * s2 >= 1e-6 * scale or scale == 0.0:
                     hit = True
                     break
         flag[f] = hit
