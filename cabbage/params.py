@@ -94,6 +94,9 @@ class Params:
                           (0.1, 0.5))
     rt_factor: float = _f(0.9, 0.3, 1.5, "", "tangent radius / median incident edge length",
                           (0.5, 1.5))
+    rim_spheres: bool = _f(True, None, None, "", "boundary vertices collide as spheres of "
+                           "radius max(rn, rt) instead of thin ellipsoids, so rim flaps that "
+                           "meet edge-on are held apart (false: rn on every vertex)")
     # remeshing (SPEC 1.8)
     k_collapse: float = _f(0.2, 0.0, 0.3, "L0", "collapse edges shorter than this", (0.1, 0.3))
     fold_limit: float = _f(2.6, 1.0, 3.1416, "rad", "a hinge may not fold past this dihedral "

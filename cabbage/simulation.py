@@ -580,7 +580,7 @@ class Simulation:
             ptr, idx = t.ring
             res = corrective_collision(
                 V, t.F, t.E, ptr, idx, fptr, fidx, p.rn_factor, p.rt_factor,
-                p.collision_stiffness,
+                p.collision_stiffness, rim_spheres=p.rim_spheres,
             )
             V[:] = res.V_new
             pairs = res.n_pairs

@@ -12,6 +12,7 @@ import pytest
 from cabbage.collision.corrective import (
     collision_forces,
     corrective_collision,
+    rim_normal_radii,
     tangent_radii,
 )
 from cabbage.collision.spatial_hash import (
@@ -124,7 +125,9 @@ def ref_forces(V, N, E, rn, rt, k):
     d2 = (d * d).sum(-1)
     a = (d * N[:, None, :]).sum(-1)  # d . n_i
     Rt = np.maximum(rt[:, None], rt[None, :])
-    p = a * a / rn**2 + (d2 - a * a) / Rt**2  # p[i, j] = p_ij
+    rn = np.broadcast_to(np.asarray(rn, dtype=float), (n,))
+    Rn = np.maximum(rn[:, None], rn[None, :])
+    p = a * a / Rn**2 + (d2 - a * a) / Rt**2  # p[i, j] = p_ij
     adj = np.eye(n, dtype=bool)
     adj[E[:, 0], E[:, 1]] = adj[E[:, 1], E[:, 0]] = True
     hit = (p < 1.0) & ~adj
@@ -167,12 +170,13 @@ def run(V, F, **kw):
     return corrective_collision(V, F, E, ptr, idx, fptr, fidx, **kw)
 
 
-def raw(V, F, k=0.3, rt=None):
+def raw(V, F, k=0.3, rt=None, rim=False):
     E, ptr, idx, fptr, fidx = tables(V, F)
     N = vertex_normals(V, F, fptr, fidx)
     if rt is None:
         rt = tangent_radii(V, ptr, idx, RT)
-    return collision_forces(V, N, ptr, idx, RN, rt, k), (E, N, rt)
+    rn = rim_normal_radii(RN, rt, ptr, fptr) if rim else RN
+    return collision_forces(V, N, ptr, idx, rn, rt, k), (E, N, rt)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -303,7 +307,7 @@ def test_tangent_radii_are_scaled_medians():
         assert rt[i] == pytest.approx(want, rel=1e-14)
 
 
-@pytest.mark.parametrize("scene", ["sheets", "aligned", "fine top", "crumpled"])
+@pytest.mark.parametrize("scene", ["sheets", "aligned", "fine top", "crumpled", "rim spheres"])
 def test_forces_equal_brute_force(scene):
     if scene == "crumpled":  # a sheet folded onto itself: tilted normals, many hits
         V, F = lattice(16, 16, jitter=0.1, seed=9)
@@ -314,8 +318,15 @@ def test_forces_equal_brute_force(scene):
         V, F, _ = two_sheets(
             0.12, aligned=scene == "aligned", h_top=0.7 if scene == "fine top" else 1.0
         )
-    res, (E, N, rt) = raw(V, F)
-    f, events, n_pairs = ref_forces(V, N, E, RN, rt, 0.3)
+    rim = scene == "rim spheres"
+    res, (E, N, rt) = raw(V, F, rim=rim)
+    rn = RN
+    if rim:  # boundary vertices (fewer faces than edges) get spheres of radius max(rn, rt)
+        nf = np.bincount(F.ravel(), minlength=len(V))
+        ne = np.bincount(E.ravel(), minlength=len(V))
+        rn = np.where(ne > nf, np.maximum(RN, rt), RN)
+        assert (rn > RN).sum() > 50
+    f, events, n_pairs = ref_forces(V, N, E, rn, rt, 0.3)
     assert n_pairs > 20
     assert res.n_pairs == n_pairs
     assert np.array_equal(res.events, events)
@@ -514,3 +525,20 @@ def test_bad_input_is_refused():
         corrective_collision(V, F + 100, E, ptr, idx, fptr, fidx)
     with pytest.raises(MeshError, match="normals"):
         corrective_collision(*ok, normals=np.zeros((3, 3)))
+
+
+def test_rim_spheres_hold_apart_rims_that_meet_edge_on():
+    """Two sheets whose rims meet edge-on, one rim vertex 0.3 L0 along the other's normal:
+    outside the thin ellipsoid (rn = 0.25), inside a rim sphere (rt about 0.9)."""
+    A = lattice(6, 6)
+    B = lattice(6, 6)
+    # sheet B stands upright in the plane y = 2 over sheet A's interior; its rim (the lattice
+    # row y = 0) runs at height 0.3
+    Vb = np.stack([B[0][:, 0] + 0.5, np.full(len(B[0]), 2.0), B[0][:, 1] + 0.3], axis=1)
+    V, F = join(A, (Vb, B[1]))
+    off = run(V, F, k=0.3)
+    on = run(V, F, k=0.3, rim_spheres=True)
+    assert off.n_pairs == 0 and on.n_pairs > 0
+    # the rim of B is pushed up, away from A
+    rim_b = np.flatnonzero(np.isclose(V[:, 2], 0.3))
+    assert len(rim_b) >= 4 and (on.V_new[rim_b, 2] > V[rim_b, 2]).any()

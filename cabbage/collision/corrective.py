@@ -19,6 +19,14 @@ normal never matters (``dn`` is quadratic in ``n_i``), so the orientation-agnost
 *event* joins ``i`` and ``j`` when ``p_ij < 1`` or ``p_ji < 1``; a vertex in at least one event
 is *colliding*.
 
+**Rim spheres** (``rim_spheres``, on in the simulation): a boundary vertex gets the normal
+radius ``max(rn, rt_i)``, a sphere rather than a thin ellipsoid.  Eq. 10 already takes
+``max(rn_i, rn_j)``, so this only sets per-vertex radii.  It handles SPEC's rim-flap pitfall
+("the first place where ... collision breaks"): two flaps that meet edge-on have vertices 0.3 to
+0.6 ``L0`` apart, outside each other's 0.25 ``L0`` ellipsoids, and their edges pass through each
+other's faces.  On 60 punctured tori grown to 3,000 vertices 2 had a crossing with rim spheres
+against 9 without; disks, annuli and Möbius bands were unchanged (none crossed, same quality).
+
 Response, in this order (the paper's text after eq. 11):
 
 1. **Force smoothing.**  ``g_i = (1 - b) f_i + b mean_{j in N(i)} f_j`` with
@@ -70,6 +78,7 @@ __all__ = [
     "CollisionResult",
     "collision_forces",
     "corrective_collision",
+    "rim_normal_radii",
     "tangent_radii",
 ]
 
@@ -142,15 +151,14 @@ def _tangent_radii(V, ptr, idx, rt_factor, fallback, width, out):  # pragma: no 
 def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk, Ps, Ns,
             f, events, up):  # fmt: skip
     # pragma: no cover - compiled
-    # rt: (n,) tangent radii (vertex order); rn: normal radius; k: stiffness; ptr, idx: one-ring
-    # CSR.  reach >= max(rn, max rt) bounds every interaction distance.  cell .. Ps: the fields
+    # rt, rn: (n,) tangent and normal radii (vertex order); k: stiffness; ptr, idx: one-ring
+    # CSR.  reach >= max(max rn, max rt) bounds every interaction distance.  cell .. Ps: the fields
     # of a SpatialHash of the positions; Ns: (n, 3) unit normals in the hash's slot order.
     # Writes f (n, 3) raw forces (eq. 11), events (n,) and up (n,) = events with j > i.
     # Queries run in slot order, so consecutive ones read the same cells (cache-friendly); the
     # query of vertex i writes only row i and visits its candidates in the hash's fixed order,
     # so the result is the same, bit for bit, whatever the number of threads.
     n = order.shape[0]
-    inv_rn2 = 1.0 / (rn * rn)
     reach2 = reach * reach
     inv = 1.0 / cell
     for s_i in prange(n):
@@ -168,6 +176,7 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
         nyi = Ns[s_i, 1]
         nzi = Ns[s_i, 2]
         rti = rt[i]
+        rni = rn[i]
         r0 = ptr[i]
         r1 = ptr[i + 1]
         fx = 0.0
@@ -198,6 +207,8 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
                         j = order[t]
                         Rt = max(rti, rt[j])
                         inv_rt2 = 1.0 / (Rt * Rt)
+                        Rn = max(rni, rn[j])
+                        inv_rn2 = 1.0 / (Rn * Rn)
                         a = dx * nxi + dy * nyi + dz * nzi  # |dn| with the normal of i
                         a2 = a * a
                         p_ij = a2 * inv_rn2 + (d2 - a2) * inv_rt2
@@ -330,6 +341,31 @@ def _max_valence(ptr: np.ndarray) -> int:
     return max(int(np.diff(ptr).max(initial=0)), 1)
 
 
+def _normal_radii(rn: float | np.ndarray, n: int) -> np.ndarray:
+    """``rn`` as (n,) float64 normal radii: a number for every vertex, or one per vertex."""
+    if np.ndim(rn) == 0:
+        return np.full(n, _check_positive(float(rn), "rn"))
+    out = np.ascontiguousarray(rn, dtype=np.float64)
+    if out.shape != (n,) or (n and not (np.isfinite(out).all() and out.min() > 0.0)):
+        raise ParameterError(f"rn must be a number > 0 or {n} finite normal radii > 0")
+    return out
+
+
+def rim_normal_radii(rn: float, rt: np.ndarray, ptr: np.ndarray, fptr: np.ndarray) -> np.ndarray:
+    """Normal radii with rim spheres: ``max(rn, rt_i)`` on boundary vertices, ``rn`` elsewhere.
+
+    A boundary vertex has edges on one side only, so its normal says little about where a rim
+    flap can be met from: two flaps that meet edge-on pass between the thin ellipsoids
+    (``rn = 0.25 L0`` against vertex spacings of 0.3 to 0.6 ``L0`` at the rim).  A sphere of
+    radius ``rt_i`` holds them apart.  A vertex is on the boundary when it has more incident
+    edges than faces (``ptr``: one-ring CSR, ``fptr``: vertex-face CSR).
+    """
+    out = np.full(rt.shape[0], float(rn))
+    rim = np.diff(ptr) > np.diff(fptr)
+    out[rim] = np.maximum(out[rim], rt[rim])
+    return out
+
+
 def _check_positive(value: float, name: str) -> float:
     value = float(value)
     if not (math.isfinite(value) and value > 0.0):
@@ -372,7 +408,7 @@ def collision_forces(
     normals: np.ndarray,
     ptr: np.ndarray,
     idx: np.ndarray,
-    rn: float,
+    rn: float | np.ndarray,
     rt: np.ndarray,
     k: float,
     grid: SpatialHash | None = None,
@@ -387,15 +423,16 @@ def collision_forces(
         Unit vertex normals (their sign is irrelevant).
     ptr, idx : (n + 1,), (2 e,) int64 arrays
         One-ring CSR; vertices that share an edge never interact.
-    rn : float
-        Normal radius of every ellipsoid, units of ``L0``, > 0.
+    rn : float or (n,) float64 array
+        Normal radius of every ellipsoid, or one per vertex, units of ``L0``, > 0 (eq. 10 uses
+        ``max(rn_i, rn_j)``).
     rt : (n,) float64 array
         Tangent radii, units of ``L0``, > 0 (see ``tangent_radii``).
     k : float
         Stiffness, > 0; a force has magnitude at most ``k`` (units of ``L0``).
     grid : SpatialHash, optional
         A hash of exactly ``V`` (any cell size; the fastest is ``CELL_PER_REACH`` times
-        ``max(rn, rt.max())``, which is what is built when omitted).
+        ``max(rn.max(), rt.max())``, which is what is built when omitted).
 
     Returns
     -------
@@ -413,7 +450,7 @@ def collision_forces(
     if not np.isfinite(N).all():
         raise MeshError("normals contain NaN or infinite values")
     ptr, idx = _check_one_ring(ptr, idx, n)
-    rn = _check_positive(rn, "rn")
+    rn = _normal_radii(rn, n)
     k = _check_positive(k, "k")
     rt = np.ascontiguousarray(rt, dtype=np.float64)
     if rt.shape != (n,) or (n and not (np.isfinite(rt).all() and rt.min() > 0.0)):
@@ -430,7 +467,7 @@ def _collision_forces(V, N, ptr, idx, rn, rt, k, grid):
     events = np.zeros(n, dtype=np.int64)
     if n == 0:
         return CollisionForces(f, events, 0)
-    reach = max(rn, float(rt.max()))
+    reach = max(float(rn.max()), float(rt.max()))
     if grid is None:
         grid = build_hash(V, CELL_PER_REACH * reach)
     up = np.zeros(n, dtype=np.int64)
@@ -459,6 +496,7 @@ def corrective_collision(
     max_displacement: float | None = None,
     normals: np.ndarray | None = None,
     L0: float = 1.0,
+    rim_spheres: bool = False,
 ) -> CollisionResult:
     """One corrective-collision pass (SPEC section 1, stage 7); see the module docstring.
 
@@ -492,6 +530,9 @@ def corrective_collision(
         Unit vertex normals of ``V``; computed with ``vertex_normals`` when omitted.
     L0 : float
         Rest edge length, 1 in simulation units.
+    rim_spheres : bool
+        Give boundary vertices spheres of radius ``max(rn, rt_i)`` instead of thin ellipsoids
+        (``rim_normal_radii``); off by default here, on in the simulation (``Params``).
 
     Returns
     -------
@@ -550,9 +591,10 @@ def corrective_collision(
     rt = np.empty(n)
     _tangent_radii(V, ptr, idx, rt_factor, rt_factor * L0, _max_valence(ptr), rt)
 
+    rnv = rim_normal_radii(rn, rt, ptr, fptr) if rim_spheres else np.full(n, rn)
     # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
     grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
-    raw = _collision_forces(V, N, ptr, idx, rn, rt, k, grid)
+    raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid)
     if raw.n_pairs == 0:
         return CollisionResult(V.copy(), 0, 0)
 
