@@ -659,11 +659,7 @@ def _fold_candidates(V, E, EO, cos_limit, flag):  # pragma: no cover - compiled
         nn = math.sqrt((n1x * n1x + n1y * n1y + n1z * n1z) * (n2x * n2x + n2y * n2y + n2z * n2z))
         if not dot >= (cos_limit + 1e-6) * nn:
             flag[i] = True
-    count = 0
-    for i in range(m):
-        if flag[i]:
-            count += 1
-    return count
+    return np.count_nonzero(flag)
 
 
 @njit(cache=True)

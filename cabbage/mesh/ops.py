@@ -713,11 +713,7 @@ def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
                     hit = True
                     break
         flag[f] = hit
-    count = 0
-    for f in range(nf):
-        if flag[f]:
-            count += 1
-    return count
+    return np.count_nonzero(flag)
 
 
 @njit(cache=True)
