@@ -52,8 +52,7 @@ from cabbage.evaluate import (
     run_specs,
     write_csv_atomic,
 )
-from cabbage.params import PRESETS as _PRESETS
-from cabbage.params import Params
+from cabbage.params import PRESETS, Params, preset
 
 #: The sweeps: knob -> values tried (the default of each is in the list and is the baseline).
 KNOBS: dict[str, tuple[Any, ...]] = {
@@ -70,9 +69,6 @@ KNOBS: dict[str, tuple[Any, ...]] = {
 COMPANIONS: dict[str, dict[str, Any]] = {
     "geodesic_refresh": {"geodesic_refresh_vertices": 0},
 }
-
-#: The recommended parameter sets, defined with the parameters (re-exported here).
-PRESETS = _PRESETS
 
 #: Extra columns of ``tradeoff.csv`` (after :data:`CSV_COLUMNS`).
 KNOB_COLUMNS: tuple[str, ...] = (
@@ -195,10 +191,9 @@ def knob_specs(
             fixed = {**COMPANIONS.get(knob, {}), knob: v}
             variants.append((_label(knob, v), tuple(sorted(fixed.items()))))
     for name in presets:
-        if name not in PRESETS:
-            raise ParameterError(f"unknown preset {name!r}; allowed: {', '.join(PRESETS)}")
-        defaults.replace(**PRESETS[name])  # validates
-        variants.append((f"preset:{name}", tuple(sorted(PRESETS[name].items()))))
+        changes = preset(name)  # refuses an unknown name
+        defaults.replace(**changes)  # validates
+        variants.append((f"preset:{name}", tuple(sorted(changes.items()))))
     meshes = [(t, seed0 + j * len(TOPOLOGIES) + i) for j in range(meshes_per_topology)
               for i, t in enumerate(TOPOLOGIES)]
     specs = []

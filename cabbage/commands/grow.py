@@ -76,7 +76,7 @@ def build_simulation(args: argparse.Namespace):
     """The Simulation the arguments describe (validated)."""
     from cabbage.scene import Scene
 
-    changes = preset(args.preset) if getattr(args, "preset", None) else {}
+    changes = preset(args.preset) if args.preset else {}
     changes.update(parse_sets(args.set))
     if args.seed is not None and args.seed < 0:
         raise ParameterError(f"--seed must be >= 0, got {args.seed}")

@@ -665,16 +665,22 @@ def _fold_cos(V, p, a, b, q):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
-def _wants_flip(V, F, O, f, k, min_fold_cos):  # pragma: no cover - compiled
-    # The geometric flip test of the edge owned by corner 3 f + k (False if f does not own it).
+def _owned_quad(F, O, f, k):  # pragma: no cover - compiled
+    # (p, a, b, q) of the interior edge (a, b) owned by corner 3 f + k, with p opposite it in
+    # face f and q in the face across; p = -1 when f does not own an interior edge there.
     c = 3 * f + k
     o = O[c]
     if o < 0 or o < c:
+        return -1, -1, -1, -1
+    return F[f, k], F[f, (k + 1) % 3], F[f, (k + 2) % 3], F[o // 3, o % 3]
+
+
+@njit(cache=True, inline="always")
+def _wants_flip(V, F, O, f, k, min_fold_cos):  # pragma: no cover - compiled
+    # The geometric flip test of the edge owned by corner 3 f + k (False if f does not own it).
+    p, a, b, q = _owned_quad(F, O, f, k)
+    if p < 0:
         return False
-    p = F[f, k]
-    a = F[f, (k + 1) % 3]
-    b = F[f, (k + 2) % 3]
-    q = F[o // 3, o % 3]
     if _angle_at(V, p, a, b) + _angle_at(V, q, a, b) <= np.pi + 1e-9:
         return False
     # the new faces (p, a, q) and (q, b, p) across the new edge p-q
@@ -696,14 +702,9 @@ def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
         hit = False
         if falive[f]:
             for k in range(3):
-                c = 3 * f + k
-                o = O[c]
-                if o < 0 or o < c:
+                p, a, b, q = _owned_quad(F, O, f, k)
+                if p < 0:
                     continue
-                p = F[f, k]
-                a = F[f, (k + 1) % 3]
-                b = F[f, (k + 2) % 3]
-                q = F[o // 3, o % 3]
                 s1, c1, n1 = _sine_and_cosine_norm(V, p, a, b)
                 s2, c2, n2 = _sine_and_cosine_norm(V, q, a, b)
                 # also flag what the exact test may accept without a usable angle: a zero
