@@ -165,6 +165,17 @@ def _check_second_tab(app, page, other) -> None:
     _wait(lambda: _focus_slider(page, "cutoff") == "0.49", 20,
           "the first tab's cutoff slider to follow")
 
+    # The quality dropdown switches the engine to the strict "final" preset.
+    box = other.get_by_label("quality", exact=True).first
+    assert box.input_value() == "standard"
+    box.click()
+    other.get_by_role("option", name="final").click()
+    _wait(lambda: app.controller.engine_params.strict
+          and app.controller.engine_params.geodesic_refresh == 5, 20,
+          "the final preset (strict mode) in the engine")
+    _wait(lambda: page.get_by_label("quality", exact=True).first.input_value() == "final", 20,
+          "the first tab's quality dropdown to follow")
+
 
 def _assert_coloured_mesh(path: Path) -> None:
     from PIL import Image
