@@ -26,8 +26,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from cabbage.app.picking import pick_vertex
 
-from app.picking import pick_vertex
 from cabbage.errors import CabbageError, ParameterError, SimulationError
 from cabbage.params import Params
 from cabbage.scene import Scene
@@ -91,8 +91,8 @@ def check_max_vertices(n: Any) -> int:
 def pick_vertex_id(snapshot: Snapshot, origin: np.ndarray, direction: np.ndarray) -> int | None:
     """The persistent id of the vertex a click ray selects on ``snapshot``'s mesh.
 
-    The nearest corner of the first triangle hit (:func:`app.picking.pick_vertex`); a ray that
-    just misses the silhouette takes the vertex nearest to it within half an edge length.
+    The nearest corner of the first triangle hit (:func:`cabbage.app.picking.pick_vertex`); a
+    ray that just misses the silhouette takes the vertex nearest to it within half an edge length.
 
     Returns
     -------

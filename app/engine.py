@@ -1,4 +1,5 @@
-"""The simulation in its own process, behind the :class:`~app.controller.Controller` interface.
+"""The simulation in its own process, behind the :class:`~cabbage.app.controller.Controller`
+interface.
 
 Parts of a step hold Python's global interpreter lock for a long time (the heat-method
 factorisation takes about 1.5 s at 30k vertices and much more at 100k, and compiled kernels
@@ -30,8 +31,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-
-from app.controller import (
+from cabbage.app.controller import (
     Controller,
     Event,
     check_max_vertices,
@@ -40,6 +40,7 @@ from app.controller import (
     scene_label,
     status_line,
 )
+
 from cabbage.errors import CabbageError
 from cabbage.params import Params
 from cabbage.scene import Scene

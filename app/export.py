@@ -13,8 +13,7 @@ from __future__ import annotations
 import io
 
 import numpy as np
-
-from app.view import (
+from cabbage.app.view import (
     COLOURINGS,
     apply_colormap,
     colour_values,

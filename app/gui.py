@@ -2,7 +2,7 @@
 
 Every element is created on the server-wide GUI, so every browser tab shows and edits the same
 controls: moving a slider in one tab moves it in the others.  This module only lays the panel
-out; :mod:`app.main` connects the handles to the controller.
+out; :mod:`cabbage.app.main` connects the handles to the controller.
 """
 
 from __future__ import annotations
@@ -11,8 +11,8 @@ import dataclasses
 from typing import Any
 
 import numpy as np
+from cabbage.app.view import COLOURINGS
 
-from app.view import COLOURINGS
 from cabbage.mesh.shapes import SHAPES
 from cabbage.params import PRESETS, SOURCE_MODES, Params
 

@@ -3,7 +3,7 @@
 * The **simulation thread** loops over :meth:`Controller.advance`: apply the commands the panel
   recorded, step while playing, publish a snapshot.
 * The **display thread** takes the newest snapshot (skipping any it had no time for), builds a
-  :class:`~app.view.Frame` and assigns it to the persistent scene nodes, then updates the
+  :class:`~cabbage.app.view.Frame` and assigns it to the persistent scene nodes, then updates the
   status line, rates and plots.  viser itself drops stale updates for a slow browser, so a slow
   tab gets the latest frame, not a backlog.
 * Panel callbacks (viser's thread pool) only talk to the controller, which never blocks them on
@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 import viser
-
-from app.controller import Controller, Event, status_line
-from app.engine import EngineProcess
-from app.export import (
+from cabbage.app.controller import Controller, Event, status_line
+from cabbage.app.engine import EngineProcess
+from cabbage.app.export import (
     cad_3dm_bytes,
     default_thickness,
     glb_bytes,
@@ -33,8 +32,9 @@ from app.export import (
     ply_bytes,
     png_bytes,
 )
-from app.gui import GuiHandles, build_gui, quality_changes, quality_of
-from app.view import Frame, MeshView, build_frame
+from cabbage.app.gui import GuiHandles, build_gui, quality_changes, quality_of
+from cabbage.app.view import Frame, MeshView, build_frame
+
 from cabbage.errors import CabbageError, MeshError
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot

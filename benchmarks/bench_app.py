@@ -1,7 +1,7 @@
 """Frame rate, step rate and message sizes of the web app at 3k, 30k and 100k vertices.
 
 For each size a refined disk (``make_shape("disk", vertices=N)``) is grown in the real
-:class:`app.main.App` (simulation thread + display thread + viser server) for a fixed time,
+:class:`cabbage.app.main.App` (simulation thread + display thread + viser server) for a fixed time,
 optionally with a headless Chromium tab connected so that every frame really crosses a
 websocket and is rendered.  ``k_split`` is raised to its maximum so that the refined input
 does not first split about sevenfold (SPEC section 1, stage 3): the numbers then describe a
@@ -34,9 +34,9 @@ import time
 
 import numpy as np
 import zstandard
+from cabbage.app.main import App
+from cabbage.app.view import MeshView, build_frame
 
-from app.main import App
-from app.view import MeshView, build_frame
 from cabbage.mesh.shapes import make_shape
 from cabbage.params import Params
 from cabbage.scene import Scene

@@ -73,7 +73,7 @@ def browser():
 
 @pytest.fixture(scope="module")
 def app():
-    from app.main import App
+    from cabbage.app.main import App
 
     a = App(host="127.0.0.1", port=0).start()  # what `cabbage app` runs: engine in a process
     yield a

@@ -11,11 +11,10 @@ import time
 import numpy as np
 import pytest
 import trimesh
-
-from app.controller import Controller, status_line
-from app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
-from app.main import History
-from app.view import (
+from cabbage.app.controller import Controller, status_line
+from cabbage.app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
+from cabbage.app.main import History
+from cabbage.app.view import (
     COLOURINGS,
     apply_colormap,
     build_frame,
@@ -26,6 +25,7 @@ from app.view import (
     orient_faces,
     srgb_to_linear,
 )
+
 from cabbage.errors import ParameterError
 from cabbage.mesh.adjacency import edge_table
 from cabbage.mesh.shapes import make_shape
@@ -290,7 +290,8 @@ def test_orient_faces_winds_orientable_shapes_consistently(kind):
 
 @pytest.mark.parametrize("kind", ["disk", "mobius", "punctured-torus"])
 def test_half_edge_twins_and_stats_agree_with_the_engine_tables(kind):
-    from app.view import half_edge_twins, mesh_stats
+    from cabbage.app.view import half_edge_twins, mesh_stats
+
     from cabbage.metrics import mesh_metrics
 
     V, F = make_shape(kind, seed=2)
@@ -311,7 +312,7 @@ def test_half_edge_twins_and_stats_agree_with_the_engine_tables(kind):
 
 
 def test_half_edge_twins_leave_a_third_face_unpaired():
-    from app.view import half_edge_twins
+    from cabbage.app.view import half_edge_twins
 
     F = np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]], dtype=np.int64)  # edge 0-1 in three faces
     twin = half_edge_twins(F, 5)
@@ -436,7 +437,7 @@ def test_png_and_scene_download(paused):
     img[2:5, 3:9] = (200, 30, 40)
     back = np.asarray(Image.open(io.BytesIO(png_bytes(img))))
     np.testing.assert_array_equal(back, img)
-    from app.controller import reproducing_scene
+    from cabbage.app.controller import reproducing_scene
 
     paused.set_param("bending_stiffness", 0.015)
     paused.request_step()
@@ -451,7 +452,7 @@ def test_png_and_scene_download(paused):
 
 @pytest.fixture
 def app():
-    from app.main import App
+    from cabbage.app.main import App
 
     a = App(port=0, playing=False, engine="thread")
     yield a
@@ -459,7 +460,8 @@ def app():
 
 
 def test_upload_is_validated_and_refused_visibly(app):
-    from app.main import read_uploaded_mesh
+    from cabbage.app.main import read_uploaded_mesh
+
     from cabbage.errors import MeshError
 
     with pytest.raises(MeshError, match="unsupported format"):
@@ -505,7 +507,7 @@ def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
 
 
 def test_engine_process_applies_commands_and_reports_back():
-    from app.engine import EngineProcess
+    from cabbage.app.engine import EngineProcess
 
     eng = EngineProcess(Scene(shape="disk"), playing=False)
     events = []
@@ -627,7 +629,8 @@ def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
 
 
 def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
-    from app.gui import QUALITY_MODES, quality_changes, quality_of
+    from cabbage.app.gui import QUALITY_MODES, quality_changes, quality_of
+
     from cabbage.params import PRESETS, Params
 
     assert QUALITY_MODES == ("standard", *PRESETS) and app.gui.quality.value == "standard"

@@ -36,6 +36,14 @@ DETERMINISTIC = ("topology", "seed", "initial_vertices", "vertices", "faces", "s
                  "valence_mean", "geodesic_solves")
 
 
+def assert_same_value(got, want, key):
+    """Strings and booleans must match exactly; numbers to 12 significant digits."""
+    if isinstance(want, (str, bool)) or isinstance(got, (str, bool)):
+        assert got == want, key
+    else:
+        assert got == pytest.approx(want, rel=1e-12), key
+
+
 @pytest.fixture(scope="module")
 def small_eval(tmp_path_factory):
     out = tmp_path_factory.mktemp("eval")
@@ -93,7 +101,7 @@ def test_metrics_match_an_independent_rerun(small_eval):
     spec = benchmark_specs(4, TARGET)[2]
     again = run_one(spec)
     for key in DETERMINISTIC:
-        assert again[key] == pytest.approx(rows[2][key], rel=1e-12), key
+        assert_same_value(again[key], rows[2][key], key)
     # the initial mesh is the seeded shape
     V, _ = make_shape(spec.topology, seed=spec.seed)
     assert again["initial_vertices"] == V.shape[0]
@@ -125,7 +133,7 @@ def test_dask_local_cluster_gives_the_same_rows(tmp_path, small_eval):
     assert all(r["worker"] != ref[0]["worker"] for r in rows)  # another process did them
     for r, want in zip(rows, ref[1:3], strict=True):
         for key in DETERMINISTIC:
-            assert r[key] == pytest.approx(want[key], rel=1e-12), key
+            assert_same_value(r[key], want[key], key)
 
 
 def test_failed_runs_are_rows_not_crashes(tmp_path):

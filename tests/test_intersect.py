@@ -7,6 +7,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
+from _meshes import grid
 
 from cabbage.errors import MeshError
 from cabbage.intersect import (
@@ -19,7 +20,6 @@ from cabbage.intersect import (
     self_intersecting_faces,
     self_intersecting_pairs,
 )
-from tests._meshes import grid
 
 # ---------------------------------------------------------------------------------------------
 # Slow, obvious reference in exact rational arithmetic.  It constructs the geometry (the chords

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from _meshes import grid, strip
 
 from cabbage.cli import main
 from cabbage.errors import MeshError
@@ -16,7 +17,6 @@ from cabbage.metrics import (
     mesh_metrics,
     vertex_valence,
 )
-from tests._meshes import grid, strip
 
 SQ3 = np.sqrt(3.0)
 

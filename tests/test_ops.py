@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import openmesh
 import pytest
+from _meshes import grid, strip
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -17,7 +18,6 @@ from cabbage.mesh.surface import (
     SurfaceMesh,
 )
 from cabbage.mesh.validate import assert_valid, topology, validate
-from tests._meshes import grid, strip
 
 # ----------------------------------------------------------------------------- helpers
 

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from cabbage.app.picking import nearest_vertex_to_ray, pick_vertex, ray_mesh_hit
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from app.picking import nearest_vertex_to_ray, pick_vertex, ray_mesh_hit
 
 
 def _reference_hit(V, F, origin, direction):

@@ -75,7 +75,7 @@ def check_args(args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     check_args(args)
     scene = scene_from_args(args)
-    from app.main import App
+    from cabbage.app.main import App
 
     app = App(
         scene, host=args.host, port=args.port, playing=not args.paused,
