@@ -39,7 +39,7 @@ from cabbage.errors import CabbageError, MeshError
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
-__all__ = ["App", "History", "read_uploaded_mesh"]
+__all__ = ["App", "History", "load_uploaded_mesh", "read_uploaded_mesh"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
 _POLL = 0.25
@@ -96,6 +96,57 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
             raise MeshError(str(err).replace("'upload" + suffix + "'", repr(name))) from None
     check_mesh(V, F)
     return np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+
+
+#: An upload with more vertices than this is remeshed to ``prepare``'s default size: the growth
+#: refines about sevenfold in its first steps.
+UPLOAD_PREPARE_ABOVE = 20_000
+
+
+def load_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """An uploaded mesh ready to grow, and what was done to it.
+
+    Like :func:`read_uploaded_mesh`, but a mesh that ``check_mesh`` refuses for a defect that
+    :func:`cabbage.mesh.prepare.prepare_mesh` repairs (bowties, non-manifold edges, pieces,
+    degenerate faces ...), or one far too fine to grow, is prepared (``cabbage prepare`` with
+    its defaults) instead of refused.
+
+    Returns
+    -------
+    V : (n, 3) float64, F : (m, 3) int64, notes : list of str (one line per repair)
+    """
+    from cabbage.errors import RepairableMeshError
+    from cabbage.mesh.prepare import prepare_mesh
+
+    try:
+        V, F = read_uploaded_mesh(name, content)
+    except RepairableMeshError as err:
+        reason = str(err)
+        V, F = _read_upload_raw(name, content)
+    else:
+        if V.shape[0] <= UPLOAD_PREPARE_ABOVE:
+            return V, F, []
+        reason = f"{V.shape[0]:,} vertices is far more than growth starts from"
+    result = prepare_mesh(V, F)
+    notes = [f"prepared {name!r} ({reason})", *result.repairs,
+             f"Hausdorff distance {100 * result.hausdorff_relative:.2f} % of the diagonal"]
+    return result.V, result.F, notes + result.notes
+
+
+def _read_upload_raw(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """The upload's arrays as read, unchecked (for :func:`load_uploaded_mesh`)."""
+    import os
+    import tempfile
+
+    from cabbage.mesh.io import read_mesh
+
+    suffix = os.path.splitext(name)[1].lower()
+    with tempfile.TemporaryDirectory() as tmp:
+        path = os.path.join(tmp, "upload" + suffix)
+        with open(path, "wb") as fh:
+            fh.write(content)
+        data = read_mesh(path)
+    return data.V, data.F
 
 
 class History:
@@ -512,7 +563,7 @@ class App:
 
     def _upload(self, name: str, content: bytes, client: Any) -> None:
         try:
-            V, F = read_uploaded_mesh(name, content)
+            V, F, notes = load_uploaded_mesh(name, content)
             scene = Scene(shape=None, mesh_data=(V, F), params=self.controller.params)
             sim = scene.build()  # refuse here, visibly, what the engine refuses
         except CabbageError as err:
@@ -523,6 +574,8 @@ class App:
                                f"({type(err).__name__})", client=client)
             return
         self.controller.reset(scene, sim, label=name)
+        if notes:
+            self._show_message("info", "; ".join(notes), client=client)
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))
 

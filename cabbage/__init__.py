@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import warnings
 from typing import Any
 
 # The engine's parallel kernels run on numba's OpenMP pool.  With libgomp's default (active)
@@ -16,6 +17,9 @@ from typing import Any
 # follow by up to a third on two cores; passive waiting gives that time back.  Set before numba
 # first loads libgomp; a value the user exported wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# pymeshlab (``cabbage prepare``) loads an old TBB library; numba then finds it, warns that it is
+# too old and uses its OpenMP pool as always.  The warning says nothing the user can act on.
+warnings.filterwarnings("ignore", message="The TBB threading layer requires TBB version")
 
 __version__ = "0.1.0"
 

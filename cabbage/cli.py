@@ -12,12 +12,13 @@ import argparse
 import importlib
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from cabbage.errors import CabbageError
+from cabbage.errors import CabbageError, RepairableMeshError
 
 #: Subcommand modules in the order ``cabbage --help`` lists them.
 COMMANDS: tuple[str, ...] = (
-    "shape", "check", "grow", "metrics", "evaluate", "tradeoff", "cad", "app",
+    "shape", "check", "prepare", "grow", "metrics", "evaluate", "tradeoff", "cad", "app",
 )
 
 
@@ -35,6 +36,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def repair_hint(args: argparse.Namespace) -> str:
+    """The ``cabbage prepare`` command line that repairs the mesh file named in ``args``."""
+    path = next((getattr(args, k) for k in ("file", "mesh", "input")
+                 if isinstance(getattr(args, k, None), str)), None)
+    if path is None:
+        return "`cabbage prepare` repairs this"
+    stem = Path(path).with_suffix("").name
+    return f"`cabbage prepare {path} --out {stem}-prepared.ply` repairs this"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 refused input)."""
     parser = build_parser()
@@ -42,7 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         status = args.func(args)
     except CabbageError as exc:
-        print(f"cabbage {args.command}: error: {exc}", file=sys.stderr)
+        message = str(exc)
+        if isinstance(exc, RepairableMeshError) and args.command != "prepare":
+            message += "; " + repair_hint(args)
+        print(f"cabbage {args.command}: error: {message}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into e.g. `head`: not an error
         sys.stderr.close()

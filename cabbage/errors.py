@@ -11,6 +11,12 @@ class MeshError(CabbageError, ValueError):
     """A mesh (file, array or upload) that Cabbage refuses; the message names the problem."""
 
 
+class RepairableMeshError(MeshError):
+    """A mesh refused for a defect that :func:`cabbage.mesh.prepare.prepare_mesh` (the
+    ``cabbage prepare`` command) repairs: degenerate or duplicate faces, non-manifold edges,
+    bowtie vertices, several pieces, non-finite coordinates."""
+
+
 class ParameterError(CabbageError, ValueError):
     """A parameter outside what the engine handles; the message names the field and range."""
 

@@ -84,6 +84,9 @@ class Scene:
     max_vertices: int | None = None
     max_steps: int | None = None
     base_dir: Path | None = None
+    #: what reading the initial mesh file noted (welding, triangulation, unreferenced
+    #: vertices, a closed surface), filled by :meth:`initial_arrays`
+    load_notes: list[str] = field(default_factory=list, compare=False, repr=False)
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, Any]:
@@ -198,7 +201,7 @@ class Scene:
             from cabbage.mesh.check import check_mesh
 
             V, F = self.mesh_data
-            check_mesh(V, F)
+            self.load_notes = list(check_mesh(V, F).notes)
             return np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64)
         if self.mesh is not None:
             from cabbage.mesh.check import check_mesh
@@ -208,7 +211,8 @@ class Scene:
             if not p.is_absolute() and self.base_dir is not None:
                 p = self.base_dir / p
             data = read_mesh(p)
-            check_mesh(data.V, data.F)
+            summary = check_mesh(data.V, data.F)
+            self.load_notes = list(data.notes) + list(summary.notes)
             return data.V, data.F
         from cabbage.mesh.shapes import make_shape
 

@@ -224,7 +224,23 @@ class Simulation:
     def from_arrays(
         cls, V: np.ndarray, F: np.ndarray, params: Params | None = None, picked: Any = ()
     ) -> Simulation:
-        """Start from plain arrays ``V`` (n, 3) and ``F`` (m, 3)."""
+        """Start from plain arrays ``V`` (n, 3) and ``F`` (m, 3).
+
+        Vertices that no face uses are left out; the others keep their index in ``V`` as their
+        persistent id, so ``picked`` ids refer to rows of ``V`` either way.
+        """
+        V = np.asarray(V, dtype=np.float64)
+        F = np.asarray(F, dtype=np.int64)
+        used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
+        if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
+            used[F.ravel()] = True
+        if used.size and F.size and not used.all() and used.any():
+            from cabbage.mesh.check import drop_unreferenced
+
+            V2, F2, kept = drop_unreferenced(V, F)
+            sim = cls(SurfaceMesh.from_arrays(V2, F2, ids=kept), params=params, picked=picked)
+            sim._initial_arrays = (V.copy(), F.copy())
+            return sim
         return cls(SurfaceMesh.from_arrays(V, F), params=params, picked=picked)
 
     # ------------------------------------------------------------------ commands

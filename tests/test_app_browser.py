@@ -88,9 +88,10 @@ _CLICK_BUTTON = """text => {
 }"""
 
 
-def _click_button(page, text: str) -> None:
-    """Click the panel button labelled ``text`` (one round trip; the canvas gets real clicks)."""
-    assert page.evaluate(_CLICK_BUTTON, text), f"no enabled button {text!r}"
+def _click_button(page, text: str, timeout: float = 20.0) -> None:
+    """Click the panel button labelled ``text`` as soon as it is enabled (the panel's enabled
+    state follows the engine a moment later, longer on a loaded machine)."""
+    _wait(lambda: page.evaluate(_CLICK_BUTTON, text), timeout, f"an enabled button {text!r}")
 
 
 def test_grow_slide_pick_download_in_two_tabs(app, browser, tmp_path):

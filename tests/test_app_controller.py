@@ -28,6 +28,7 @@ from cabbage.app.view import (
 
 from cabbage.errors import ParameterError
 from cabbage.mesh.adjacency import edge_table
+from cabbage.mesh.check import check_mesh
 from cabbage.mesh.shapes import make_shape
 from cabbage.params import Params
 from cabbage.scene import Scene
@@ -468,9 +469,8 @@ def test_upload_is_validated_and_refused_visibly(app):
         read_uploaded_mesh("notes.txt", b"hello")
     app._upload("broken.obj", b"this is not a mesh\n", client=None)
     assert "upload refused" in app.gui.message.content and "broken.obj" in app.gui.message.content
-    dup = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 0 1\nf 1 2 3\nf 1 2 4\nf 1 2 3\n"
-    app._upload("dup.obj", dup, client=None)
-    assert "duplicates" in app.gui.message.content
+    app._upload("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", client=None)
+    assert "upload refused" in app.gui.message.content and "no triangles" in app.gui.message.content
     assert app.controller.advance() is False  # nothing was reset
     # a good upload replaces the run with the user's mesh
     V, F = make_shape("annulus", vertices=200)
@@ -481,6 +481,23 @@ def test_upload_is_validated_and_refused_visibly(app):
     expect = Scene(shape=None, mesh_data=(V, F)).build().snapshot().V
     np.testing.assert_allclose(app.controller.snapshot.V, expect, atol=1e-12)
     assert app.controller.label == "ring.obj" and "ring.obj" in app.gui.message.content
+
+
+def test_upload_that_needs_repairs_is_prepared_and_says_so(app, tmp_path):
+    from _foreign import scan_like
+
+    from cabbage.mesh.io import write_mesh
+
+    V, F, _ = scan_like()
+    write_mesh(tmp_path / "scan.ply", V, F)
+    app._upload("scan.ply", (tmp_path / "scan.ply").read_bytes(), client=None)
+    text = app.gui.message.content
+    assert "prepared 'scan.ply'" in text and "split 2 bowtie vertices" in text
+    assert "kept the largest piece" in text and "Hausdorff distance" in text
+    assert app.controller.advance() is True  # the run restarted on the prepared mesh
+    snap = app.controller.snapshot
+    summary = check_mesh(snap.V, snap.F)
+    assert summary.components == 1 and abs(summary.n_vertices - 3000) < 400
 
 
 def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):

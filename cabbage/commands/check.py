@@ -35,6 +35,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         out = summary.to_dict()
         out["file"] = args.file
+        out["welded"] = data.welded
+        out["triangulated"] = data.triangulated
+        out["notes"] = list(data.notes) + out["notes"]
         out["has_growth"] = data.growth is not None
         out["sources"] = None if data.sources is None else int(np.count_nonzero(data.sources))
         print(json.dumps(out))
@@ -69,6 +72,6 @@ def run(args: argparse.Namespace) -> int:
         )
     if data.sources is not None:
         lines.append(f"sources: {int(np.count_nonzero(data.sources))} vertices")
-    lines += [f"note: {note}" for note in summary.notes]
+    lines += [f"note: {note}" for note in data.notes + summary.notes]
     print("\n".join(lines))
     return 0

@@ -126,6 +126,9 @@ def write_result(sim, out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
     sim, max_vertices, max_steps = build_simulation(args)
+    if not args.quiet and sim.origin is not None:
+        for note in sim.origin.load_notes:
+            print(f"cabbage grow: note: {note}", file=sys.stderr)
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm

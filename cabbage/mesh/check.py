@@ -23,7 +23,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from cabbage.errors import MeshError
+from cabbage.errors import MeshError, RepairableMeshError
 from cabbage.mesh.adjacency import boundary_neighbours, edge_table
 
 #: Relative area below which a face counts as degenerate: ``|cross| / max_edge**2``.
@@ -183,7 +183,7 @@ def check_mesh(
 
     bad = ~np.isfinite(V).all(axis=1)
     if bad.any():
-        raise MeshError(
+        raise RepairableMeshError(
             f"{int(bad.sum())} vertices have non-finite coordinates (NaN or inf), "
             f"first at index {int(np.argmax(bad))}"
         )
@@ -199,7 +199,7 @@ def check_mesh(
     rep = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
     if rep.any():
         f = int(np.argmax(rep))
-        raise MeshError(
+        raise RepairableMeshError(
             f"face {f} is degenerate: it repeats a vertex ({F[f].tolist()}); "
             f"{int(rep.sum())} such faces"
         )
@@ -214,7 +214,7 @@ def check_mesh(
     flat = cross <= DEGENERATE_AREA * longest2
     if flat.any():
         f = int(np.argmax(flat))
-        raise MeshError(
+        raise RepairableMeshError(
             f"face {f} is degenerate: zero area (vertices {F[f].tolist()} are collinear or "
             f"coincide); {int(flat.sum())} such faces"
         )
@@ -228,7 +228,7 @@ def check_mesh(
     if dup.any():
         f2 = int(np.nonzero(dup & (np.arange(m) != first[inv]))[0][0])
         f1 = int(first[inv[f2]])
-        raise MeshError(
+        raise RepairableMeshError(
             f"faces {f1} and {f2} are duplicates (both use vertices {key_f[f2].tolist()})"
         )
 
@@ -237,7 +237,7 @@ def check_mesh(
     uniq, ecnt = np.unique(ekeys, axis=0, return_counts=True)
     if (ecnt > 2).any():
         i = int(np.argmax(ecnt > 2))
-        raise MeshError(
+        raise RepairableMeshError(
             f"edge ({uniq[i, 0]}, {uniq[i, 1]}) is shared by {ecnt[i]} faces (non-manifold "
             f"edge); a surface allows at most 2; {int((ecnt > 2).sum())} such edges"
         )
@@ -245,20 +245,10 @@ def check_mesh(
     E, EF, _, _ = edge_table(F, n)
     inner = np.nonzero(EF[:, 1] >= 0)[0]
     f0, f1 = EF[inner, 0], EF[inner, 1]
-
-    # Fans: corners (3 f + k) of the same vertex are joined across each interior edge; a manifold
-    # vertex has all its corners in one group.
-    links_a, links_b = [], []
-    for end in (0, 1):
-        v = E[inner, end]
-        links_a.append(3 * f0 + _corner_of(F, f0, v))
-        links_b.append(3 * f1 + _corner_of(F, f1, v))
-    _, corner_group = _components(3 * m, np.concatenate(links_a), np.concatenate(links_b))
-    pairs = np.unique(np.stack([F.ravel(), corner_group], axis=1), axis=0)
-    fans = np.bincount(pairs[:, 0], minlength=n)
+    fans = _fans(F, n, E, EF)
     if (fans > 1).any():
         v = int(np.argmax(fans > 1))
-        raise MeshError(
+        raise RepairableMeshError(
             f"vertex {v} is non-manifold: its faces form {fans[v]} separate fans (a 'bowtie'); "
             f"{int((fans > 1).sum())} such vertices"
         )
@@ -267,7 +257,7 @@ def check_mesh(
     if components > 1 and single_component:
         sizes = np.sort(np.bincount(face_group))[::-1]
         shown = ", ".join(str(s) for s in sizes[:5]) + (", ..." if sizes.size > 5 else "")
-        raise MeshError(
+        raise RepairableMeshError(
             f"mesh has {components} connected components (faces: {shown}); "
             "one connected surface is expected"
         )
@@ -317,6 +307,49 @@ def check_mesh(
         unreferenced=unreferenced,
         notes=notes,
     )
+
+
+def _fans(F, n, E, EF) -> np.ndarray:
+    """(n,) number of separate fans of faces around each vertex (edges with at most 2 faces).
+
+    Corners (3 f + k) of the same vertex are joined across each interior edge; a manifold vertex
+    has all its corners in one group.
+    """
+    m = F.shape[0]
+    inner = np.nonzero(EF[:, 1] >= 0)[0]
+    f0, f1 = EF[inner, 0], EF[inner, 1]
+    links_a, links_b = [], []
+    for end in (0, 1):
+        v = E[inner, end]
+        links_a.append(3 * f0 + _corner_of(F, f0, v))
+        links_b.append(3 * f1 + _corner_of(F, f1, v))
+    _, corner_group = _components(3 * m, np.concatenate(links_a), np.concatenate(links_b))
+    pairs = np.unique(np.stack([F.ravel(), corner_group], axis=1), axis=0)
+    return np.bincount(pairs[:, 0], minlength=n)
+
+
+def nonmanifold_edges(F: np.ndarray) -> np.ndarray:
+    """(m,) bool: the faces of ``F`` (m, 3) that have an edge shared by more than two faces
+    (:func:`count_nonmanifold` counts the edges)."""
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    half = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    _, inverse, count = np.unique(half, axis=0, return_inverse=True, return_counts=True)
+    return (count[inverse.ravel()] > 2).reshape(-1, 3).any(axis=1)
+
+
+def count_nonmanifold(F: np.ndarray, n: int) -> tuple[int, int]:
+    """(edges shared by more than two faces, bowtie vertices) of ``F`` (m, 3) on ``n`` vertices.
+
+    A bowtie is a vertex whose faces form more than one fan; it is counted on the faces that
+    touch no non-manifold edge, so a fin on an edge does not count as a bowtie too.
+    """
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    half = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    _, count = np.unique(half, axis=0, return_counts=True)
+    on_bad = nonmanifold_edges(F)
+    rest = F[~on_bad]
+    E, EF, _, _ = edge_table(rest, n)
+    return int((count > 2).sum()), int((_fans(rest, n, E, EF) > 1).sum())
 
 
 def _boundary_loops(E, EF, n) -> list[np.ndarray]:

@@ -1,13 +1,23 @@
 """Reading and writing triangle meshes (OBJ, PLY, STL, OFF, GLB) without changing topology.
 
-Reading goes through trimesh with processing switched off, so vertices are neither merged nor
-reordered and face winding is left as it is (a Möbius band cannot be wound consistently, and
-"fixing" it would be wrong).  The exceptions are deliberate:
+Reading keeps the vertex order and the face winding as stored (a Möbius band cannot be wound
+consistently, and "fixing" it would be wrong).  OBJ and OFF are parsed here, PLY, STL and GLB
+through trimesh with processing switched off.  Everything the formats allow loads:
 
-* STL stores every triangle with its own three corners, so identical corner positions are merged
-  (exactly equal coordinates only) to recover the shared vertices;
-* a GLB (or an OBJ with several objects) holding several meshes is flattened into one, with each
-  node's transform applied; ``check_mesh`` then refuses it if the pieces are not connected.
+* OBJ: negative (relative) indices, ``v/vt/vn``, ``v//vn`` and ``v/vt`` corners, polygons,
+  groups and objects (all flattened into one mesh), line continuations, points and lines
+  (ignored), extra vertex columns (colours, ``w``);
+* OFF, COFF, NOFF, STOFF ...: comments, polygons, face colours;
+* PLY (ASCII or binary) with polygons; STL (ASCII or binary); GLB with several meshes, each
+  node's transform applied;
+* polygons with more than three corners are triangulated: a quad along its shorter diagonal,
+  larger polygons by ear clipping in their best-fit plane.
+
+Then vertices at exactly identical positions are welded into one (keeping the first), which
+recovers the shared vertices of an STL file and closes the cracks that exporters leave along
+texture and normal seams; :attr:`MeshData.welded` counts them and :attr:`MeshData.notes` says so.
+Vertices no face uses are kept (``check_mesh`` notes them).  A mesh that is still not one clean
+surface after this is ``check_mesh``'s business, and ``cabbage prepare`` repairs it.
 
 Writing is done here for OBJ, PLY and OFF (full float64 precision; PLY is binary little-endian
 and carries the per-vertex growth factor as a ``float growth`` property and the source flag as a
@@ -22,7 +32,7 @@ from __future__ import annotations
 import os
 import tempfile
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import BinaryIO
 
 import numpy as np
@@ -49,6 +59,12 @@ class MeshData:
         Per-vertex growth factor, when the file carries one (our PLY files do).
     sources : (n,) bool or None
         Per-vertex growth-source flag, when the file carries one.
+    welded : int
+        Vertices merged into another at an identical position while reading.
+    triangulated : int
+        Polygons with more than three corners that were split into triangles.
+    notes : list of str
+        One line per thing the reader did to the file's data (welding, triangulation).
 
     ``V, F = read_mesh(path)`` unpacks the geometry alone.
     """
@@ -57,6 +73,9 @@ class MeshData:
     F: np.ndarray
     growth: np.ndarray | None = None
     sources: np.ndarray | None = None
+    welded: int = 0
+    triangulated: int = 0
+    notes: list[str] = field(default_factory=list)
 
     def __iter__(self) -> Iterator[np.ndarray]:
         yield self.V
@@ -79,19 +98,20 @@ def _first_line(exc: BaseException) -> str:
 
 
 def read_mesh(path: str | os.PathLike) -> MeshData:
-    """Read a triangle mesh, keeping its vertices, faces and winding as stored.
+    """Read a triangle mesh, keeping its vertex order and winding as stored.
 
     Parameters
     ----------
     path : str or path-like
-        A ``.obj``, ``.ply``, ``.stl``, ``.off`` or ``.glb`` file.  Polygons with more than three
-        corners are triangulated by the loader.
+        A ``.obj``, ``.ply``, ``.stl``, ``.off`` or ``.glb`` file (see the module docstring for
+        what each may hold).
 
     Returns
     -------
     MeshData
-        ``V`` (n, 3) float64, ``F`` (m, 3) int64, and ``growth`` / ``sources`` when the file
-        has vertex properties of those names (PLY).
+        ``V`` (n, 3) float64, ``F`` (m, 3) int64, ``growth`` / ``sources`` when the file has
+        vertex properties of those names (PLY), and what the reader did (``welded``,
+        ``triangulated``, ``notes``).
 
     Raises
     ------
@@ -113,16 +133,61 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
     if os.path.getsize(path) == 0:
         raise MeshError(f"cannot read {name!r}: the file is empty")
 
+    growth = sources = None
+    triangulated = 0
+    try:
+        if ext in (".obj", ".off"):
+            with open(path, "rb") as fh:
+                text = fh.read().decode("utf-8", errors="replace")
+            V, polys = _parse_obj(text) if ext == ".obj" else _parse_off(text)
+            F, triangulated = _triangulate(V, polys)
+        else:
+            V, F, growth, sources = _load_with_trimesh(path, ext)
+    except MeshError as exc:
+        raise MeshError(f"cannot read {name!r}: {exc}") from None
+    except Exception as exc:  # the loaders raise many kinds; all mean "not a mesh we can read"
+        raise MeshError(f"cannot read {name!r}: {_first_line(exc)}") from None
+    if F.size == 0:
+        raise MeshError(f"cannot read {name!r}: it holds no triangles")
+    V = np.ascontiguousarray(V, dtype=np.float64).reshape(-1, 3)
+    F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
+    if F.min() < 0 or F.max() >= V.shape[0]:
+        bad = int(F.max()) if F.max() >= V.shape[0] else int(F.min())
+        raise MeshError(
+            f"cannot read {name!r}: a face refers to vertex {bad}, but the file has "
+            f"{V.shape[0]} vertices"
+        )
+    for values, what in ((growth, "growth"), (sources, "source")):
+        if values is not None and values.shape[0] != V.shape[0]:
+            raise MeshError(
+                f"cannot read {name!r}: {values.shape[0]} '{what}' values for "
+                f"{V.shape[0]} vertices"
+            )
+
+    n_read = V.shape[0]
+    V, F, kept = weld_identical(V, F)
+    welded = n_read - V.shape[0]
+    if growth is not None:
+        growth = growth[kept]
+    if sources is not None:
+        sources = sources[kept]
+    notes = []
+    if triangulated:
+        notes.append(f"triangulated {triangulated} polygons with more than three corners")
+    if welded:
+        notes.append(
+            f"welded {welded} vertices at identical positions (split along texture or "
+            "normal seams, or stored per triangle)"
+        )
+    return MeshData(V, F, growth, sources, welded=welded, triangulated=triangulated,
+                    notes=notes)
+
+
+def _load_with_trimesh(path: str, ext: str):
+    """(V, F, growth, sources) of a PLY, STL or GLB file through trimesh (no processing)."""
     import trimesh
 
-    kwargs = {"process": False}
-    if ext == ".obj":
-        kwargs.update(maintain_order=True, skip_materials=True, group_material=False)
-    try:
-        loaded = trimesh.load(path, file_type=ext[1:], **kwargs)
-    except Exception as exc:  # trimesh raises many kinds; all mean "not a mesh we can read"
-        raise MeshError(f"cannot read {name!r}: {_first_line(exc)}") from None
-
+    loaded = trimesh.load(path, file_type=ext[1:], process=False)
     if isinstance(loaded, trimesh.Scene):
         V, F = _flatten_scene(loaded)
         metadata = {}
@@ -131,31 +196,17 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         F = np.asarray(loaded.faces, dtype=np.int64)
         metadata = loaded.metadata
     else:
-        raise MeshError(f"cannot read {name!r}: it holds no triangle mesh")
-    if F.size == 0:
-        raise MeshError(f"cannot read {name!r}: it holds no triangles")
-    V = np.ascontiguousarray(V, dtype=np.float64).reshape(-1, 3)
-    F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
-
-    if ext == ".stl":
-        V, F = _merge_identical(V, F)
-
+        raise MeshError("it holds no triangle mesh")
     growth = sources = None
     raw = metadata.get("_ply_raw") if ext == ".ply" else None
     if raw is not None and "vertex" in raw:
-        data = raw["vertex"]["data"]
-        names = data.dtype.names or ()
+        data = raw["vertex"]["data"]  # a record array (binary) or a dict of columns (ASCII)
+        names = tuple(data.keys()) if isinstance(data, dict) else (data.dtype.names or ())
         if "growth" in names:
             growth = np.ascontiguousarray(data["growth"], dtype=np.float64).reshape(-1)
         if "source" in names:
             sources = np.ascontiguousarray(data["source"]).reshape(-1) != 0
-        for values, what in ((growth, "growth"), (sources, "source")):
-            if values is not None and values.shape[0] != V.shape[0]:
-                raise MeshError(
-                    f"cannot read {name!r}: {values.shape[0]} '{what}' values for "
-                    f"{V.shape[0]} vertices"
-                )
-    return MeshData(V, F, growth, sources)
+    return V, F.reshape(-1, 3), growth, sources
 
 
 def _flatten_scene(scene) -> tuple[np.ndarray, np.ndarray]:
@@ -179,14 +230,221 @@ def _flatten_scene(scene) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(Vs), np.concatenate(Fs)
 
 
-def _merge_identical(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge vertices with exactly equal coordinates, keeping first-occurrence order."""
+def _logical_lines(text: str) -> Iterator[tuple[int, list[str]]]:
+    """(line number, tokens) of each non-empty line, comments cut and ``\\`` continuations
+    joined."""
+    pending: list[str] = []
+    start = 0
+    for number, line in enumerate(text.splitlines(), 1):
+        hash_at = line.find("#")
+        if hash_at >= 0:
+            line = line[:hash_at]
+        line = line.rstrip()
+        if not pending:
+            start = number
+        if line.endswith("\\"):
+            pending.append(line[:-1])
+            continue
+        pending.append(line)
+        tokens = " ".join(pending).split()
+        pending = []
+        if tokens:
+            yield start, tokens
+    if pending:
+        tokens = " ".join(pending).split()
+        if tokens:
+            yield start, tokens
+
+
+def _parse_obj(text: str) -> tuple[np.ndarray, list[list[int]]]:
+    """Vertex positions and polygons (0-based position indices) of a Wavefront OBJ text.
+
+    A corner ``i``, ``i/t``, ``i//n`` or ``i/t/n`` refers to position ``i``: 1-based, or, when
+    negative, counted back from the last position defined so far.  Texture and normal indices,
+    groups, objects, materials, smoothing groups, points and lines are read past.
+    """
+    coords: list[list[str]] = []
+    polys: list[list[int]] = []
+    for number, tokens in _logical_lines(text):
+        key = tokens[0]
+        if key == "v":
+            if len(tokens) < 4:
+                raise MeshError(f"line {number}: a vertex needs three coordinates")
+            coords.append(tokens[1:4])
+        elif key == "f" or key == "fo":
+            n = len(coords)
+            poly = []
+            for corner in tokens[1:]:
+                head = corner.split("/", 1)[0]
+                try:
+                    i = int(head)
+                except ValueError:
+                    raise MeshError(f"line {number}: face corner {corner!r} is not an "
+                                    "index") from None
+                if i == 0:
+                    raise MeshError(f"line {number}: face index 0 (OBJ indices start at 1)")
+                j = i - 1 if i > 0 else n + i
+                if not 0 <= j < n and i < 0:
+                    raise MeshError(f"line {number}: relative index {i} reaches before the "
+                                    "first vertex")
+                poly.append(j)
+            if len(poly) >= 3:
+                polys.append(poly)
+    try:
+        V = np.array(coords, dtype=np.float64).reshape(-1, 3)
+    except ValueError:
+        bad = next(c for c in coords if not all(_is_number(x) for x in c))
+        raise MeshError(f"vertex coordinates {' '.join(bad)!r} are not numbers") from None
+    return V, polys
+
+
+def _is_number(x: str) -> bool:
+    try:
+        float(x)
+    except ValueError:
+        return False
+    return True
+
+
+def _parse_off(text: str) -> tuple[np.ndarray, list[list[int]]]:
+    """Vertex positions and polygons of an OFF text (OFF, COFF, NOFF, STOFF, 4OFF ...)."""
+    tokens_by_line = list(_logical_lines(text))
+    if not tokens_by_line:
+        raise MeshError("no OFF header")
+    _, first = tokens_by_line[0]
+    head = first[0]
+    if not head.endswith("OFF"):
+        raise MeshError(f"not an OFF file (it starts with {head!r})")
+    if "BINARY" in (t.upper() for t in first[1:]):
+        raise MeshError("binary OFF is not supported; save it as ASCII OFF, PLY or OBJ")
+    dims = 4 if "4" in head[:-3] else 3
+    rest = first[1:]
+    lines = [t for _, t in tokens_by_line[1:]]
+    if not rest:
+        if not lines:
+            raise MeshError("no vertex and face counts after the header")
+        rest = lines.pop(0)
+    try:
+        nv, nf = int(rest[0]), int(rest[1])
+    except (ValueError, IndexError):
+        raise MeshError("the counts line must read 'vertices faces edges'") from None
+    if nv < 0 or nf < 0:
+        raise MeshError("negative vertex or face count")
+    if len(lines) < nv + nf:
+        raise MeshError(f"the header promises {nv} vertices and {nf} faces, the file has "
+                        f"{len(lines)} lines of them")
+    try:
+        V = np.array([t[:dims] for t in lines[:nv]], dtype=np.float64).reshape(-1, dims)[:, :3]
+    except ValueError:
+        raise MeshError("a vertex line does not hold numbers") from None
+    polys = []
+    for t in lines[nv: nv + nf]:
+        try:
+            k = int(t[0])
+            poly = [int(x) for x in t[1: 1 + k]]
+        except ValueError:
+            raise MeshError(f"face line {' '.join(t)!r} does not hold indices") from None
+        if len(poly) != k:
+            raise MeshError(f"face line {' '.join(t)!r} has fewer than {k} indices")
+        if k >= 3:
+            polys.append(poly)
+    return V, polys
+
+
+def _triangulate(V: np.ndarray, polys: list[list[int]]) -> tuple[np.ndarray, int]:
+    """Triangles of ``polys``, and how many polygons had more than three corners.
+
+    Triangles pass as they are; a quad splits along its shorter diagonal; a larger polygon is
+    ear-clipped in the plane of its Newell normal (every polygon of k corners gives k - 2
+    triangles; indices must be valid for ``V``).
+    """
+    tris = [p for p in polys if len(p) == 3]
+    more = [p for p in polys if len(p) > 3]
+    if not more:
+        return np.array(tris, dtype=np.int64).reshape(-1, 3), 0
+    n = V.shape[0]
+    out = list(tris)
+    for p in more:
+        if min(p) < 0 or max(p) >= n:
+            raise MeshError(f"a face refers to vertex {max(p) if max(p) >= n else min(p)}, but "
+                            f"the file has {n} vertices")
+        if len(p) == 4:
+            a, b, c, d = p
+            if np.sum((V[a] - V[c]) ** 2) <= np.sum((V[b] - V[d]) ** 2):
+                out += [[a, b, c], [a, c, d]]
+            else:
+                out += [[a, b, d], [b, c, d]]
+        else:
+            out += _ear_clip(V, p)
+    return np.array(out, dtype=np.int64).reshape(-1, 3), len(more)
+
+
+def _ear_clip(V: np.ndarray, poly: list[int]) -> list[list[int]]:
+    """Ear clipping of one polygon projected onto the plane of its Newell normal."""
+    P = V[poly]
+    normal = np.cross(P, np.roll(P, -1, axis=0)).sum(axis=0)
+    if not np.linalg.norm(normal) > 0:
+        return [[poly[0], poly[i], poly[i + 1]] for i in range(1, len(poly) - 1)]
+    normal /= np.linalg.norm(normal)
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(normal, u)
+    xy = np.stack([P @ u, P @ w], axis=1)
+    idx = list(range(len(poly)))
+    out = []
+
+    def cross2(o, a, b):
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    guard = 0
+    while len(idx) > 3 and guard < 10 * len(poly) ** 2:
+        guard += 1
+        m = len(idx)
+        for k in range(m):
+            i0, i1, i2 = idx[k - 1], idx[k], idx[(k + 1) % m]
+            if cross2(xy[i0], xy[i1], xy[i2]) <= 0:
+                continue  # reflex (or flat) corner: not an ear
+            inside = False
+            for j in idx:
+                if j in (i0, i1, i2):
+                    continue
+                if (cross2(xy[i0], xy[i1], xy[j]) >= 0 and cross2(xy[i1], xy[i2], xy[j]) >= 0
+                        and cross2(xy[i2], xy[i0], xy[j]) >= 0):
+                    inside = True
+                    break
+            if not inside:
+                out.append([poly[i0], poly[i1], poly[i2]])
+                idx.pop(k)
+                break
+        else:  # no ear found (self-overlapping polygon): fan the rest
+            break
+    out += [[poly[idx[0]], poly[idx[i]], poly[idx[i + 1]]] for i in range(1, len(idx) - 1)]
+    return out
+
+
+def weld_identical(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Merge vertices with exactly equal coordinates, keeping first-occurrence order.
+
+    Returns
+    -------
+    V2 : (k, 3) float64
+        One vertex per distinct position, in the order of first appearance.
+    F2 : (m, 3) int64
+        ``F`` re-indexed into ``V2``.
+    kept : (k,) int64
+        The original index of each vertex of ``V2`` (to carry per-vertex data along); ``n - k``
+        vertices were welded.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if V.shape[0] == 0:
+        return V.reshape(0, 3), np.asarray(F, dtype=np.int64), np.zeros(0, dtype=np.int64)
     _, first, inverse = np.unique(V, axis=0, return_index=True, return_inverse=True)
     inverse = inverse.ravel()
     order = np.argsort(first, kind="stable")  # unique rows in order of first appearance
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
-    return V[first[order]], rank[inverse][F]
+    kept = first[order].astype(np.int64)
+    return V[kept], rank[inverse][np.asarray(F, dtype=np.int64)].astype(np.int64), kept
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,76 @@
+"""``cabbage prepare``: repair a messy mesh into one clean surface that grows well."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from cabbage.errors import ParameterError
+
+
+def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``prepare`` subcommand to ``sub``."""
+    from cabbage.mesh.io import READ_FORMATS, WRITE_FORMATS
+    from cabbage.mesh.prepare import DEFAULT_VERTICES, MIN_VERTICES
+
+    p = sub.add_parser(
+        "prepare",
+        help="repair a scan or another tool's mesh into one clean surface that grows well",
+        description="Read a mesh (" + ", ".join(READ_FORMATS) + "), weld duplicate vertices, "
+        "drop degenerate faces and unreferenced vertices, split bowtie vertices and "
+        "non-manifold edges, keep the largest piece, optionally fill small holes, and remesh "
+        "isotropically (MeshLab's filters). Prints one line per repair and the Hausdorff "
+        "distance to the input surface. Exit status 0, or 2 with a one-line reason when "
+        "nothing usable is left.",
+    )
+    p.add_argument("input", metavar="INPUT", help="mesh file to repair")
+    p.add_argument("--out", required=True, metavar="OUTPUT",
+                   help="repaired mesh (" + " ".join(WRITE_FORMATS) + "), written atomically")
+    p.add_argument("--vertices", type=int, default=DEFAULT_VERTICES, metavar="N",
+                   help=f"remesh to about N nearly equilateral triangles' vertices (default "
+                        f"{DEFAULT_VERTICES}, at least {MIN_VERTICES}; 0 keeps the triangles "
+                        "as they are)")
+    p.add_argument("--fill-holes", type=int, default=None, metavar="SIZE",
+                   help="fill holes bounded by at most SIZE edges (default: fill none; the "
+                        "boundary is where growth starts)")
+    p.add_argument("--keep-pieces", action="store_true",
+                   help="keep every connected piece, not only the largest (growth needs one)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Prepare ``args.input`` into ``args.out``; one printed line per repair."""
+    from cabbage.mesh.io import WRITE_FORMATS, read_mesh, write_mesh
+    from cabbage.mesh.prepare import prepare_mesh
+
+    out = Path(args.out)
+    if out.suffix.lower() not in WRITE_FORMATS:
+        raise ParameterError(f"--out '{args.out}': unsupported format; allowed: "
+                             f"{', '.join(WRITE_FORMATS)}")
+    if not out.resolve().parent.is_dir():
+        raise ParameterError(f"--out '{args.out}': folder {out.resolve().parent} does not exist")
+    data = read_mesh(args.input)
+    for note in data.notes:
+        if not note.startswith("welded"):  # welding is reported with the repairs
+            print(note)
+
+    def progress(message: str) -> None:
+        if sys.stderr.isatty():
+            print(f"... {message}", file=sys.stderr)
+
+    result = prepare_mesh(data.V, data.F, vertices=args.vertices, fill_holes=args.fill_holes,
+                          keep_pieces=args.keep_pieces, welded=data.welded, progress=progress)
+    for line in result.repairs:
+        print(line)
+    if not result.repairs:
+        print("nothing to repair")
+    if args.vertices:
+        print(f"Hausdorff distance to the input surface: {result.hausdorff:.4g} "
+              f"({100 * result.hausdorff_relative:.2f} % of its bounding-box diagonal)")
+    for note in result.notes:
+        print(f"note: {note}")
+    write_mesh(out, result.V, result.F)
+    print(f"wrote {args.out}: {result.V.shape[0]} vertices, {result.F.shape[0]} faces")
+    return 0

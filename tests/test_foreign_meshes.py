@@ -1,0 +1,316 @@
+"""Meshes made by other tools and scanners: every format's variants load, ``cabbage prepare``
+repairs what ``cabbage check`` refuses, and the results grow."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+from _foreign import scan_like, wavy_grid, write_exported_obj, write_off
+from scipy.spatial import cKDTree
+
+from cabbage.cli import main
+from cabbage.errors import MeshError, ParameterError, RepairableMeshError
+from cabbage.mesh.check import check_mesh, count_nonmanifold
+from cabbage.mesh.io import read_mesh, write_mesh
+from cabbage.mesh.prepare import prepare_mesh
+from cabbage.mesh.shapes import make_shape
+from cabbage.params import Params
+from cabbage.simulation import Simulation
+
+
+def _run(capsys, argv):
+    status = main(argv)
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def _grows(V, F, steps=4):
+    """A few steps of growth run and keep the surface's topology."""
+    before = check_mesh(V, F)
+    sim = Simulation.from_arrays(V, F, params=Params())
+    sim.run(max_steps=steps)
+    snap = sim.snapshot()
+    after = check_mesh(snap.V, snap.F)
+    assert snap.n_vertices > before.n_vertices  # it grew
+    assert (after.euler, len(after.boundary_loops)) == (before.euler, len(before.boundary_loops))
+
+
+# --------------------------------------------------------------------------------------------
+# reading
+# --------------------------------------------------------------------------------------------
+
+
+def test_exported_obj_with_relative_indices_seams_and_polygons(tmp_path):
+    info = write_exported_obj(tmp_path / "sheet.obj")
+    data = read_mesh(tmp_path / "sheet.obj")
+    assert data.welded == info["seam_duplicates"]
+    assert data.triangulated == info["polygons"]
+    assert data.F.shape == (info["triangles"], 3)
+    assert data.V.shape == (info["positions"] + info["unreferenced"], 3)
+    assert any("welded 11 vertices" in n for n in data.notes)
+    s = check_mesh(data.V, data.F)
+    assert s.topology == "disk" and s.unreferenced == info["unreferenced"]
+    # the welded sheet is the grid itself: every grid point once, the same area
+    P = wavy_grid(16, 10).reshape(-1, 3)
+    d, _ = cKDTree(P).query(data.V[: info["positions"]])
+    assert d.max() < 1e-6
+    area = trimesh.Trimesh(data.V, data.F, process=False).area
+    grid = trimesh.Trimesh(P, _grid_quads_as_triangles(16, 10), process=False).area
+    assert area == pytest.approx(grid, rel=1e-3)
+    _grows(data.V, data.F)
+
+
+def _grid_quads_as_triangles(nx, ny):
+    idx = np.arange((nx + 1) * (ny + 1)).reshape(ny + 1, nx + 1)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    return np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+
+
+def test_relative_and_absolute_indices_read_the_same(tmp_path):
+    V, F = make_shape("annulus", seed=2)
+    absolute = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
+    absolute += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in F.tolist()]
+    (tmp_path / "abs.obj").write_text("\n".join(absolute) + "\n")
+    n = len(V)
+    relative = [f"v {x!r} {y!r} {z!r}" for x, y, z in V.tolist()]
+    relative += [f"f {a - n}//{a - n} {b - n}//{b - n} {c - n}//{c - n}" for a, b, c in F.tolist()]
+    (tmp_path / "rel.obj").write_text("\n".join(relative) + "\n")
+    one = read_mesh(tmp_path / "abs.obj")
+    two = read_mesh(tmp_path / "rel.obj")
+    assert np.array_equal(one.V, V) and np.array_equal(one.F, F)
+    assert np.array_equal(two.V, V) and np.array_equal(two.F, F)
+
+
+def test_relative_index_before_the_first_vertex_is_refused_in_one_line(tmp_path):
+    (tmp_path / "bad.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -1 -2 -4\n")
+    with pytest.raises(MeshError) as info:
+        read_mesh(tmp_path / "bad.obj")
+    assert "line 4" in str(info.value) and "relative index -4" in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_ear_clipping_of_a_non_convex_polygon(tmp_path):
+    # an L-shaped hexagon: a fan from its first corner would leave the polygon
+    pts = [(0, 0), (2, 0), (2, 1), (1, 1), (1, 2), (0, 2)]
+    text = "".join(f"v {x} {y} 0\n" for x, y in pts) + "f 1 2 3 4 5 6\n"
+    (tmp_path / "l.obj").write_text(text)
+    data = read_mesh(tmp_path / "l.obj")
+    assert data.F.shape == (4, 3) and data.triangulated == 1
+    tri = trimesh.Trimesh(data.V, data.F, process=False)
+    assert tri.area == pytest.approx(3.0)  # the L's area: no triangle outside it
+    assert check_mesh(data.V, data.F).topology == "disk"
+
+
+def test_off_variants_with_polygons_and_colours(tmp_path):
+    P = wavy_grid(6, 4).reshape(-1, 3)
+    idx = np.arange(7 * 5).reshape(5, 7)
+    quads = [[int(idx[j, i]), int(idx[j, i + 1]), int(idx[j + 1, i + 1]), int(idx[j + 1, i])]
+             for j in range(4) for i in range(6)]
+    write_off(tmp_path / "q.off", P, quads)
+    data = read_mesh(tmp_path / "q.off")
+    assert data.F.shape == (48, 3) and data.triangulated == 24
+    assert check_mesh(data.V, data.F).topology == "disk"
+    # COFF: vertex colours after the coordinates, counts on the header line
+    lines = [f"COFF {len(P)} {len(quads)} 0"] + [f"{x} {y} {z} 10 20 30 255" for x, y, z in P]
+    lines += ["4 " + " ".join(map(str, q)) for q in quads]
+    (tmp_path / "c.off").write_text("\n".join(lines) + "\n")
+    again = read_mesh(tmp_path / "c.off")
+    np.testing.assert_allclose(again.V, data.V, atol=1e-12)
+    assert np.array_equal(again.F, data.F)
+
+
+def test_ply_polygons_stl_and_glb_split_at_seams_weld_back(tmp_path):
+    V, F = make_shape("disk", seed=5)
+    # a GLB exporter splits vertices along seams: here every face gets its own corners
+    split = trimesh.Trimesh(V[F].reshape(-1, 3), np.arange(3 * len(F)).reshape(-1, 3),
+                            process=False)
+    (tmp_path / "split.glb").write_bytes(split.export(file_type="glb"))
+    data = read_mesh(tmp_path / "split.glb")
+    assert data.V.shape == V.shape and data.welded == 3 * len(F) - len(V)
+    assert check_mesh(data.V, data.F).topology == "disk"
+    # binary and ASCII STL
+    for kind in ("stl", "stl_ascii"):
+        path = tmp_path / f"{kind}.stl"
+        blob = trimesh.Trimesh(V, F, process=False).export(file_type=kind)
+        path.write_bytes(blob.encode() if isinstance(blob, str) else blob)
+        d = read_mesh(path)
+        assert d.V.shape == V.shape and check_mesh(d.V, d.F).topology == "disk"
+    # ASCII PLY with quads
+    P = wavy_grid(4, 3).reshape(-1, 3)
+    idx = np.arange(5 * 4).reshape(4, 5)
+    quads = [[idx[j, i], idx[j, i + 1], idx[j + 1, i + 1], idx[j + 1, i]]
+             for j in range(3) for i in range(4)]
+    head = ["ply", "format ascii 1.0", f"element vertex {len(P)}", "property float x",
+            "property float y", "property float z", f"element face {len(quads)}",
+            "property list uchar int vertex_indices", "end_header"]
+    body = [f"{x} {y} {z}" for x, y, z in P] + ["4 " + " ".join(map(str, q)) for q in quads]
+    (tmp_path / "q.ply").write_text("\n".join(head + body) + "\n")
+    d = read_mesh(tmp_path / "q.ply")
+    assert d.F.shape == (24, 3) and check_mesh(d.V, d.F).topology == "disk"
+
+
+def test_welding_carries_growth_values_of_the_kept_vertex(tmp_path):
+    V, F = make_shape("disk")
+    V2 = np.concatenate([V, V[:3]])  # three duplicates at the end, used by one face
+    F2 = np.concatenate([F, [[len(V), len(V) + 1, len(V) + 2]]])
+    growth = np.linspace(0, 1, len(V2))
+    write_mesh(tmp_path / "g.ply", V2, F2, growth=growth)
+    data = read_mesh(tmp_path / "g.ply")
+    assert data.welded == 3 and data.V.shape == V.shape
+    np.testing.assert_allclose(data.growth, growth[: len(V)].astype(np.float32))
+
+
+# --------------------------------------------------------------------------------------------
+# prepare
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def scan(tmp_path_factory):
+    V, F, defects = scan_like()
+    path = tmp_path_factory.mktemp("scan") / "scan.ply"
+    write_mesh(path, V, F)
+    return path, V, F, defects
+
+
+def _distance_to_surface(points, V, F, spacing):
+    """Distance from ``points`` to a dense sampling of the surface ``(V, F)`` (an upper bound of
+    the true distance, off by at most about ``spacing``) -- independent of MeshLab."""
+    mesh = trimesh.Trimesh(V, F, process=False)
+    count = int(4 * mesh.area / spacing**2) + 1
+    samples, _ = trimesh.sample.sample_surface_even(mesh, count, seed=0)
+    samples = np.concatenate([samples, V])
+    d, _ = cKDTree(samples).query(points)
+    return d
+
+
+def test_check_refuses_the_scan_and_names_prepare(scan, capsys):
+    path, *_ = scan
+    status, out, err = _run(capsys, ["check", str(path)])
+    assert status == 2 and out == "" and err.count("\n") == 1
+    assert f"`cabbage prepare {path} --out scan-prepared.ply` repairs this" in err
+
+
+def test_prepare_repairs_the_scan_and_stays_close(scan, tmp_path, capsys):
+    path, V, F, defects = scan
+    out_path = tmp_path / "clean.ply"
+    status, out, err = _run(capsys, ["prepare", str(path), "--out", str(out_path),
+                                     "--fill-holes", "40", "--vertices", "1500"])
+    assert status == 0, err
+    lines = out.splitlines()
+    assert "dropped 3 duplicate faces" in lines
+    assert "dropped 4 degenerate faces (a repeated vertex or zero area)" in lines
+    assert "split 1 non-manifold edge (shared by more than two faces)" in lines
+    assert "split 2 bowtie vertices (faces meeting at a point only)" in lines
+    kept = next(x for x in lines if x.startswith("kept the largest piece"))
+    assert "dropped 23 smaller pieces" in kept  # 20 floating, 2 bowtie fans, 1 fin
+    assert "filled 3 holes of at most 40 edges; 1 boundary loop left" in lines
+    data = read_mesh(out_path)
+    s = check_mesh(data.V, data.F)
+    assert s.topology == "disk"
+    assert abs(s.n_vertices - 1500) <= 0.1 * 1500
+    assert count_nonmanifold(data.F, data.V.shape[0]) == (0, 0)
+    # isotropic: nearly equilateral faces of one size
+    from cabbage.metrics import mesh_metrics
+
+    m = mesh_metrics(data.V, data.F)
+    assert m["face_quality_mean"] > 0.9 and m["edge_length_std"] < 0.3 * m["edge_length_mean"]
+    # close to the input sheet, measured independently of MeshLab: within 1 % of the diagonal
+    sheet_V, sheet_F = _sheet_of(V, F, defects)
+    diag = np.linalg.norm(sheet_V.max(0) - sheet_V.min(0))
+    d = _distance_to_surface(data.V, sheet_V, sheet_F, spacing=0.002 * diag)
+    assert d.max() < 0.01 * diag
+    report = next(x for x in lines if x.startswith("Hausdorff distance"))
+    reported = float(report.split(": ")[1].split()[0])
+    assert d.max() <= reported + 0.003 * diag
+    _grows(data.V, data.F)
+
+
+def _sheet_of(V, F, defects):
+    """The scan's main sheet alone: faces whose vertices all lie on the height field."""
+    on = (V[:, 2] < 0.15) & (V[:, 0] >= 0) & (V[:, 0] <= 1) & (V[:, 1] >= 0) & (V[:, 1] <= 1)
+    keep = on[F].all(axis=1) & (F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])
+    return V, F[keep]
+
+
+def test_prepare_keeps_pieces_on_request(scan, tmp_path, capsys):
+    path, *_ = scan
+    status, out, _ = _run(capsys, ["prepare", str(path), "--out", str(tmp_path / "all.obj"),
+                                   "--keep-pieces", "--vertices", "0"])
+    assert status == 0
+    assert not any(x.startswith("kept the largest piece") for x in out.splitlines())
+    assert "pieces kept: growth needs one connected surface" in out
+    data = read_mesh(tmp_path / "all.obj")
+    s = check_mesh(data.V, data.F, single_component=False)
+    assert s.components == 24
+
+
+def test_non_manifold_edge_of_three_sheets(tmp_path, capsys):
+    # three strips sharing one edge: a "book" of three pages
+    V = np.array([[0, 0, 0], [0, 1, 0], [1, 0, 0], [1, 1, 0], [-1, 0, 0.2], [-1, 1, 0.2],
+                  [0, 0, 1], [0, 1, 1]], dtype=float)
+    F = np.array([[0, 1, 2], [1, 3, 2], [0, 4, 1], [1, 4, 5], [0, 1, 6], [1, 7, 6]])
+    with pytest.raises(RepairableMeshError, match="non-manifold edge"):
+        check_mesh(V, F)
+    result = prepare_mesh(V, F, vertices=0)
+    assert "split 1 non-manifold edge (shared by more than two faces)" in result.repairs
+    s = check_mesh(result.V, result.F)
+    assert s.topology == "disk" and s.n_faces == 2  # the largest page (by area) is kept
+
+
+def test_closed_surface_stays_valid_with_its_note(tmp_path, capsys):
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    write_mesh(tmp_path / "ball.obj", sphere.vertices, sphere.faces)
+    status, out, _ = _run(capsys, ["prepare", str(tmp_path / "ball.obj"), "--out",
+                                   str(tmp_path / "ball2.ply"), "--vertices", "300"])
+    assert status == 0
+    assert "note: closed surface: no boundary, so growth needs picked sources" in out
+    data = read_mesh(tmp_path / "ball2.ply")
+    assert check_mesh(data.V, data.F).topology == "sphere"
+
+
+def test_mobius_band_survives_prepare():
+    V, F = make_shape("mobius", seed=3)
+    result = prepare_mesh(V, F, vertices=800)
+    s = check_mesh(result.V, result.F)
+    assert s.topology == "Möbius band"
+    assert result.hausdorff_relative < 0.01
+
+
+@pytest.mark.parametrize(
+    "content, args, message",
+    [
+        ("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n", [], "nothing usable is left: every "
+         "face is degenerate"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--vertices", "10"], "--vertices must be 0 "
+         "(no remeshing) or at least 50, got 10"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--fill-holes", "2"], "--fill-holes must be at "
+         "least 3 boundary edges, got 2"),
+        ("v 0 0 0\n", [], "cannot read 'in.obj': it holds no triangles"),
+    ],
+)
+def test_prepare_refuses_in_one_line(tmp_path, capsys, content, args, message):
+    (tmp_path / "in.obj").write_text(content)
+    status, out, err = _run(capsys, ["prepare", str(tmp_path / "in.obj"), "--out",
+                                     str(tmp_path / "o.ply"), *args])
+    assert status == 2 and err.count("\n") == 1
+    assert err == f"cabbage prepare: error: {message}\n"
+    assert not (tmp_path / "o.ply").exists()
+
+
+def test_prepare_refuses_bad_output_paths(tmp_path, capsys):
+    V, F = make_shape("disk")
+    write_mesh(tmp_path / "d.obj", V, F)
+    status, _, err = _run(capsys, ["prepare", str(tmp_path / "d.obj"), "--out", "x.foo"])
+    assert status == 2 and "unsupported format" in err
+    status, _, err = _run(capsys, ["prepare", str(tmp_path / "d.obj"), "--out",
+                                   str(tmp_path / "no" / "d.ply")])
+    assert status == 2 and "does not exist" in err
+
+
+def test_prepare_parameters_are_checked_in_the_api():
+    V, F = make_shape("disk")
+    with pytest.raises(ParameterError):
+        prepare_mesh(V, F, vertices=-1)
