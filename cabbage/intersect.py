@@ -270,6 +270,44 @@ def _o2d(V, i, j, a, b, c, e):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _plane_of(V, F, f, N, P, axis, e):  # pragma: no cover - compiled
+    # Fills row f of N, P, axis (see _face_planes) for face f; e: expansion scratch.
+    a = F[f, 0]
+    b = F[f, 1]
+    c = F[f, 2]
+    ux = V[b, 0] - V[a, 0]
+    uy = V[b, 1] - V[a, 1]
+    uz = V[b, 2] - V[a, 2]
+    vx = V[c, 0] - V[a, 0]
+    vy = V[c, 1] - V[a, 1]
+    vz = V[c, 2] - V[a, 2]
+    uyvz = uy * vz
+    uzvy = uz * vy
+    uzvx = uz * vx
+    uxvz = ux * vz
+    uxvy = ux * vy
+    uyvx = uy * vx
+    N[f, 0] = uyvz - uzvy
+    N[f, 1] = uzvx - uxvz
+    N[f, 2] = uxvy - uyvx
+    P[f, 0] = abs(uyvz) + abs(uzvy)
+    P[f, 1] = abs(uzvx) + abs(uxvz)
+    P[f, 2] = abs(uxvy) + abs(uyvx)
+    axis[f] = -1
+    if a == b or b == c or a == c:
+        return
+    mx = abs(N[f, 0])
+    my = abs(N[f, 1])
+    mz = abs(N[f, 2])
+    first = 0 if (mx >= my and mx >= mz) else (1 if my >= mz else 2)
+    for t in range(3):
+        k = (first + t) % 3
+        if _o2d(V, (k + 1) % 3, (k + 2) % 3, a, b, c, e) != 0:
+            axis[f] = k
+            break
+
+
+@njit(cache=True)
 def _face_planes(V, F):  # pragma: no cover - compiled
     # Per face f with a = F[f, 0], u = V[F[f, 1]] - a, v = V[F[f, 2]] - a:
     #   N (m, 3) float normal u x v, P (m, 3) its permanent terms (|uy vz| + |uz vy|, ...),
@@ -281,38 +319,7 @@ def _face_planes(V, F):  # pragma: no cover - compiled
     axis = np.full(m, -1, dtype=np.int64)
     e = np.empty(_EXP_CAP)
     for f in range(m):
-        a = F[f, 0]
-        b = F[f, 1]
-        c = F[f, 2]
-        ux = V[b, 0] - V[a, 0]
-        uy = V[b, 1] - V[a, 1]
-        uz = V[b, 2] - V[a, 2]
-        vx = V[c, 0] - V[a, 0]
-        vy = V[c, 1] - V[a, 1]
-        vz = V[c, 2] - V[a, 2]
-        uyvz = uy * vz
-        uzvy = uz * vy
-        uzvx = uz * vx
-        uxvz = ux * vz
-        uxvy = ux * vy
-        uyvx = uy * vx
-        N[f, 0] = uyvz - uzvy
-        N[f, 1] = uzvx - uxvz
-        N[f, 2] = uxvy - uyvx
-        P[f, 0] = abs(uyvz) + abs(uzvy)
-        P[f, 1] = abs(uzvx) + abs(uxvz)
-        P[f, 2] = abs(uxvy) + abs(uyvx)
-        if a == b or b == c or a == c:
-            continue
-        mx = abs(N[f, 0])
-        my = abs(N[f, 1])
-        mz = abs(N[f, 2])
-        first = 0 if (mx >= my and mx >= mz) else (1 if my >= mz else 2)
-        for t in range(3):
-            k = (first + t) % 3
-            if _o2d(V, (k + 1) % 3, (k + 2) % 3, a, b, c, e) != 0:
-                axis[f] = k
-                break
+        _plane_of(V, F, f, N, P, axis, e)
     return N, P, axis
 
 

@@ -115,6 +115,14 @@ class Params:
                                  "degenerate")
     monitor_interval: int = _f(0, 0, 1_000_000, "steps", "check self-intersection every N steps "
                                "and record the first step it happens (0 = off)")
+    crossing_guard: bool = _f(True, None, None, "", "never accept a state with crossing "
+                              "faces: every step is checked exactly (cheap local certificates, "
+                              "exact tests where they cannot decide) and a step that made faces "
+                              "cross is grown again with their vertices held back (false: no "
+                              "check, for the speed/accuracy study)")
+    crossing_guard_rounds: int = _f(8, 1, 100, "", "how many times the crossing guard may grow "
+                                    "a step again, holding back more vertices each time, before "
+                                    "it holds back every vertex for that step")
     strict: bool = _f(False, None, None, "", "check self-intersection every step exactly and "
                       "retry a step that made faces cross with a smaller time step")
     strict_retries: int = _f(4, 0, 20, "", "how many times strict mode halves dt before giving "

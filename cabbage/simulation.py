@@ -25,6 +25,7 @@ import numpy as np
 from numba import njit, prange
 
 from cabbage.collision.corrective import corrective_collision
+from cabbage.collision.crossing import crossing_faces, fan_tables, pair_radii, star_lengths
 from cabbage.errors import MeshError, ParameterError, SimulationError
 from cabbage.forces.bending import _edge_theta, add_bending_forces, hinge_vectors
 from cabbage.forces.external import add_gravity, add_torque
@@ -52,7 +53,17 @@ from cabbage.smoothing import smooth
 
 log = logging.getLogger("cabbage.simulation")
 
-STAGES = ("geodesics", "split", "forces", "smoothing", "collision", "remesh", "guards")
+STAGES = ("geodesics", "split", "forces", "smoothing", "collision", "remesh", "crossing",
+          "guards")
+
+#: The crossing guard's slack for motion after the collision scan, units of L0: a vertex that
+#: moved further after the scan (collision response, fold guard, a collapse) searches for its
+#: close faces itself; the others use the pairs the scan recorded, with radii 3 times this
+#: larger than needed.
+GUARD_SLACK = 0.02
+#: Consecutive steps in which the crossing guard had to hold back every vertex before the run
+#: stops with a SimulationError: the surface cannot move without crossing itself.
+GUARD_STUCK_STEPS = 3
 
 
 @dataclass(frozen=True)
@@ -110,6 +121,12 @@ class StepStats:
     dt: float = 0.0
     retries: int = 0
     self_intersections: int = -1  # -1: not checked this step
+    #: crossing guard: times the step was grown again, vertices held back in the accepted
+    #: attempt, vertices that searched for close faces themselves, exact triangle tests
+    guard_rounds: int = 0
+    guard_frozen: int = 0
+    guard_queried: int = 0
+    guard_exact_tests: int = 0
     seconds: float = 0.0
     stage_seconds: dict[str, float] = field(default_factory=dict)
 
@@ -207,6 +224,7 @@ class Simulation:
         )
         self._sources_changed = True
         self._topology_changes = 0
+        self._stuck_steps = 0  # consecutive steps the crossing guard froze every vertex
         #: False for a closed surface: growth then needs picked sources
         self.has_boundary = bool(_Tables(m).vb.any())
         #: scheduled events by step (see :mod:`cabbage.scene`), and the commands received so far
@@ -425,6 +443,11 @@ class Simulation:
     def step(self) -> StepStats:
         """Advance one step.
 
+        With ``crossing_guard`` on (the default) no state with crossing faces is accepted: when
+        the checked step made faces cross, it is grown again from the same start with the
+        vertices of those faces and their neighbours held back (they keep their positions and
+        no remeshing touches them), until no face crosses (see :meth:`_step`).
+
         Raises
         ------
         SimulationError
@@ -435,14 +458,32 @@ class Simulation:
             self._apply_scheduled()
             params = self._params
             # the state to roll back to: taken now, so that picks made since the last step and
-            # scheduled events just applied survive a rollback or a strict-mode retry
+            # scheduled events just applied survive a rollback or a retry
             saved = self._save()
             dt = params.dt
             retries = 0
+            frozen: set[int] = set()
+            freeze_all = False
+            rounds = 0
+            reuse = None
             while True:
                 try:
                     with np.errstate(all="ignore"):
-                        stats = self._step(params, dt)
+                        stats, reuse, crossing = self._step(params, dt, frozen, freeze_all,
+                                                            reuse)
+                    if crossing is not None:
+                        # faces cross: grow the step again, holding back their vertices
+                        if freeze_all:
+                            raise SimulationError(
+                                f"step {saved[5] + 1}: faces cross even with every vertex held "
+                                "back (an internal error of the crossing guard)",
+                                step=saved[5] + 1, check="crossing-guard", cause="")
+                        rounds += 1
+                        frozen |= crossing
+                        if rounds >= params.crossing_guard_rounds:
+                            freeze_all = True
+                        self._restore(saved)
+                        continue
                     problem = self._guard(params)
                 except (FloatingPointError, ValueError, ZeroDivisionError, IndexError) as err:
                     problem = ("exception", f"{type(err).__name__}: {err}", "dt")
@@ -455,6 +496,7 @@ class Simulation:
                             self._restore(saved)
                             retries += 1
                             dt *= 0.5
+                            frozen, freeze_all, rounds, reuse = set(), False, 0, None
                             continue
                         problem = ("self-intersection",
                                    f"{n_bad} faces cross even with dt = {dt:.3g}",
@@ -471,10 +513,23 @@ class Simulation:
                     step=step_no, check=check, cause=cause,
                 )
             assert stats is not None
+            self._stuck_steps = self._stuck_steps + 1 if freeze_all else 0
+            if self._stuck_steps >= GUARD_STUCK_STEPS:
+                step_no = saved[5] + 1
+                self._restore(saved)
+                self._refresh_snapshot_flags()
+                self._stuck_steps = 0
+                raise SimulationError(
+                    f"step {step_no}: the surface cannot move without crossing itself (the "
+                    f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
+                    f"row); rolled back to step {saved[5]}; likely cause: dt = {params.dt}",
+                    step=step_no, check="crossing-guard", cause="dt",
+                )
             # publish only a state that passed every check (strict mode included)
             self._snapshot = self._make_snapshot()
             stats.retries = retries
             stats.dt = dt
+            stats.guard_rounds = rounds
             if (params.monitor_interval and not params.strict
                     and self.step_count % params.monitor_interval == 0):
                 stats.self_intersections = self._count_intersections()
@@ -484,9 +539,9 @@ class Simulation:
             self.history.append(stats)
             log.debug(
                 "step %d: %d vertices, %d faces, %d splits, %d flips, %d collapses, "
-                "%d ears, %d collision pairs, %.1f ms",
+                "%d ears, %d collision pairs, %d guard rounds, %.1f ms",
                 stats.step, stats.n_vertices, stats.n_faces, stats.splits, stats.flips,
-                stats.collapses, stats.ears, stats.collision_pairs, 1e3 * stats.seconds,
+                stats.collapses, stats.ears, stats.collision_pairs, rounds, 1e3 * stats.seconds,
             )
             return stats
 
@@ -529,13 +584,28 @@ class Simulation:
             return picked
         return t.vb | picked
 
-    def _step(self, p: Params, dt: float) -> StepStats:
+    def _step(self, p: Params, dt: float, frozen: set[int] = frozenset(),
+              freeze_all: bool = False, reuse: Any = None) -> tuple[StepStats, Any, Any]:
+        """One attempt at a step: the stages of SPEC section 1 in order, then the crossing guard.
+
+        ``frozen`` (persistent ids) or ``freeze_all``: vertices held back -- they end the step
+        where it started (a vertex split off in this step at the midpoint of its edge) and no
+        flip or collapse changes a face with one of them.  ``reuse``: the growth factors of an
+        earlier attempt at the same step (no second geodesic solve).
+
+        Returns ``(stats, reuse, crossing)``: ``crossing`` is None when the guard is off or no
+        face crosses, else the ids of the vertices to hold back in the next attempt (those of
+        the crossing faces and their neighbours).  Holding back the vertices of every crossing
+        pair always ends: faces whose vertices are all held back are faces of the last accepted
+        state (or halves of them) where it had them, and that state had no crossing.
+        """
         m = self.mesh
         clock = time.perf_counter
         t0 = clock()
         st: dict[str, float] = {}
         col = self._col
         t = _Tables(m)
+        guard = p.crossing_guard
         # 1. growth sources: boundary vertices (re-assigned every step) and/or picked ones
         sources = self._sources(t, p.sources)
         m.attr[: m.nv, col["source"]] = sources
@@ -545,7 +615,13 @@ class Simulation:
         if p.geodesic_refresh_vertices:
             interval = max(interval, m.nv // p.geodesic_refresh_vertices)
         self._geo.geodesic_refresh = interval
-        if sources.any() and self._geo.needs_refresh(
+        if reuse is not None:
+            closeness, refreshed, geo_state, changed = reuse
+            m.attr[: m.nv, col["closeness"]] = closeness
+            g = self._geo
+            g.distance, g.last_solve_step, g._n_at_solve, g._changes_since_solve = geo_state
+            self._sources_changed = changed
+        elif sources.any() and self._geo.needs_refresh(
             self.step_count, m.nv, self._sources_changed, self._topology_changes
         ):
             d = self._geo.solve(t.V, t.F, sources, self.step_count)
@@ -554,6 +630,11 @@ class Simulation:
             self._sources_changed = False
         elif not sources.any():
             m.attr[: m.nv, col["closeness"]] = 0.0
+        if guard and reuse is None:
+            g = self._geo
+            reuse = (m.attr[: m.nv, col["closeness"]].copy(), refreshed,
+                     (g.distance, g.last_solve_step, g._n_at_solve, g._changes_since_solve),
+                     self._sources_changed)
         self._topology_changes = 0
         m.attr[: m.nv, col["growth"]] = growth_factor(
             m.attr[: m.nv, col["closeness"]], p.cutoff, p.steepness
@@ -561,8 +642,22 @@ class Simulation:
         t1 = clock()
         st["geodesics"] = t1 - t0
         # 3. growth-driven edge splits (storage order, one pass)
-        splits = ops.mesh_split_pass(m, p.k_split, 1.0, growth="growth")
+        nv0 = m.nv
+        parents: list[np.ndarray] = []
+        splits = ops.mesh_split_pass(m, p.k_split, 1.0, growth="growth",
+                                     parents=parents if guard else None)
         t = _Tables(m) if splits else t
+        held = None
+        if guard:
+            # where the step started: a new vertex at the midpoint of the edge it split
+            V_ref = t.V.copy()
+            if splits:
+                ab = parents[0]
+                V_ref[nv0: nv0 + ab.shape[0]] = 0.5 * (t.V[ab[:, 0]] + t.V[ab[:, 1]])
+            if freeze_all:
+                held = np.ones(m.nv, dtype=np.bool_)
+            elif frozen:
+                held = np.isin(m.vid[: m.nv], np.fromiter(frozen, dtype=np.int64))
         t2 = clock()
         st["split"] = t2 - t1
         # 4. forces: stretch + bending (+ gravity, torque when on)
@@ -590,32 +685,53 @@ class Simulation:
             V[:] = smooth(V, t.F, t.vb, t.bnbr, fptr, fidx, p.alpha, p.boundary_smoothing)
         t4 = clock()
         st["smoothing"] = t4 - t3
-        # 7. corrective collision between vertices that share no edge
+        # 7. corrective collision between vertices that share no edge; with the crossing
+        # guard its scan also records the pairs of non-neighbours close enough to matter
         pairs = 0
+        ptr, idx = t.ring
+        pre = None
+        if guard:
+            half0, cover0, _ = pair_radii(*star_lengths(V, t.F, ptr, idx, fptr, fidx))
+            pre = (V.copy(), m.vid[: m.nv].copy(), half0, cover0, None, None)
         if p.collision:
-            ptr, idx = t.ring
             res = corrective_collision(
                 V, t.F, t.E, ptr, idx, fptr, fidx, p.rn_factor, p.rt_factor,
                 p.collision_stiffness, rim_spheres=p.rim_spheres,
+                record=(pre[2], pre[3], 4.0 * GUARD_SLACK) if guard else None,
             )
             V[:] = res.V_new
             pairs = res.n_pairs
+            if guard:
+                pre = pre[:4] + (res.recorded, res.n_recorded)
         # 7b. fold guard: a hinge may not fold past fold_limit within a step
         reverted = 0
         if p.fold_limit < np.pi:
             moved = np.zeros(m.nv, dtype=np.bool_)
             reverted = _fold_guard(V_start, V, t.E, t.EO, p.fold_limit, moved)
+        if held is not None:
+            V[held] = V_ref[held]
         t5 = clock()
         st["collision"] = t5 - t4
         # 8. remeshing: Delaunay flips, short-edge collapses, ear removal
-        flips = ops.mesh_flip_pass(m, p.flip_fold_cos)
-        collapses = ops.mesh_collapse_pass(m, p.k_collapse, keep="picked") if p.k_collapse else 0
-        ears = ops.mesh_ear_pass(m)
+        touched = np.zeros(m.nv, dtype=np.bool_) if guard else None
+        flips = ops.mesh_flip_pass(m, p.flip_fold_cos, locked=held, touched=touched)
+        collapses = (ops.mesh_collapse_pass(m, p.k_collapse, keep="picked", locked=held,
+                                            touched=touched) if p.k_collapse else 0)
+        ears = ops.mesh_ear_pass(m, touched=touched)
         if collapses or ears:
             m.compact()
         self._topology_changes += splits + collapses + ears
         t6 = clock()
         st["remesh"] = t6 - t5
+        # 9. crossing guard: an exact check of the new state
+        crossing = None
+        report = None
+        if guard:
+            report = self._crossing_check(pre, touched)
+            if report is not None and report.faces.any():
+                crossing = self._to_hold_back(report)
+        t7 = clock()
+        st["crossing"] = t7 - t6
         self.step_count += 1
         stats = StepStats(
             step=self.step_count, n_vertices=m.nv, n_faces=m.nf,
@@ -625,9 +741,70 @@ class Simulation:
             collision_pairs=pairs, geodesics_refreshed=refreshed, dt=dt,
             fold_reverts=reverted,
         )
+        if held is not None:
+            stats.guard_frozen = int(np.count_nonzero(held))
+        if report is not None:
+            stats.guard_queried = report.queried
+            stats.guard_exact_tests = report.exact_tests
         stats.stage_seconds = st
         stats.seconds = clock() - t0
-        return stats
+        return stats, reuse, crossing
+
+    def _crossing_check(self, pre: tuple[Any, ...], touched: np.ndarray) -> Any:
+        """Exact crossing check of the current (compact) mesh, or None when it is not finite.
+
+        ``pre`` = (positions at the collision scan, their ids, the class C radii ``half`` and
+        ``cover`` there, the recorded pairs of non-neighbours, their counts), ``touched`` (by
+        pre-remesh index): the vertices whose faces remeshing changed.  Class C of
+        :mod:`cabbage.collision.crossing` takes its pairs from the scan's record, which holds
+        every pair within ``half + cover`` plus 4 ``GUARD_SLACK`` at the scan.  A pair within
+        ``half + cover`` now was within that then unless one of its vertices moved more than
+        ``GUARD_SLACK`` since, or its ``half`` or ``cover`` grew by more: such a vertex, and one
+        whose faces remeshing changed or whose record was full, searches for its close faces
+        itself.
+        """
+        m = self.mesh
+        n = m.nv
+        V1 = m.V[:n]
+        F1 = m.F[: m.nf]
+        if not np.isfinite(V1).all():
+            return None  # the stability guards report this
+        x_pre, ids_pre, half0, cover0, rec, nrec = pre
+        tables = fan_tables(F1, m.O, m.vcorner, m.valence, n, V1)
+        half1, cover1, _ = pair_radii(tables[7], tables[8])
+        # each vertex now and where it was at the scan (remeshing only removes vertices)
+        where = np.full(int(max(ids_pre.max(initial=0), m.vid[:n].max(initial=0))) + 1, -1,
+                        dtype=np.int64)
+        where[ids_pre] = np.arange(ids_pre.shape[0])
+        before = where[m.vid[:n]]
+        delta = np.linalg.norm(V1 - x_pre[before], axis=1)
+        risky = ((delta > GUARD_SLACK) | touched[before]
+                 | (half1 - half0[before] > GUARD_SLACK) | (cover1 - cover0[before] > GUARD_SLACK))
+        if rec is None:  # no collision scan this step: every vertex searches
+            risky[:] = True
+            pairs = np.zeros((0, 2), dtype=np.int64)
+        else:
+            risky |= nrec[before] > rec.shape[1]
+            now = np.full(ids_pre.shape[0], -1, dtype=np.int64)
+            now[before] = np.arange(n)
+            room = np.arange(rec.shape[1])[None, :] < np.minimum(nrec, rec.shape[1])[:, None]
+            rows, cols = np.nonzero(room)
+            x = now[rows]
+            y = now[rec[rows, cols]]
+            keep = (x >= 0) & (y >= 0)
+            pairs = np.stack([x[keep], y[keep]], axis=1)
+        return crossing_faces(V1, F1, m.O, m.vcorner, m.valence, pairs=pairs,
+                              query=np.flatnonzero(risky), tables=tables)
+
+    def _to_hold_back(self, report: Any) -> set[int]:
+        """Ids of the vertices of the crossing faces and of their neighbours."""
+        m = self.mesh
+        F1 = m.F[: m.nf]
+        verts = np.unique(F1[report.faces])
+        E, _, _ = edges_from_corners(m.F, m.O, np.int64(m.nf))
+        near = np.isin(E, verts).any(axis=1)
+        verts = np.union1d(verts, E[near].ravel())
+        return {int(i) for i in m.vid[verts]}
 
     def _guard(self, p: Params) -> tuple[str, str, str] | None:
         """Stability guards; returns (check, detail, likely cause) or None when all pass."""

@@ -346,7 +346,7 @@ def _reference_split_pass(m: SurfaceMesh, k_split: float, L0: float) -> int:
     n = ops.split_pass(
         m.V, m.F, m.O, m.vcorner, m.valence, m.valive, m.falive, m.vid, m.attr, m.split_rules,
         counts, np.int64(m.attribute_index("growth")), float(k_split), float(L0),
-        np.int64(n_edges), flag,
+        np.int64(n_edges), flag, np.zeros((0, 2), dtype=np.int64),
     )
     m.nv, m.nf, m.next_id = (int(x) for x in counts)
     return int(n)
@@ -357,7 +357,7 @@ def _reference_flip_pass(m: SurfaceMesh, min_fold_cos: float) -> int:
     corners = np.empty(ops.RING_MAX, dtype=np.int64)
     return int(ops.flip_pass(
         m.V, m.F, m.O, m.vcorner, m.valence, m.falive, np.int64(m.nf), float(min_fold_cos),
-        corners, np.ones(m.nf, dtype=bool),
+        corners, np.ones(m.nf, dtype=bool), np.zeros(0, dtype=bool), np.zeros(0, dtype=bool),
     ))
 
 

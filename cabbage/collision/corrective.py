@@ -88,6 +88,9 @@ __all__ = [
 #: vertex against 167 for 2 and is about 1.4 times faster (the narrow phase costs more per
 #: candidate than a column costs to visit); 0.5 is slower again (hashed layout, 25 columns).
 CELL_PER_REACH = 1.0
+#: Non-neighbours recorded per vertex for the crossing guard; a fuller row makes the guard
+#: search again from that vertex.
+RECORD_ROOM = 24
 
 
 class CollisionResult(NamedTuple):
@@ -96,6 +99,10 @@ class CollisionResult(NamedTuple):
     V_new: np.ndarray  # (n, 3) float64, units of L0
     n_colliding_vertices: int  # vertices in at least one collision event
     n_pairs: int  # unordered non-adjacent pairs {i, j} with p_ij < 1 or p_ji < 1
+    #: with ``record``: (n, RECORD_ROOM) the first non-neighbours of each vertex closer than
+    #: its recording radius, and (n,) their number (more than the room: the row is partial)
+    recorded: np.ndarray | None = None
+    n_recorded: np.ndarray | None = None
 
 
 class CollisionForces(NamedTuple):
@@ -149,29 +156,51 @@ def _tangent_radii(V, ptr, idx, rt_factor, fallback, width, out):  # pragma: no 
 
 @njit(cache=True, parallel=True)
 def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk, Ps, Ns,
-            f, events, up):  # fmt: skip
+            f, events, up, half, cover, slack, rec, nrec):  # fmt: skip
     # pragma: no cover - compiled
     # rt, rn: (n,) tangent and normal radii (vertex order); k: stiffness; ptr, idx: one-ring
     # CSR.  reach >= max(max rn, max rt) bounds every interaction distance.  cell .. Ps: the fields
     # of a SpatialHash of the positions; Ns: (n, 3) unit normals in the hash's slot order.
     # Writes f (n, 3) raw forces (eq. 11), events (n,) and up (n,) = events with j > i.
+    # Also records, for the crossing guard, the non-neighbours j > i of i closer than
+    # max(half[i] + cover[j], half[j] + cover[i]) + slack into rec[i, :] (the first
+    # rec.shape[1] of them) and their number into nrec[i]; with rec.shape[1] == 0 nothing is
+    # recorded and the scan is the collision's alone.
     # Queries run in slot order, so consecutive ones read the same cells (cache-friendly); the
     # query of vertex i writes only row i and visits its candidates in the hash's fixed order,
     # so the result is the same, bit for bit, whatever the number of threads.
     n = order.shape[0]
     reach2 = reach * reach
     inv = 1.0 / cell
+    room = rec.shape[1]
+    hmax = 0.0
+    cmax = 0.0
+    if room > 0:
+        for t in range(half.shape[0]):
+            hmax = max(hmax, half[t])
+            cmax = max(cmax, cover[t])
     for s_i in prange(n):
         i = order[s_i]
         xi = Ps[s_i, 0]
         yi = Ps[s_i, 1]
         zi = Ps[s_i, 2]
-        ilo = np.int64(math.floor((xi - reach - origin[0]) * inv))
-        ihi = np.int64(math.floor((xi + reach - origin[0]) * inv))
-        jlo = np.int64(math.floor((yi - reach - origin[1]) * inv))
-        jhi = np.int64(math.floor((yi + reach - origin[1]) * inv))
-        klo = np.int64(math.floor((zi - reach - origin[2]) * inv))
-        khi = np.int64(math.floor((zi + reach - origin[2]) * inv))
+        rr = 0.0
+        hi_ = 0.0
+        ci_ = 0.0
+        if room > 0:
+            hi_ = half[i]
+            ci_ = cover[i]
+            rr = max(hi_ + cmax, hmax + ci_) + slack
+        rr2 = rr * rr
+        box = max(reach, rr)
+        box2 = box * box
+        nr = 0
+        ilo = np.int64(math.floor((xi - box - origin[0]) * inv))
+        ihi = np.int64(math.floor((xi + box - origin[0]) * inv))
+        jlo = np.int64(math.floor((yi - box - origin[1]) * inv))
+        jhi = np.int64(math.floor((yi + box - origin[1]) * inv))
+        klo = np.int64(math.floor((zi - box - origin[2]) * inv))
+        khi = np.int64(math.floor((zi + box - origin[2]) * inv))
         nxi = Ns[s_i, 0]
         nyi = Ns[s_i, 1]
         nzi = Ns[s_i, 2]
@@ -195,7 +224,7 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
                         dy = Ps[t, 1] - yi
                         dz = Ps[t, 2] - zi
                         d2 = dx * dx + dy * dy + dz * dz
-                        if d2 >= reach2:  # the common case: keep this branch predictable
+                        if d2 >= box2:  # the common case: keep this branch predictable
                             continue
                         # a point this close lies in the query box; accept it only from its
                         # own cell's column (bucket collisions would report it twice)
@@ -205,6 +234,22 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
                         if t == s_i:
                             continue
                         j = order[t]
+                        known = False  # whether the one-ring test below ran already
+                        adjacent = False
+                        if d2 < rr2 and j > i:
+                            rij = max(hi_ + cover[j], half[j] + ci_) + slack
+                            if d2 <= rij * rij:
+                                known = True
+                                for s in range(r0, r1):
+                                    if idx[s] == j:
+                                        adjacent = True
+                                        break
+                                if not adjacent:
+                                    if nr < room:
+                                        rec[i, nr] = j
+                                    nr += 1
+                        if d2 >= reach2:
+                            continue
                         Rt = max(rti, rt[j])
                         inv_rt2 = 1.0 / (Rt * Rt)
                         Rn = max(rni, rn[j])
@@ -218,11 +263,11 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
                         if p_ij >= 1.0 and p_ji >= 1.0:
                             continue
                         # only now (few candidates get here) rule out the neighbours of i
-                        adjacent = False
-                        for s in range(r0, r1):
-                            if idx[s] == j:
-                                adjacent = True
-                                break
+                        if not known:
+                            for s in range(r0, r1):
+                                if idx[s] == j:
+                                    adjacent = True
+                                    break
                         if adjacent:
                             continue
                         ev += 1
@@ -238,6 +283,7 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
         f[i, 2] = fz
         events[i] = ev
         up[i] = ev_up
+        nrec[i] = nr
 
 
 @njit(cache=True, parallel=True)
@@ -460,8 +506,12 @@ def collision_forces(
     return _collision_forces(V, N, ptr, idx, rn, rt, k, grid)
 
 
-def _collision_forces(V, N, ptr, idx, rn, rt, k, grid):
-    """``collision_forces`` on validated arrays."""
+_NO_RECORD = np.zeros((0, 0), dtype=np.int64)
+
+
+def _collision_forces(V, N, ptr, idx, rn, rt, k, grid, half=None, cover=None, slack=0.0,
+                      rec=_NO_RECORD, nrec=None):
+    """``collision_forces`` on validated arrays (and the crossing guard's recording)."""
     n = V.shape[0]
     f = np.zeros((n, 3))
     events = np.zeros(n, dtype=np.int64)
@@ -471,10 +521,15 @@ def _collision_forces(V, N, ptr, idx, rn, rt, k, grid):
     if grid is None:
         grid = build_hash(V, CELL_PER_REACH * reach)
     up = np.zeros(n, dtype=np.int64)
+    if half is None:
+        half = cover = np.zeros(n)
+        rec = np.zeros((n, 0), dtype=np.int64)
+    if nrec is None:
+        nrec = np.zeros(n, dtype=np.int64)
     _forces(
         rt, rn, k, ptr, idx, reach,
         grid.cell, grid.origin, grid.strides, np.int64(grid.mask), grid.start, grid.order,
-        grid.ijk, grid.P, N[grid.order], f, events, up,
+        grid.ijk, grid.P, N[grid.order], f, events, up, half, cover, float(slack), rec, nrec,
     )  # fmt: skip
     return CollisionForces(f, events, int(up.sum()))
 
@@ -497,6 +552,7 @@ def corrective_collision(
     normals: np.ndarray | None = None,
     L0: float = 1.0,
     rim_spheres: bool = False,
+    record: tuple[np.ndarray, np.ndarray, float] | None = None,
 ) -> CollisionResult:
     """One corrective-collision pass (SPEC section 1, stage 7); see the module docstring.
 
@@ -533,6 +589,12 @@ def corrective_collision(
     rim_spheres : bool
         Give boundary vertices spheres of radius ``max(rn, rt_i)`` instead of thin ellipsoids
         (``rim_normal_radii``); off by default here, on in the simulation (``Params``).
+    record : tuple (half, cover, slack), optional
+        For the crossing guard (:mod:`cabbage.collision.crossing`): the scan that finds the
+        colliding pairs also records the pairs ``{i, j}`` of vertices that share no edge and lie
+        within ``max(half_i + cover_j, half_j + cover_i) + slack`` of each other (``half``,
+        ``cover``: (n,) float64, see ``crossing.pair_radii``), each pair once, at no change to
+        the collision itself.
 
     Returns
     -------
@@ -594,9 +656,21 @@ def corrective_collision(
     rnv = rim_normal_radii(rn, rt, ptr, fptr) if rim_spheres else np.full(n, rn)
     # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
     grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
-    raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid)
+    if record is None:
+        raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid)
+        rec = nrec = None
+    else:
+        half = np.ascontiguousarray(record[0], dtype=np.float64)
+        cover = np.ascontiguousarray(record[1], dtype=np.float64)
+        if half.shape != (n,) or cover.shape != (n,) or not (
+                np.isfinite(half).all() and np.isfinite(cover).all()):
+            raise MeshError(f"record needs {n} finite half and cover radii")
+        rec = np.empty((n, RECORD_ROOM), dtype=np.int64)
+        nrec = np.zeros(n, dtype=np.int64)
+        raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid, half, cover,
+                                float(record[2]), rec, nrec)
     if raw.n_pairs == 0:
-        return CollisionResult(V.copy(), 0, 0)
+        return CollisionResult(V.copy(), 0, 0, rec, nrec)
 
     # response: smoothed force as a displacement, then the uncolliding neighbours follow
     V1 = np.empty_like(V)
@@ -606,4 +680,4 @@ def corrective_collision(
         _smooth_neighbours(V, V1, raw.events, ptr, idx, gamma, V2)
     else:
         V2 = V1
-    return CollisionResult(V2, int(np.count_nonzero(raw.events)), raw.n_pairs)
+    return CollisionResult(V2, int(np.count_nonzero(raw.events)), raw.n_pairs, rec, nrec)

@@ -574,7 +574,7 @@ def split_candidates(V, F, O, falive, attr, g_col, k_split, L0, nf, flag, n_edge
 @njit(cache=True)
 def split_pass(
     V, F, O, vcorner, valence, valive, falive, vid, attr, split_rules, counts, g_col, k_split,
-    L0, max_splits, flag,
+    L0, max_splits, flag, parents,
 ):  # pragma: no cover - compiled
     """One pass of growth-driven splits (SPEC stage 3); returns the number of splits.
 
@@ -587,6 +587,9 @@ def split_pass(
     reference).  Both give the same result: a split only moves original edges into the new
     faces it appends (which are always visited) and never moves an original vertex, so the
     criterion of an original edge does not change during the pass.
+
+    ``parents`` ((>= max_splits, 2) int64, or (0, 2) for none) receives the endpoints of the
+    edge each new vertex split, in the order the vertices were created.
     """
     nv0 = counts[NV]
     nf0 = counts[NF]
@@ -608,6 +611,9 @@ def split_pass(
                     )
                     if m < 0:
                         return done
+                    if done < parents.shape[0]:
+                        parents[done, 0] = a
+                        parents[done, 1] = b
                     done += 1
         f += 1
     return done
@@ -719,7 +725,7 @@ def flip_candidates(V, F, O, falive, nf, flag):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def flip_pass(
-    V, F, O, vcorner, valence, falive, nf, min_fold_cos, corners, flag
+    V, F, O, vcorner, valence, falive, nf, min_fold_cos, corners, flag, locked, touched
 ):  # pragma: no cover - compiled
     """Delaunay flips, each edge considered once per pass (SPEC stage 8).
 
@@ -730,6 +736,10 @@ def flip_pass(
     Only faces with ``flag[f]`` set are visited (all True: every face, the reference); a flip
     sets the flag of its two faces and of every face across their edges, the only edges whose
     test it changes, so the conservative ``flip_candidates`` flags give the reference's result.
+
+    A flip that would change a face with a ``locked`` vertex is not done (``locked`` has one
+    entry per vertex, or none: nothing locked); the four vertices of every flip are marked in
+    ``touched`` (one entry per vertex, or none).
     """
     done = 0
     for f in range(nf):
@@ -741,7 +751,15 @@ def flip_pass(
                 continue
             o = O[c]
             g = o // 3
+            if locked.shape[0] and (locked[F[f, 0]] or locked[F[f, 1]] or locked[F[f, 2]]
+                                    or locked[F[g, o % 3]]):
+                continue
+            q = F[g, o % 3]
             if flip_edge(F, O, vcorner, valence, falive, c, corners):
+                if touched.shape[0]:
+                    for j in range(3):
+                        touched[F[f, j]] = True
+                    touched[q] = True
                 done += 1
                 for h in (f, g):
                     flag[h] = True
@@ -756,9 +774,13 @@ def flip_pass(
 @njit(cache=True)
 def collapse_pass(
     V, F, O, vcorner, valence, valive, falive, attr, collapse_rules, nf, min_length, keep_col,
-    min_normal_cos, corners, ring_a, ring_b,
+    min_normal_cos, corners, ring_a, ring_b, locked, touched,
 ):  # pragma: no cover - compiled
-    """Collapse edges shorter than ``min_length`` where allowed; returns the count."""
+    """Collapse edges shorter than ``min_length`` where allowed; returns the count.
+
+    An edge with a ``locked`` endpoint is not collapsed (``locked``: one entry per vertex, or
+    none); the survivor and its new ring are marked in ``touched`` (or none).
+    """
     done = 0
     for f in range(nf):
         if not falive[f]:
@@ -767,24 +789,41 @@ def collapse_pass(
             a = F[f, (k + 1) % 3]
             b = F[f, (k + 2) % 3]
             if _edge_length(V, a, b) < min_length:
+                if locked.shape[0] and (locked[a] or locked[b]):
+                    continue
                 s = collapse_edge(
                     V, F, O, vcorner, valence, valive, falive, attr, collapse_rules,
                     3 * f + k, keep_col, min_normal_cos, corners, ring_a, ring_b,
                 )
                 if s >= 0:
                     done += 1
+                    if touched.shape[0]:
+                        touched[s] = True
+                        nn, _ = vertex_neighbours(F, O, vcorner, s, corners, ring_a)
+                        for j in range(max(nn, 0)):
+                            touched[ring_a[j]] = True
                     break
     return done
 
 
 @njit(cache=True)
-def ear_pass(F, O, vcorner, valence, valive, falive, nv):  # pragma: no cover - compiled
-    """Remove every ear (boundary vertex with two neighbours); returns the count."""
+def ear_pass(F, O, vcorner, valence, valive, falive, nv, touched):  # pragma: no cover - compiled
+    """Remove every ear (boundary vertex with two neighbours); returns the count.
+
+    The two neighbours of each removed ear are marked in ``touched`` (one entry per vertex, or
+    none).  Removing a face never makes two faces cross, so no vertex is ever locked here.
+    """
     done = 0
     for v in range(nv):
         if valive[v] and valence[v] == 2:
+            c = vcorner[v]
+            x = F[c // 3, (c % 3 + 1) % 3]
+            y = F[c // 3, (c % 3 + 2) % 3]
             if remove_ear(F, O, vcorner, valence, valive, falive, v):
                 done += 1
+                if touched.shape[0]:
+                    touched[x] = True
+                    touched[y] = True
     return done
 
 
@@ -855,11 +894,22 @@ def mesh_remove_ear(mesh: SurfaceMesh, vertex: int) -> bool:
     )
 
 
+_NONE_BOOL = np.zeros(0, dtype=np.bool_)
+
+
+def _mask(a: np.ndarray | None) -> np.ndarray:
+    return _NONE_BOOL if a is None else a
+
+
 def mesh_split_pass(
     mesh: SurfaceMesh, k_split: float, L0: float, growth: str | None = None,
-    max_splits: int | None = None,
+    max_splits: int | None = None, parents: list[np.ndarray] | None = None,
 ) -> int:
-    """Run one split pass (see :func:`split_pass`); returns the number of splits."""
+    """Run one split pass (see :func:`split_pass`); returns the number of splits.
+
+    With ``parents`` (a list), the ``(splits, 2)`` endpoints of the edge each new vertex split
+    are appended to it (new vertex ``nv_before + i`` split ``parents[-1][i]``).
+    """
     g_col = mesh.attribute_index(growth) if growth else -1
     nf = mesh.nf
     flag = np.empty(nf, dtype=np.bool_)
@@ -870,21 +920,33 @@ def mesh_split_pass(
     )
     n_edges = int(owned.sum())  # each candidate edge splits at most once per pass
     if n_edges == 0:
+        if parents is not None:
+            parents.append(np.zeros((0, 2), dtype=np.int64))
         return 0
     budget = n_edges if max_splits is None else min(max_splits, n_edges)
     mesh.reserve(budget, 2 * budget)
     counts = _counts(mesh)
+    out = np.empty((budget if parents is not None else 0, 2), dtype=np.int64)
     n = split_pass(
         mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.valive, mesh.falive, mesh.vid,
         mesh.attr, mesh.split_rules, counts, np.int64(g_col), float(k_split), float(L0),
-        np.int64(budget), flag,
+        np.int64(budget), flag, out,
     )
     _store(mesh, counts)
+    if parents is not None:
+        parents.append(out[:n].copy())
     return int(n)
 
 
-def mesh_flip_pass(mesh: SurfaceMesh, min_fold_cos: float = -1.0) -> int:
-    """Run one Delaunay flip pass; returns the number of flips."""
+def mesh_flip_pass(
+    mesh: SurfaceMesh, min_fold_cos: float = -1.0, *, locked: np.ndarray | None = None,
+    touched: np.ndarray | None = None,
+) -> int:
+    """Run one Delaunay flip pass; returns the number of flips.
+
+    ``locked`` (bool, one per vertex slot): no flip changes a face with a locked vertex.
+    ``touched`` (bool, one per vertex slot): marks the vertices of every flip.
+    """
     corners, _, _ = _scratch()
     nf = np.int64(mesh.nf)
     flag = np.empty(mesh.nf, dtype=np.bool_)
@@ -893,32 +955,38 @@ def mesh_flip_pass(mesh: SurfaceMesh, min_fold_cos: float = -1.0) -> int:
     return int(
         flip_pass(
             mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.falive, nf,
-            float(min_fold_cos), corners, flag,
+            float(min_fold_cos), corners, flag, _mask(locked), _mask(touched),
         )
     )
 
 
 def mesh_collapse_pass(
-    mesh: SurfaceMesh, min_length: float, keep: str | None = None, min_normal_cos: float = 0.0
+    mesh: SurfaceMesh, min_length: float, keep: str | None = None, min_normal_cos: float = 0.0,
+    *, locked: np.ndarray | None = None, touched: np.ndarray | None = None,
 ) -> int:
-    """Collapse edges shorter than ``min_length``; returns the number of collapses."""
+    """Collapse edges shorter than ``min_length``; returns the number of collapses.
+
+    ``locked``: no edge with a locked endpoint collapses; ``touched``: marks each survivor and
+    its new ring (both bool, one per vertex slot).
+    """
     corners, ra, rb = _scratch()
     keep_col = mesh.attribute_index(keep) if keep else -1
     return int(
         collapse_pass(
             mesh.V, mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.valive, mesh.falive,
             mesh.attr, mesh.collapse_rules, np.int64(mesh.nf), float(min_length),
-            np.int64(keep_col), float(min_normal_cos), corners, ra, rb,
+            np.int64(keep_col), float(min_normal_cos), corners, ra, rb, _mask(locked),
+            _mask(touched),
         )
     )
 
 
-def mesh_ear_pass(mesh: SurfaceMesh) -> int:
-    """Remove every ear; returns the number removed."""
+def mesh_ear_pass(mesh: SurfaceMesh, *, touched: np.ndarray | None = None) -> int:
+    """Remove every ear; returns the number removed (``touched`` marks their neighbours)."""
     return int(
         ear_pass(
             mesh.F, mesh.O, mesh.vcorner, mesh.valence, mesh.valive, mesh.falive,
-            np.int64(mesh.nv),
+            np.int64(mesh.nv), _mask(touched),
         )
     )
 
