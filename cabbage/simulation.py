@@ -231,6 +231,14 @@ class Simulation:
         self.schedule: dict[int, list[dict[str, Any]]] = {}
         self.events: list[dict[str, Any]] = []
         self.origin: Any = None  # the Scene this simulation was built from, if any
+        if self._params.crossing_guard:
+            n_bad = self._count_intersections()
+            if n_bad:
+                raise MeshError(
+                    f"the initial surface has {n_bad} crossing faces; the crossing guard keeps a "
+                    "surface from crossing itself but cannot undo crossings it starts with: "
+                    "repair the mesh or grow it with crossing_guard = false"
+                )
         self._initial_params = self._params
         self._initial_picked = [int(v) for v in picked]
         for vid in picked:
@@ -279,6 +287,13 @@ class Simulation:
         return new
 
     def _install(self, new: Params) -> None:
+        if new.crossing_guard and not self._params.crossing_guard:
+            n_bad = self._count_intersections()
+            if n_bad:
+                raise ParameterError(
+                    f"cannot turn the crossing guard on: the surface has {n_bad} crossing "
+                    "faces already (the guard keeps a surface that does not cross from crossing)"
+                )
         if new.sources != self._params.sources:
             self._sources_changed = True
         self._geo.geodesic_refresh = new.geodesic_refresh
