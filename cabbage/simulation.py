@@ -61,6 +61,9 @@ STAGES = ("geodesics", "split", "forces", "smoothing", "collision", "remesh", "c
 #: close faces itself; the others use the pairs the scan recorded, with radii 3 times this
 #: larger than needed.
 GUARD_SLACK = 0.02
+#: The mesh is renumbered along a space-filling curve (SurfaceMesh.reorder) whenever it has
+#: grown by this factor since the last time: neighbourhood kernels then read memory in order.
+REORDER_GROWTH = 1.1
 #: Consecutive steps in which the crossing guard had to hold back every vertex before the run
 #: stops with a SimulationError: the surface cannot move without crossing itself.
 GUARD_STUCK_STEPS = 3
@@ -225,6 +228,7 @@ class Simulation:
         self._sources_changed = True
         self._topology_changes = 0
         self._stuck_steps = 0  # consecutive steps the crossing guard froze every vertex
+        self._nv_ordered = 0  # vertex count at the last SurfaceMesh.reorder
         #: False for a closed surface: growth then needs picked sources
         self.has_boundary = bool(_Tables(m).vb.any())
         #: scheduled events by step (see :mod:`cabbage.scene`), and the commands received so far
@@ -540,6 +544,10 @@ class Simulation:
                     f"row); rolled back to step {saved[5]}; likely cause: dt = {params.dt}",
                     step=step_no, check="crossing-guard", cause="dt",
                 )
+            if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
+                # keep what is near in space near in memory (see SurfaceMesh.reorder)
+                self.mesh.reorder()
+                self._nv_ordered = self.mesh.nv
             # publish only a state that passed every check (strict mode included)
             self._snapshot = self._make_snapshot()
             stats.retries = retries

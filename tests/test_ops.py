@@ -430,3 +430,28 @@ def test_flip_prefilter_keeps_degenerate_and_nan_faces():
         assert flag[0], broken
         assert ops.mesh_flip_pass(m, -1.0) == _reference_flip_pass(ref, -1.0)
         assert _same_mesh(m, ref)
+
+
+def test_reorder_keeps_the_surface_ids_and_attributes():
+    """Renumbering along a Morton curve moves slots only: the same faces by id, positions and
+    attributes by id, a valid corner table, and memory order that follows space."""
+    from cabbage.mesh.adjacency import edge_table
+    from cabbage.mesh.shapes import make_shape
+    from cabbage.mesh.surface import morton_order
+
+    m = SurfaceMesh.from_arrays(*make_shape("mobius", seed=2))
+    m.add_attribute("x", 0, 1, 0.0)
+    m.attr[: m.nv, 0] = np.sqrt(np.arange(m.nv))
+    ops.mesh_split_pass(m, 1.0, 0.5)  # new vertices at the end, far from their neighbours
+    faces = {frozenset(m.vid[f].tolist()) for f in m.F[: m.nf]}
+    pos = {int(i): m.V[k].copy() for k, i in enumerate(m.vid[: m.nv])}
+    attr = {int(i): m.attr[k, 0] for k, i in enumerate(m.vid[: m.nv])}
+    m.reorder()
+    assert validate(m) == []
+    assert {frozenset(m.vid[f].tolist()) for f in m.F[: m.nf]} == faces
+    for k, i in enumerate(m.vid[: m.nv]):
+        assert np.array_equal(m.V[k], pos[int(i)]) and m.attr[k, 0] == attr[int(i)]
+    assert np.array_equal(morton_order(m.V[: m.nv]), np.arange(m.nv))  # sorted now
+    # faces follow their vertices: mean index gap between neighbours drops
+    E = edge_table(m.F[: m.nf], m.nv)[0]
+    assert np.abs(E[:, 0] - E[:, 1]).mean() < 0.25 * m.nv

@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import build_hash, column_runs
+from cabbage.collision.spatial_hash import build_hash, column_runs, neighbourhood_max
 from cabbage.intersect import _EXP_CAP, _faces_cross, _plane_of
 
 __all__ = ["CrossingReport", "crossing_faces", "fan_tables", "pair_radii", "star_lengths"]
@@ -136,38 +136,10 @@ def _in_ring(ring, lo, hi, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _walk(F, O, vcorner, v, base, cap, ring, fans):  # pragma: no cover - compiled
-    # Writes the ring of v in fan order into ring[base:] (a closed fan repeats its first vertex
-    # at the end) and the face of each wedge into fans[base:]; an open fan starts at a boundary
-    # edge.  Returns (number of wedges, closed), or (-1, False) when it does not fit in cap
-    # slots (a corrupted table).
-    c0 = vcorner[v]
-    if c0 < 0 or cap < 2:
-        return -1, False
-    f = c0 // 3
-    k = c0 % 3
-    x = F[f, (k + 1) % 3]
-    y = F[f, (k + 2) % 3]
-    f0 = f
-    round_trip = False
-    # backward (across the edge (v, x)) to a boundary edge, or around to the start
-    for _ in range(cap + 1):
-        o = O[3 * f + _pos(F, f, y)]
-        if o < 0:
-            break
-        f2 = o // 3
-        if f2 == f0:
-            round_trip = True
-            break
-        z = F[f2, o % 3]
-        y = x
-        x = z
-        f = f2
-    if round_trip:
-        f = f0
-        x = F[f0, (k + 1) % 3]
-        y = F[f0, (k + 2) % 3]
-    # forward: wedge (x, y) in face f, then across the edge (v, y)
+def _walk_from(F, O, f, x, y, stop, base, cap, ring, fans):  # pragma: no cover - compiled
+    # Forward from wedge (x, y) of face f (across the edge (v, y) each time) until a boundary
+    # edge or face `stop`; returns the number of wedges written, -1 when cap is too small, and
+    # whether it stopped at a boundary.
     ring[base] = x
     count = 0
     while True:
@@ -178,15 +150,50 @@ def _walk(F, O, vcorner, v, base, cap, ring, fans):  # pragma: no cover - compil
         count += 1
         o = O[3 * f + _pos(F, f, x)]
         if o < 0:
-            break
+            return count, True
         f2 = o // 3
-        if round_trip and f2 == f0:
-            break
+        if f2 == stop:
+            return count, False
         z = F[f2, o % 3]
         x = y
         y = z
         f = f2
-    return count, round_trip
+
+
+@njit(cache=True)
+def _walk(F, O, vcorner, v, base, cap, ring, fans):  # pragma: no cover - compiled
+    # Writes the ring of v in fan order into ring[base:] (a closed fan repeats its first vertex
+    # at the end) and the face of each wedge into fans[base:]; an open fan starts at a boundary
+    # edge.  Returns (number of wedges, closed), or (-1, False) when it does not fit in cap
+    # slots (a corrupted table).  Most vertices are interior: walk forward once round; only
+    # when that meets the boundary, walk back to the other boundary edge and start there.
+    c0 = vcorner[v]
+    if c0 < 0 or cap < 2:
+        return -1, False
+    f0 = c0 // 3
+    k = c0 % 3
+    x = F[f0, (k + 1) % 3]
+    y = F[f0, (k + 2) % 3]
+    count, open_ = _walk_from(F, O, f0, x, y, f0, base, cap, ring, fans)
+    if count < 0:
+        return -1, False
+    if not open_:
+        return count, True
+    # backward (across the edge (v, x)) to the other boundary edge
+    f = f0
+    for _ in range(cap + 1):
+        o = O[3 * f + _pos(F, f, y)]
+        if o < 0:
+            break
+        f2 = o // 3
+        z = F[f2, o % 3]
+        y = x
+        x = z
+        f = f2
+    count, open_ = _walk_from(F, O, f, x, y, -1, base, cap, ring, fans)
+    if count < 0 or not open_:
+        return -1, False
+    return count, False
 
 
 @njit(cache=True)
@@ -327,17 +334,36 @@ def _half_ok(V, v, w, c, d, ring, lo, hi):  # pragma: no cover - compiled
         lx = ax + 0.5 * ux - cx  # the line through p' and the midpoint of a'b'
         ly = ay + 0.5 * uy - cy
         lz = az + 0.5 * uz - cz
-    sv, cv = _triple(nx, ny, nz, lx, ly, lz, V[v, 0] - cx, V[v, 1] - cy, V[v, 2] - cz)
-    sw, cw = _triple(nx, ny, nz, lx, ly, lz, V[w, 0] - cx, V[w, 1] - cy, V[w, 2] - cz)
+    # side(x) = n . (l x (x - c)) = (n x l) . (x - c); its margin scales with |n| |l| |x - c|
+    gx = ny * lz - nz * ly
+    gy = nz * lx - nx * lz
+    gz = nx * ly - ny * lx
+    nl2 = (nx * nx + ny * ny + nz * nz) * (lx * lx + ly * ly + lz * lz)
+    dx = V[v, 0] - cx
+    dy = V[v, 1] - cy
+    dz = V[v, 2] - cz
+    sv = gx * dx + gy * dy + gz * dz
+    cv = nl2 * (dx * dx + dy * dy + dz * dz)
+    dx = V[w, 0] - cx
+    dy = V[w, 1] - cy
+    dz = V[w, 2] - cz
+    sw = gx * dx + gy * dy + gz * dz
+    cw = nl2 * (dx * dx + dy * dy + dz * dz)
     if not (sv * sw < 0.0 and not _near_zero(sv, cv) and not _near_zero(sw, cw)):
         return False
-    sign = 1.0 if sv > 0.0 else -1.0
+    if sv < 0.0:
+        gx = -gx
+        gy = -gy
+        gz = -gz
     for s in range(lo, hi):
         x = ring[s]
         if x == w or x == c or x == d:
             continue
-        sx, scale = _triple(nx, ny, nz, lx, ly, lz, V[x, 0] - cx, V[x, 1] - cy, V[x, 2] - cz)
-        if not _positive(sign * sx, scale):
+        dx = V[x, 0] - cx
+        dy = V[x, 1] - cy
+        dz = V[x, 2] - cz
+        sx = gx * dx + gy * dy + gz * dz
+        if not _positive(sx, nl2 * (dx * dx + dy * dy + dz * dz)):
             return False
     return True
 
@@ -728,8 +754,65 @@ def _has(F, f, x):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _apart(V, F, f, g):  # pragma: no cover - compiled
+    # A float separating-axis test with a margin: True when a plane normal or an in-plane edge
+    # normal of f or g separates the two triangles by more than rounding could blur (then they
+    # cannot cross); False when it cannot tell.  Faces sharing a vertex are never apart.
+    big = 0.0
+    for h in (f, g):
+        for k in range(3):
+            x = F[h, k]
+            big = max(big, abs(V[x, 0]), abs(V[x, 1]), abs(V[x, 2]))
+    for side in range(2):
+        h = f if side == 0 else g
+        a = F[h, 0]
+        b = F[h, 1]
+        c = F[h, 2]
+        ux = V[b, 0] - V[a, 0]
+        uy = V[b, 1] - V[a, 1]
+        uz = V[b, 2] - V[a, 2]
+        wx = V[c, 0] - V[a, 0]
+        wy = V[c, 1] - V[a, 1]
+        wz = V[c, 2] - V[a, 2]
+        nx = uy * wz - uz * wy
+        ny = uz * wx - ux * wz
+        nz = ux * wy - uy * wx
+        for t in range(4):  # the plane normal, then the three in-plane edge normals
+            if t == 0:
+                ax, ay, az = nx, ny, nz
+            else:
+                i = F[h, t - 1]
+                j = F[h, t % 3]
+                ex = V[j, 0] - V[i, 0]
+                ey = V[j, 1] - V[i, 1]
+                ez = V[j, 2] - V[i, 2]
+                ax = ny * ez - nz * ey
+                ay = nz * ex - nx * ez
+                az = nx * ey - ny * ex
+            lo1 = np.inf
+            hi1 = -np.inf
+            lo2 = np.inf
+            hi2 = -np.inf
+            for k in range(3):
+                x = F[f, k]
+                d = ax * V[x, 0] + ay * V[x, 1] + az * V[x, 2]
+                lo1 = min(lo1, d)
+                hi1 = max(hi1, d)
+                y = F[g, k]
+                d = ax * V[y, 0] + ay * V[y, 1] + az * V[y, 2]
+                lo2 = min(lo2, d)
+                hi2 = max(hi2, d)
+            tol = 1e-12 * math.sqrt(ax * ax + ay * ay + az * az) * (big + 1.0)
+            if hi1 + tol < lo2 or hi2 + tol < lo1:
+                return True
+    return False
+
+
+@njit(cache=True)
 def _test(V, F, N, P, axis, have, e, f, g, mark, pairs, npairs):  # pragma: no cover - compiled
     # Exact crossing test of faces f, g (planes computed on first use); records a crossing.
+    if f == g or _apart(V, F, f, g):
+        return pairs, npairs, False
     for h in (f, g):
         if not have[h]:
             _plane_of(V, F, h, N, P, axis, e)
@@ -901,15 +984,24 @@ def crossing_faces(
         query_radius = radius
     elif query is not None:
         query = np.ascontiguousarray(query, dtype=np.int64)
-        if query_radius is None:
-            big = float(half.max(initial=0.0) + cover.max(initial=0.0))
-            query_radius = np.full(query.shape[0], big)
     nq = 0 if query is None else int(query.size)
+    g = None
+    if nq and query_radius is None:
+        # any partner: max(half_x + cover_y, half_y + cover_x) over every y near x, with the
+        # largest half and cover of the neighbourhood (cells no smaller than that radius)
+        big = float(half.max(initial=0.0) + cover.max(initial=0.0))
+        if big > 0.0:
+            g = build_hash(V, big)
+            hloc = neighbourhood_max(g, half)[query]
+            cloc = neighbourhood_max(g, cover)[query]
+            query_radius = np.maximum(half[query] + cloc, hloc + cover[query])
+        else:
+            query_radius = np.zeros(nq)
     if nq and float(np.max(query_radius)) > 0.0:
         rad = np.zeros(n)
         rad[query] = query_radius
-        cell = float(min(rad.max(), 1.5 * np.median(rad[query])))
-        g = build_hash(V, cell)
+        if g is None:
+            g = build_hash(V, float(min(rad.max(), 1.5 * np.median(rad[query]))))
         slot = np.empty(n, dtype=np.int64)
         slot[g.order] = np.arange(n)
         args = (V, F, ptr, ring, fans, nface, half, cover, rad, g.cell, g.origin, g.strides,

@@ -45,7 +45,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from cabbage.errors import MeshError, ParameterError
 
@@ -53,6 +53,7 @@ __all__ = [
     "SpatialHash",
     "build_hash",
     "cell_bucket",
+    "neighbourhood_max",
     "query_ball",
     "neighbour_lists",
     "pairs_within",
@@ -368,3 +369,36 @@ def pairs_within(P: np.ndarray, r: float, grid: SpatialHash | None = None) -> np
     keep = src < nidx
     pairs = np.stack([src[keep], nidx[keep]], axis=1)
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+@njit(cache=True, parallel=True)
+def _neighbourhood_max(values, order, ijk, strides, mask, start, out):  # pragma: no cover
+    # values: (n,) by point id; out: (n,) by point id.  Bucket maxima first (a bucket shared by
+    # two cells only makes the answer larger), then for each point the largest over the
+    # buckets of its cell and the 26 cells around it.
+    nb = start.shape[0] - 1
+    bmax = np.full(nb, -np.inf)
+    for b in prange(nb):
+        m = -np.inf
+        for t in range(start[b], start[b + 1]):
+            m = max(m, values[order[t]])
+        bmax[b] = m
+    n = order.shape[0]
+    for t in prange(n):
+        m = -np.inf
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    b = cell_bucket(ijk[t, 0] + di, ijk[t, 1] + dj, ijk[t, 2] + dk, strides, mask)
+                    m = max(m, bmax[b])
+        out[order[t]] = m
+
+
+def neighbourhood_max(grid: SpatialHash, values: np.ndarray) -> np.ndarray:
+    """For each hashed point, at least the largest of ``values`` (one per point) over the points
+    in its cell and the 26 cells around it -- so over every point closer than ``grid.cell``."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    out = np.empty(values.shape[0])
+    _neighbourhood_max(values, grid.order, grid.ijk, grid.strides, np.int64(grid.mask),
+                       grid.start, out)
+    return out

@@ -127,6 +127,58 @@ def _compact(V, F, O, vcorner, valence, valive, falive, vid, attr, nv, nf):  # p
     return nv2, nf2
 
 
+@njit(cache=True)
+def _permute(V, F, O, vcorner, valence, vid, attr, nv, nf, p, pf):  # pragma: no cover
+    # Reorder a compact mesh in place: new vertex i is old vertex p[i], new face j old face
+    # pf[j]; every index (faces, opposite corners, vertex corners) follows.
+    q = np.empty(nv, dtype=np.int64)
+    for i in range(nv):
+        q[p[i]] = i
+    qf = np.empty(nf, dtype=np.int64)
+    for j in range(nf):
+        qf[pf[j]] = j
+    V2 = V[:nv].copy()
+    vid2 = vid[:nv].copy()
+    val2 = valence[:nv].copy()
+    attr2 = attr[:nv].copy()
+    vc2 = vcorner[:nv].copy()
+    for i in range(nv):
+        o = p[i]
+        for d in range(3):
+            V[i, d] = V2[o, d]
+        vid[i] = vid2[o]
+        valence[i] = val2[o]
+        for j in range(attr.shape[1]):
+            attr[i, j] = attr2[o, j]
+        c = vc2[o]
+        vcorner[i] = 3 * qf[c // 3] + c % 3
+    F2 = F[:nf].copy()
+    O2 = O[: 3 * nf].copy()
+    for j in range(nf):
+        g = pf[j]
+        for k in range(3):
+            F[j, k] = q[F2[g, k]]
+            o = O2[3 * g + k]
+            O[3 * j + k] = -1 if o < 0 else 3 * qf[o // 3] + o % 3
+
+
+def morton_order(P: np.ndarray, bits: int = 21) -> np.ndarray:
+    """A permutation that sorts points ``P`` (n, 3) along a Z-order (Morton) curve of their
+    bounding box, so that points near in space are mostly near in the order (stable, exact)."""
+    P = np.asarray(P, dtype=np.float64)
+    if P.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    lo = P.min(axis=0)
+    span = float((P.max(axis=0) - lo).max()) or 1.0
+    top = (1 << bits) - 1
+    q = np.clip(((P - lo) / span * top).astype(np.int64), 0, top)
+    code = np.zeros(P.shape[0], dtype=np.int64)
+    for b in range(bits):
+        for a in range(3):
+            code |= ((q[:, a] >> b) & 1) << (3 * b + a)
+    return np.argsort(code, kind="stable").astype(np.int64)
+
+
 @dataclass
 class SurfaceMesh:
     """A manifold triangle surface with boundary in preallocated, numba-friendly arrays.
@@ -301,6 +353,20 @@ class SurfaceMesh:
             self.vid, self.attr, np.int64(self.nv), np.int64(self.nf),
         )
         self.nv, self.nf = int(nv), int(nf)
+
+    def reorder(self) -> None:
+        """Renumber vertices along a Morton curve of their positions and faces by their first
+        vertex, so that what is near in space is near in memory (every neighbourhood kernel
+        then reads memory mostly in order).  The surface, ids and attributes are unchanged;
+        only slot numbers move.  Compacts first when needed."""
+        if not self.is_compact():
+            self.compact()
+        p = morton_order(self.V[: self.nv])
+        q = np.empty_like(p)
+        q[p] = np.arange(p.shape[0])
+        pf = np.argsort(q[self.F[: self.nf]].min(axis=1), kind="stable").astype(np.int64)
+        _permute(self.V, self.F, self.O, self.vcorner, self.valence, self.vid, self.attr,
+                 np.int64(self.nv), np.int64(self.nf), p, pf)
 
     def is_compact(self) -> bool:
         """True when no tombstones are in use."""
