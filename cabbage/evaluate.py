@@ -57,7 +57,7 @@ TOPOLOGIES: tuple[str, ...] = SHAPES
 #: the stepping loop (stability guards, self-intersection monitoring or strict checks).
 STAGE_COLUMNS: tuple[str, ...] = (
     "t_setup", "t_geodesics", "t_split", "t_forces", "t_smoothing", "t_collision", "t_remesh",
-    "t_checks",
+    "t_crossing", "t_checks",
 )
 _STEP_STAGES = STAGE_COLUMNS[1:-1]
 
@@ -69,6 +69,7 @@ CSV_COLUMNS: tuple[str, ...] = (
     "first_intersection_step", "final_self_intersecting_faces", "failed", "error",
     "face_quality_mean", "face_quality_min", "dihedral_sq_mean", "dihedral_abs_max",
     "valence_mean", "boundary_edges", "euler", "geodesic_solves", "strict_retries",
+    "guard_rounds", "checked_states", "crossing_states",
     "metrics_seconds", *STAGE_COLUMNS, "worker",
 )
 
@@ -310,6 +311,11 @@ def _fill_from_simulation(row: dict[str, Any], sim: Any, spec: RunSpec, loop: fl
     row["first_intersection_step"] = sim.first_intersection_step
     row["geodesic_solves"] = sum(1 for h in hist if h.geodesics_refreshed)
     row["strict_retries"] = sum(h.retries for h in hist)
+    row["guard_rounds"] = sum(h.guard_rounds for h in hist)
+    # accepted states checked exactly (every monitor_interval steps; 1 = every state) and how
+    # many of them had crossing faces
+    row["checked_states"] = sum(1 for h in hist if h.self_intersections >= 0)
+    row["crossing_states"] = sum(1 for h in hist if h.self_intersections > 0)
     stage_total = 0.0
     for col in _STEP_STAGES:
         s = sum(h.stage_seconds.get(col[2:], 0.0) for h in hist)
@@ -643,6 +649,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
     out["cpu_seconds_total"] = sum(float(r["cpu_seconds"]) for r in rows
                                    if r.get("cpu_seconds") is not None)
     out["vertices_mean"] = _mean(r.get("vertices") for r in ok)
+    for key in ("checked_states", "crossing_states", "guard_rounds"):
+        out[key] = sum(int(r.get(key) or 0) for r in rows)
     return out
 
 
@@ -701,6 +709,9 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         )
 
     lines.append(table_row(f"**This implementation** ({total['runs']} meshes)", total))
+    lines += ["", f"Accepted states checked exactly: {total['checked_states']:,} (plus every "
+              f"final mesh); with crossing faces: {total['crossing_states']:,}. Steps the "
+              f"crossing guard grew again: {total['guard_rounds']:,}."]
     lines += ["", "Per topology (mean ± standard deviation over runs):", "",
               "| Topology | runs | (1) % | (2) % | (3) face quality | (4) mean θ² | "
               "(5) valence | reached target % | steps | seconds / run | CPU s / run |",

@@ -547,6 +547,19 @@ def _faces_near(v, u, V, F, ptr, ring, fans, nface, half, cover, out, cv, found)
         i0 = F[f, 0]
         i1 = F[f, 1]
         i2 = F[f, 2]
+        # the face's plane farther than h (the common case between two sheets)
+        ax = V[i1, 0] - V[i0, 0]
+        ay = V[i1, 1] - V[i0, 1]
+        az = V[i1, 2] - V[i0, 2]
+        bx = V[i2, 0] - V[i0, 0]
+        by = V[i2, 1] - V[i0, 1]
+        bz = V[i2, 2] - V[i0, 2]
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        sd = nx * (px - V[i0, 0]) + ny * (py - V[i0, 1]) + nz * (pz - V[i0, 2])
+        if sd * sd > h2 * (nx * nx + ny * ny + nz * nz) * (1.0 + _TOL):
+            continue
         near = False
         for x in (i0, i1, i2):
             dx = V[x, 0] - px

@@ -38,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--monitor-interval", type=int, default=10,
                    help="check self-intersection every N steps (default 10; 0 = final mesh "
                    "only)")
+    p.add_argument("--check-every-step", action="store_true",
+                   help="test mode: check every accepted state exactly (--monitor-interval 1); "
+                   "results.csv counts the checked states and those with crossing faces")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a simulation parameter for every run (repeatable), e.g. "
                    "strict=true")
@@ -64,6 +67,8 @@ def run(args: argparse.Namespace) -> int:
         raise ParameterError(f"--max-steps must be at least 1, got {args.max_steps}")
     if args.monitor_interval < 0:
         raise ParameterError(f"--monitor-interval must be >= 0, got {args.monitor_interval}")
+    if args.check_every_step:
+        args.monitor_interval = 1
     if args.seed0 < 0:
         raise ParameterError(f"--seed0 must be >= 0, got {args.seed0}")
     overrides = parse_overrides(_dash_to_underscore(item) for item in args.set)
