@@ -62,6 +62,7 @@ KNOBS: dict[str, tuple[Any, ...]] = {
     "collision": (True, False),
     "collision_stiffness": (0.1, 0.25, 0.5, 1.0),
     "rn_factor": (0.1, 0.25, 0.5),
+    "crossing_guard": (True, False),
 }
 
 #: Parameters held fixed while a knob is swept, so that its values mean what they say:
