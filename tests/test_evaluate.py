@@ -273,3 +273,18 @@ def test_cli_bad_count_exits_2(tmp_path, capsys):
     assert main(["evaluate", "--count", "2", "--scheduler", "nonsense", "--out",
                  str(tmp_path)]) == 2
     assert "scheduler address" in capsys.readouterr().err
+
+
+def test_check_every_step_counts_every_accepted_state(tmp_path, capsys):
+    """Test mode: every accepted state is checked exactly; the guard lets none cross."""
+    from cabbage.cli import main
+
+    status = main(["evaluate", "--count", "2", "--max-vertices", "700", "--in-process",
+                   "--check-every-step", "--no-plots", "--quiet", "--out", str(tmp_path)])
+    assert status == 0
+    rows = read_csv(tmp_path / "results.csv")
+    for r in rows:
+        assert r["checked_states"] == r["steps"] > 0
+        assert r["crossing_states"] == 0 and r["self_intersection"] == 0
+    text = (tmp_path / "summary.md").read_text()
+    assert f"Accepted states checked exactly: {sum(r['steps'] for r in rows):,}" in text
