@@ -1,20 +1,25 @@
-"""What self-intersection monitoring and strict mode cost (issue 4, part 2).
+"""What self-intersection monitoring, strict mode and the crossing guard cost.
 
-For one seeded mesh of each topology, grown to ``--max-vertices`` vertices, four modes:
+For one seeded mesh of each topology, grown to ``--max-vertices`` vertices, six modes (the
+first four with the crossing guard off):
 
 * ``off``        -- no self-intersection check during the run (``monitor_interval = 0``);
 * ``monitor-10`` -- exact check every 10 steps, records the first step with crossing faces
   (what ``cabbage evaluate`` uses);
 * ``monitor-1``  -- exact check every step (the same checks strict mode makes, no retries);
 * ``strict``     -- exact check every step; a step that made faces cross is undone and retried
-  with half the time step (``strict_retries`` times), so "no faces cross" holds by construction.
+  with half the time step (``strict_retries`` times), so "no faces cross" holds by construction;
+* ``guard``      -- the crossing guard (the default): an exact check of every step by local
+  certificates, and a step that made faces cross is grown again with their vertices held back;
+* ``guard + check every step`` -- the same, with the independent whole-mesh check of every
+  accepted state on top (what the tests and ``cabbage evaluate --check-every-step`` do).
 
 Modes run interleaved per mesh after a warm-up that compiles every kernel.
 
 Then the same with a stressed setting (``--stress``, default ``collision=false``: corrective
-collision off, where faces do cross) for ``monitor-1`` and ``strict``, to show what strict mode
-buys and what its retries cost.  Finally, the cost of one exact check against mesh size, timed
-on snapshots of the ``off`` runs.
+collision off, where faces do cross) for ``monitor-1``, ``strict`` and the guard, to show what
+strict mode and the guard buy and what their retries cost.  Finally, the cost of one exact
+check against mesh size, timed on snapshots of the ``off`` runs.
 
 Prints markdown tables; ``--out DIR`` also writes ``strict.csv``, ``check_cost.csv`` and
 ``strict.md`` there.  Times are CPU seconds of the process (wall time is shown too): other jobs
@@ -51,10 +56,12 @@ from cabbage.evaluate import (  # noqa: E402
 )
 
 MODES = {
-    "off": {"monitor_interval": 0},
-    "monitor-10": {"monitor_interval": 10},
-    "monitor-1": {"monitor_interval": 1},
-    "strict": {"strict": True},
+    "off": {"monitor_interval": 0, "crossing_guard": False},
+    "monitor-10": {"monitor_interval": 10, "crossing_guard": False},
+    "monitor-1": {"monitor_interval": 1, "crossing_guard": False},
+    "strict": {"strict": True, "crossing_guard": False},
+    "guard": {"monitor_interval": 0, "crossing_guard": True},
+    "guard + check every step": {"monitor_interval": 1, "crossing_guard": True},
 }
 
 
@@ -91,7 +98,8 @@ def specs_for(max_vertices: int, seed0: int, stress: dict, max_steps: int) -> li
     so that a change of machine load affects every mode alike."""
     tag = ",".join(f"{k}={v}" for k, v in stress.items())
     plan = [(mode, params) for mode, params in MODES.items()]
-    plan += [(f"{mode} [{tag}]", {**MODES[mode], **stress}) for mode in ("monitor-1", "strict")]
+    plan += [(f"{mode} [{tag}]", {**MODES[mode], **stress})
+             for mode in ("monitor-1", "strict", "guard + check every step")]
     specs = []
     for i, topology in enumerate(TOPOLOGIES):
         for label, params in plan:
@@ -117,8 +125,8 @@ def table(rows: list[dict]) -> str:
     base = {r["topology"]: r for r in rows if r["label"] == "off" and not r["failed"]}
     lines = ["| mode | runs | failed | reached target | runs with crossing faces | "
              "final crossing faces (mean) | steps | CPU ms/step | CPU s/run | wall s/run | "
-             "overhead/step vs off | strict retries (mean) |",
-             "|---" * 12 + "|"]
+             "overhead/step vs off | strict retries (mean) | guard rounds (mean) |",
+             "|---" * 13 + "|"]
     for label in labels:
         g = [r for r in rows if r["label"] == label]
         ok = [r for r in g if not r["failed"]]
@@ -134,7 +142,8 @@ def table(rows: list[dict]) -> str:
             f"{_f(_mean(r['cpu_seconds'] for r in ok))} | "
             f"{_f(_mean(r['seconds'] for r in ok))} | "
             f"{'–' if not over or label == 'off' else f'{100 * statistics.fmean(over):+.0f} %'}"
-            f" | {_f(_mean(r['strict_retries'] for r in ok))} |"
+            f" | {_f(_mean(r['strict_retries'] for r in ok))} | "
+            f"{_f(_mean(r.get('guard_rounds') for r in ok))} |"
         )
     return "\n".join(lines)
 
