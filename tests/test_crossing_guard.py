@@ -113,6 +113,63 @@ def test_a_flip_whose_faces_would_cross_is_refused():
     assert stats.flips < loose.last_stats.flips  # the crossing flip was not done
 
 
+STILL = dict(stretch_stiffness=0.0, bending_stiffness=0.0, alpha=0.0, boundary_smoothing=0.0,
+             collision=False, jitter=0.0, fold_limit=3.1416, k_collapse=0.0)
+
+
+def _triangle_at(p, normal, size=0.06):
+    """A small triangle centred at ``p`` in the plane normal to ``normal``."""
+    normal = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(normal, u)
+    return [p + size * u, p + size * (-0.5 * u + 0.87 * w), p + size * (-0.5 * u - 0.87 * w)]
+
+
+def test_a_split_whose_loop_point_would_cross_is_held_at_the_midpoint():
+    # two faces folded along edge (a, b); the Loop point of that edge lies 1/8 of the way to
+    # the apexes' midpoint, off the surface, and a small triangle floats exactly there
+    a, b = np.array([0.0, 0.0, 0.0]), np.array([4.0, 0.0, 0.0])
+    c, d = np.array([2.0, 0.9, 0.9]), np.array([2.0, -0.9, 0.9])
+    loop = 0.375 * (a + b) + 0.125 * (c + d)  # (2, 0, 0.225); the midpoint is (2, 0, 0)
+    tri = _triangle_at(loop, [0.0, 0.0, 1.0], size=0.05)  # horizontal, around the Loop point
+    V = np.array([a, b, c, d, *tri])
+    F = np.array([[0, 1, 2], [0, 3, 1], [4, 5, 6]])
+    assert not self_intersecting_faces(V, F).any()
+    # no sources (g = 0): only edge (a, b), longer than k_split L0, splits
+    params = dict(STILL, k_split=2.0, sources="picked", flip_fold_cos=1.0)
+    loose = Simulation.from_arrays(V, F, params=Params(crossing_guard=False, **params))
+    stats = loose.step()
+    assert stats.splits == 1 and _crossing(loose) > 0
+    safe = Simulation.from_arrays(V, F, params=Params(crossing_guard=True, **params))
+    stats = safe.step()
+    assert stats.splits == 1 and stats.guard_rounds >= 1 and _crossing(safe) == 0
+    snap = safe.snapshot()
+    m = snap.V[snap.ids == V.shape[0]][0]  # the new vertex, held at the midpoint of its edge
+    np.testing.assert_allclose(m, 0.5 * (a + b), atol=1e-12)
+
+
+def test_a_collapse_whose_faces_would_cross_is_refused():
+    # two fans around a short edge (a, b), a lifted and b lowered; collapsing the edge flattens
+    # them into the plane z = 0, through a small triangle tucked under a's fan
+    ring = [np.array([np.cos(t), np.sin(t), 0.0]) for t in np.linspace(0, 2 * np.pi, 7)[:-1]]
+    a = np.array([-0.05, 0.0, 0.1])
+    b = np.array([0.05, 0.0, -0.1])  # |ab| = 0.22, under k_collapse L0
+    tri = [np.array([0.35, 0.25, -0.02]), np.array([0.65, 0.25, -0.02]),
+           np.array([0.5, 0.45, 0.015])]  # edges of 0.25-0.3: not collapsible
+    V = np.array([a, b, *ring, *tri])
+    F = np.array([[0, 2, 3], [0, 3, 4], [0, 4, 5], [0, 5, 1], [1, 5, 6], [1, 6, 7], [1, 7, 2],
+                  [0, 1, 2], [8, 9, 10]])
+    assert not self_intersecting_faces(V, F).any()
+    params = dict(STILL, k_split=4.0, sources="picked", k_collapse=0.28, flip_fold_cos=1.0)
+    loose = Simulation.from_arrays(V, F, params=Params(crossing_guard=False, **params))
+    stats = loose.step()
+    assert stats.collapses == 1 and _crossing(loose) > 0
+    safe = Simulation.from_arrays(V, F, params=Params(crossing_guard=True, **params))
+    stats = safe.step()
+    assert stats.collapses == 0 and stats.guard_rounds >= 1 and _crossing(safe) == 0
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [27, 63, 91])
 def test_punctured_tori_never_accept_a_crossing(seed):
