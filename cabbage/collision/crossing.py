@@ -525,7 +525,7 @@ def _point_triangle_distance2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 
 @njit(cache=True)
-def _faces_near(v, u, V, F, ptr, ring, fans, nface, half, cover, out, cv, found):
+def _faces_near(v, u, V, F, FN, ptr, ring, fans, nface, half, cover, out, cv, found):
     # pragma: no cover - compiled
     # The faces at u that use neither v nor a neighbour of v and lie within half[v] of v,
     # appended to (cv, out) as pairs (v, f) from index found on; returns the new count (it
@@ -547,18 +547,10 @@ def _faces_near(v, u, V, F, ptr, ring, fans, nface, half, cover, out, cv, found)
         i0 = F[f, 0]
         i1 = F[f, 1]
         i2 = F[f, 2]
-        # the face's plane farther than h (the common case between two sheets)
-        ax = V[i1, 0] - V[i0, 0]
-        ay = V[i1, 1] - V[i0, 1]
-        az = V[i1, 2] - V[i0, 2]
-        bx = V[i2, 0] - V[i0, 0]
-        by = V[i2, 1] - V[i0, 1]
-        bz = V[i2, 2] - V[i0, 2]
-        nx = ay * bz - az * by
-        ny = az * bx - ax * bz
-        nz = ax * by - ay * bx
-        sd = nx * (px - V[i0, 0]) + ny * (py - V[i0, 1]) + nz * (pz - V[i0, 2])
-        if sd * sd > h2 * (nx * nx + ny * ny + nz * nz) * (1.0 + _TOL):
+        # the face's plane farther than h (the common case between two sheets); FN[f] holds
+        # the face's normal (unnormalised) and its squared length
+        sd = FN[f, 0] * (px - V[i0, 0]) + FN[f, 1] * (py - V[i0, 1]) + FN[f, 2] * (pz - V[i0, 2])
+        if sd * sd > h2 * FN[f, 3] * (1.0 + _TOL):
             continue
         near = False
         for x in (i0, i1, i2):
@@ -593,7 +585,7 @@ def _faces_near(v, u, V, F, ptr, ring, fans, nface, half, cover, out, cv, found)
 
 
 @njit(cache=True)
-def _close_faces_of(x, s_x, V, F, ptr, ring, fans, nface, half, cover, radius, cell, origin,
+def _close_faces_of(x, s_x, V, F, FN, ptr, ring, fans, nface, half, cover, radius, cell, origin,
                     strides, mask, start, order, ijk, Ps, out, cv):  # fmt: skip
     # pragma: no cover - compiled
     # Class C from vertex x (slot s_x of the hash).  A pair (v, u) of non-neighbours matters
@@ -645,16 +637,16 @@ def _close_faces_of(x, s_x, V, F, ptr, ring, fans, nface, half, cover, radius, c
                     if _in_ring(ring, r0, r1, y):
                         continue
                     if d2 <= r_xy * r_xy:
-                        found = _faces_near(x, y, V, F, ptr, ring, fans, nface, half, cover,
+                        found = _faces_near(x, y, V, F, FN, ptr, ring, fans, nface, half, cover,
                                             out, cv, found)
                     if d2 <= r_yx * r_yx:
-                        found = _faces_near(y, x, V, F, ptr, ring, fans, nface, half, cover,
+                        found = _faces_near(y, x, V, F, FN, ptr, ring, fans, nface, half, cover,
                                             out, cv, found)
     return found
 
 
 @njit(cache=True, parallel=True)
-def _close_faces(query, slot, V, F, ptr, ring, fans, nface, half, cover, radius, cell, origin,
+def _close_faces(query, slot, V, F, FN, ptr, ring, fans, nface, half, cover, radius, cell, origin,
                  strides, mask, start, order, ijk, Ps, cand, cand_v, ncand):  # fmt: skip
     # pragma: no cover - compiled
     # Class C queries of the vertices in query (slot: their slots in the hash): row r of
@@ -662,13 +654,13 @@ def _close_faces(query, slot, V, F, ptr, ring, fans, nface, half, cover, radius,
     # ncand[r] their number (more than _CAND: redo with more room).
     for r in prange(query.shape[0]):
         x = query[r]
-        ncand[r] = _close_faces_of(x, slot[x], V, F, ptr, ring, fans, nface, half, cover,
+        ncand[r] = _close_faces_of(x, slot[x], V, F, FN, ptr, ring, fans, nface, half, cover,
                                    radius, cell, origin, strides, mask, start, order, ijk, Ps,
                                    cand[r], cand_v[r])
 
 
 @njit(cache=True, parallel=True)
-def _close_from_pairs(P, V, F, ptr, ring, fans, nface, half, cover, cand, cand_v, ncand):
+def _close_from_pairs(P, V, F, FN, ptr, ring, fans, nface, half, cover, cand, cand_v, ncand):
     # pragma: no cover - compiled
     # Class C from a list P (k, 2) of vertex pairs {x, y} (any order, each pair once or more):
     # the pair is examined both ways round, as in _close_faces_of.
@@ -686,10 +678,10 @@ def _close_from_pairs(P, V, F, ptr, ring, fans, nface, half, cover, cand, cand_v
             if (d2 <= r_xy * r_xy or d2 <= r_yx * r_yx) and not _in_ring(
                     ring, ptr[x], ptr[x] + nface[x] + 1, y):
                 if d2 <= r_xy * r_xy:
-                    found = _faces_near(x, y, V, F, ptr, ring, fans, nface, half, cover,
+                    found = _faces_near(x, y, V, F, FN, ptr, ring, fans, nface, half, cover,
                                         cand[r], cand_v[r], found)
                 if d2 <= r_yx * r_yx:
-                    found = _faces_near(y, x, V, F, ptr, ring, fans, nface, half, cover,
+                    found = _faces_near(y, x, V, F, FN, ptr, ring, fans, nface, half, cover,
                                         cand[r], cand_v[r], found)
         ncand[r] = found
 
@@ -737,6 +729,29 @@ def star_lengths(V: np.ndarray, F: np.ndarray, ptr: np.ndarray, idx: np.ndarray,
     lstar = np.empty(n)
     _star_lengths(V, F, ptr, idx, fptr, fidx, mlen, lstar)
     return mlen, lstar
+
+
+@njit(cache=True, parallel=True)
+def _face_normals(V, F, FN):  # pragma: no cover - compiled
+    # FN[f, :3] = (V[F[f, 1]] - V[F[f, 0]]) x (V[F[f, 2]] - V[F[f, 0]]), FN[f, 3] its squared
+    # length.  The rounding of this float normal is far below the margins it is used with.
+    for f in prange(F.shape[0]):
+        i0 = F[f, 0]
+        i1 = F[f, 1]
+        i2 = F[f, 2]
+        ax = V[i1, 0] - V[i0, 0]
+        ay = V[i1, 1] - V[i0, 1]
+        az = V[i1, 2] - V[i0, 2]
+        bx = V[i2, 0] - V[i0, 0]
+        by = V[i2, 1] - V[i0, 1]
+        bz = V[i2, 2] - V[i0, 2]
+        nx = ay * bz - az * by
+        ny = az * bx - ax * bz
+        nz = ax * by - ay * bx
+        FN[f, 0] = nx
+        FN[f, 1] = ny
+        FN[f, 2] = nz
+        FN[f, 3] = nx * nx + ny * ny + nz * nz
 
 
 def pair_radii(mlen: np.ndarray, lstar: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -969,6 +984,8 @@ def crossing_faces(
         tables = fan_tables(F, O, vcorner, valence, n, V)
     ptr, ring, fans, nface, closed, bad_fan, bad_half, mlen, lstar = tables
     half, cover, radius = pair_radii(mlen, lstar)
+    FN = np.empty((F.shape[0], 4))
+    _face_normals(V, F, FN)
     cands, cand_vs, ncands = [], [], []
     extra_v = [np.zeros(0, dtype=np.int64)]
     extra_f = [np.zeros(0, dtype=np.int64)]
@@ -977,13 +994,14 @@ def crossing_faces(
         cand = np.empty((P.shape[0], _CAND), dtype=np.int64)
         cand_v = np.empty((P.shape[0], _CAND), dtype=np.int64)
         ncand = np.zeros(P.shape[0], dtype=np.int64)
-        _close_from_pairs(P, V, F, ptr, ring, fans, nface, half, cover, cand, cand_v, ncand)
+        _close_from_pairs(P, V, F, FN, ptr, ring, fans, nface, half, cover, cand, cand_v,
+                          ncand)
 
         def one_pair(r, buf, bv):
             x, y = int(P[r, 0]), int(P[r, 1])
-            c = _faces_near(np.int64(x), np.int64(y), V, F, ptr, ring, fans, nface, half,
+            c = _faces_near(np.int64(x), np.int64(y), V, F, FN, ptr, ring, fans, nface, half,
                             cover, buf, bv, np.int64(0))
-            return _faces_near(np.int64(y), np.int64(x), V, F, ptr, ring, fans, nface, half,
+            return _faces_near(np.int64(y), np.int64(x), V, F, FN, ptr, ring, fans, nface, half,
                                cover, buf, bv, np.int64(c))
 
         ev, ef = _redo_full_rows(np.arange(P.shape[0]), one_pair, ncand, cand, cand_v)
@@ -1017,7 +1035,7 @@ def crossing_faces(
             g = build_hash(V, float(min(rad.max(), 1.5 * np.median(rad[query]))))
         slot = np.empty(n, dtype=np.int64)
         slot[g.order] = np.arange(n)
-        args = (V, F, ptr, ring, fans, nface, half, cover, rad, g.cell, g.origin, g.strides,
+        args = (V, F, FN, ptr, ring, fans, nface, half, cover, rad, g.cell, g.origin, g.strides,
                 np.int64(g.mask), g.start, g.order, g.ijk, g.P)
         cand = np.empty((nq, _CAND), dtype=np.int64)
         cand_v = np.empty((nq, _CAND), dtype=np.int64)
