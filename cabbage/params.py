@@ -17,6 +17,21 @@ from cabbage.errors import ParameterError
 
 SOURCE_MODES = ("boundary", "picked", "both")
 
+#: The growth methods (the paper's two): ``shell`` -- Cabbage-Shell, stretch and bending forces
+#: (SPEC section 1); ``collision`` -- Cabbage-Collision, vertex-vertex repulsion within ``L0``
+#: drives the growth instead (SPEC section 2).
+METHODS = ("shell", "collision")
+
+#: The fields only one method uses; every other field applies to both (growth factors, splits,
+#: external forces, integration, smoothing, corrective collision, remeshing, guards).  An app
+#: hides or disables the sliders of the fields the chosen method does not use
+#: (:func:`method_fields`, :func:`unused_fields`).
+METHOD_FIELDS: dict[str, tuple[str, ...]] = {
+    "shell": ("stretch_stiffness", "bending_stiffness", "bending_stiffness_end",
+              "bending_ramp_steps"),
+    "collision": ("growth_collision_stiffness", "growth_collision_threshold"),
+}
+
 
 class FieldSpec(NamedTuple):
     """How one parameter is shown and checked."""
@@ -38,7 +53,7 @@ def _f(default: Any, low: float | None, high: float | None, unit: str, doc: str,
 
 @dataclass(frozen=True)
 class Params:
-    """Parameters of a Cabbage-Shell run (all lengths in units of L0)."""
+    """Parameters of a growth run, either method (all lengths in units of L0)."""
 
     # growth factors (SPEC 1.2)
     cutoff: float = _f(0.5, 0.01, 0.99, "", "cutoff p of the growth curve: where g crosses the "
@@ -59,7 +74,11 @@ class Params:
     # splits (SPEC 1.3)
     k_split: float = _f(1.0, 0.5, 4.0, "L0", "split factor k: split when length > k L0 / "
                         "(1 + mean g); larger delays buckling", (1.0, 2.0))
-    # forces (SPEC 1.4)
+    # growth method (SPEC 1 or 2)
+    method: str = _f("shell", None, None, "", "growth method: 'shell' (Cabbage-Shell: stretch "
+                     "and bending forces expand the surface) or 'collision' (Cabbage-Collision: "
+                     "vertex-vertex repulsion within L0 replaces them)")
+    # forces of Cabbage-Shell (SPEC 1.4)
     stretch_stiffness: float = _f(2.0, 0.0, 8.0, "1/time", "Hooke stiffness of every edge",
                                   (0.5, 4.0))
     bending_stiffness: float = _f(0.01, 0.0, 0.2, "L0^2/time", "Discrete Shells bending "
@@ -69,6 +88,16 @@ class Params:
                                              "stiffness ramps linearly to this value over "
                                              "bending_ramp_steps (a low start buckles sooner)")
     bending_ramp_steps: int = _f(200, 1, 1_000_000, "steps", "length of the bending ramp")
+    # growth-driving collision of Cabbage-Collision (SPEC 2)
+    growth_collision_stiffness: float = _f(2.0, 0.0, 8.0, "1/time", "collision method: "
+                                           "stiffness k of the repulsion k (L0 - |d|) that "
+                                           "pushes a vertex away from every vertex closer "
+                                           "than L0, one-ring and beyond", (0.5, 4.0))
+    growth_collision_threshold: float = _f(0.1, 0.0, 0.99, "", "collision method: only "
+                                           "vertices whose growth factor is above this feel "
+                                           "the repulsion; the paper tunes it as low as 0.1",
+                                           (0.0, 0.5))
+    # external forces, both methods (SPEC 1.4)
     gravity: float = _f(0.0, 0.0, 2.0, "L0/time^2", "gravity strength, scaled by 1 - g",
                         (0.0, 0.5))
     gravity_direction: tuple[float, float, float] = _f((0.0, 0.0, -1.0), None, None, "",
@@ -156,10 +185,11 @@ class Params:
         """Return ``self`` when every field is in range, else raise :class:`ParameterError`."""
         for name, spec in self.field_specs().items():
             value = getattr(self, name)
-            if name == "sources":
-                if value not in SOURCE_MODES:
+            if name in ("sources", "method"):
+                allowed = SOURCE_MODES if name == "sources" else METHODS
+                if value not in allowed:
                     raise ParameterError(
-                        f"sources must be one of {', '.join(SOURCE_MODES)}, got {value!r}"
+                        f"{name} must be one of {', '.join(allowed)}, got {value!r}"
                     )
                 continue
             if name.endswith(("_direction", "_axis", "_center")):
@@ -194,7 +224,15 @@ class Params:
                     f"{name} = {value} is outside the allowed range "
                     f"[{spec.low}, {spec.high}]{unit}"
                 )
-        # coupled limits: explicit Euler stability of the stretch springs (SPEC pitfalls)
+        # coupled limits: explicit Euler stability of the forces the method uses (SPEC pitfalls)
+        if self.method == "collision":
+            kc = self.growth_collision_stiffness * self.dt
+            if kc > 0.1:
+                raise ParameterError(
+                    f"growth_collision_stiffness * dt = {kc:.3g} exceeds 0.1: explicit "
+                    "integration would explode; lower dt or growth_collision_stiffness"
+                )
+            return self
         if self.stretch_stiffness * self.dt > 0.1:
             raise ParameterError(
                 f"stretch_stiffness * dt = {self.stretch_stiffness * self.dt:.3g} exceeds 0.1: "
@@ -208,6 +246,10 @@ class Params:
                 "lower dt or bending_stiffness"
             )
         return self
+
+    def unused_fields(self) -> tuple[str, ...]:
+        """The fields the chosen ``method`` ignores (see :func:`unused_fields`)."""
+        return unused_fields(self.method)
 
     def replace(self, **changes: Any) -> Params:
         """A validated copy with ``changes`` applied; unknown names are refused."""
@@ -262,6 +304,33 @@ def preset(name: str) -> dict[str, Any]:
     return dict(PRESETS[name])
 
 
+def _check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ParameterError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    return method
+
+
+def method_fields(method: str) -> tuple[str, ...]:
+    """Every :class:`Params` field growth with ``method`` uses, in field order.
+
+    All fields except those :data:`METHOD_FIELDS` assigns to the other methods; ``method``
+    itself is included.  ParameterError for an unknown method.
+    """
+    unused = set(unused_fields(method))
+    return tuple(name for name in Params.names() if name not in unused)
+
+
+def unused_fields(method: str) -> tuple[str, ...]:
+    """The :class:`Params` fields growth with ``method`` ignores (the other methods' own).
+
+    An app hides or disables their sliders; changing them while ``method`` is in effect
+    changes nothing until the method is switched.  ParameterError for an unknown method.
+    """
+    _check_method(method)
+    return tuple(name for other, names in METHOD_FIELDS.items() if other != method
+                 for name in names)
+
+
 def coerce(name: str, value: Any) -> Any:
     """Convert a value (possibly a command-line string) to the type of field ``name``."""
     spec = Params.field_specs().get(name)
@@ -270,7 +339,7 @@ def coerce(name: str, value: Any) -> Any:
     d = spec.default
     if isinstance(value, str):
         text = value.strip()
-        if name == "sources":
+        if name in ("sources", "method"):
             return text
         if isinstance(d, bool):
             low = text.lower()

@@ -1,8 +1,11 @@
-"""Cabbage-Shell: the simulation step as the ordered list of SPEC section 1's stages.
+"""The simulation step as the ordered list of SPEC section 1's stages.
 
 ``Simulation.step()`` runs, in this order (one commented line each in :meth:`Simulation._step`):
 sources -> growth factors -> splits -> forces -> integration -> smoothing -> corrective collision
--> remeshing -> guards.  Everything inside works in units of the rest edge length ``L0``
+-> remeshing -> guards.  ``Params.method`` chooses the forces: ``shell`` (Cabbage-Shell, stretch
+and bending) or ``collision`` (Cabbage-Collision, SPEC section 2: repulsion between vertices
+closer than ``L0`` replaces them, :mod:`cabbage.forces.repulsion`; its spatial hash is reused
+by the corrective collision).  Everything inside works in units of the rest edge length ``L0``
 (SPEC section 0): the input is scaled so that its mean edge length is 1, and snapshots are
 scaled back.
 
@@ -29,6 +32,7 @@ from cabbage.collision.crossing import crossing_faces, fan_tables, pair_radii, s
 from cabbage.errors import MeshError, ParameterError, SimulationError
 from cabbage.forces.bending import _edge_theta, add_bending_forces, hinge_vectors
 from cabbage.forces.external import add_gravity, add_torque
+from cabbage.forces.repulsion import add_repulsion_forces
 from cabbage.forces.stretch import add_stretch_forces
 from cabbage.growth import GeodesicCache, growth_factor, normalised_closeness
 from cabbage.mesh import ops
@@ -116,6 +120,8 @@ class StepStats:
     collapses: int = 0
     ears: int = 0
     collision_pairs: int = 0
+    #: Cabbage-Collision: (vertex, neighbour within L0) pairs of the growth-driving repulsion
+    repulsion_pairs: int = 0
     fold_reverts: int = 0
     geodesics_refreshed: bool = False
     dt: float = 0.0
@@ -165,7 +171,7 @@ class _Tables:
 
 
 class Simulation:
-    """A Cabbage-Shell growth simulation of one open surface.
+    """A growth simulation of one open surface (Cabbage-Shell or Cabbage-Collision).
 
     Parameters
     ----------
@@ -660,16 +666,23 @@ class Simulation:
                 held = np.isin(m.vid[: m.nv], np.fromiter(frozen, dtype=np.int64))
         t2 = clock()
         st["split"] = t2 - t1
-        # 4. forces: stretch + bending (+ gravity, torque when on)
+        # 4. forces: stretch + bending, or with method "collision" the repulsion within L0
+        # that replaces them (SPEC 2; its spatial hash serves stage 7 too) (+ gravity, torque)
         V = t.V
         V_start = V.copy() if p.fold_limit < np.pi else V
         force = np.zeros_like(V)
-        if p.stretch_stiffness > 0:
+        g = m.attr[: m.nv, col["growth"]]
+        grid = None  # Cabbage-Collision: the step's one spatial hash, shared with stage 7
+        repulsion = 0
+        if p.method == "collision":  # repulsion within L0 replaces the shell forces (SPEC 2)
+            rep = add_repulsion_forces(V, g, p.growth_collision_stiffness,
+                                       p.growth_collision_threshold, force)
+            grid, repulsion = rep.grid, rep.n_pairs
+        if p.stretch_stiffness > 0 and p.method == "shell":
             add_stretch_forces(V, t.E, 1.0, p.stretch_stiffness, force)
-        kb = p.bending_at(self.step_count)
+        kb = p.bending_at(self.step_count) if p.method == "shell" else 0.0
         if kb > 0:
             add_bending_forces(V, t.E, t.EO, kb, 1.0, force)
-        g = m.attr[: m.nv, col["growth"]]
         if p.gravity > 0:
             add_gravity(g, p.gravity, np.asarray(p.gravity_direction, dtype=float), force)
         if p.torque > 0:
@@ -698,6 +711,7 @@ class Simulation:
                 V, t.F, t.E, ptr, idx, fptr, fidx, p.rn_factor, p.rt_factor,
                 p.collision_stiffness, rim_spheres=p.rim_spheres,
                 record=(pre[2], pre[3], 4.0 * GUARD_SLACK) if guard else None,
+                grid=grid,
             )
             V[:] = res.V_new
             pairs = res.n_pairs
@@ -739,7 +753,7 @@ class Simulation:
             n_picked=int((m.attr[: m.nv, col["picked"]] > 0.5).sum()),
             splits=splits, flips=flips, collapses=collapses, ears=ears,
             collision_pairs=pairs, geodesics_refreshed=refreshed, dt=dt,
-            fold_reverts=reverted,
+            fold_reverts=reverted, repulsion_pairs=repulsion,
         )
         if held is not None:
             stats.guard_frozen = int(np.count_nonzero(held))

@@ -69,7 +69,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs
+from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs, moved_hash
 from cabbage.errors import MeshError, ParameterError
 from cabbage.mesh.adjacency import vertex_normals
 
@@ -156,7 +156,7 @@ def _tangent_radii(V, ptr, idx, rt_factor, fallback, width, out):  # pragma: no 
 
 @njit(cache=True, parallel=True)
 def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, order, ijk, Ps, Ns,
-            f, events, up, half, cover, slack, rec, nrec):  # fmt: skip
+            f, events, up, half, cover, slack, rec, nrec, motion):  # fmt: skip
     # pragma: no cover - compiled
     # rt, rn: (n,) tangent and normal radii (vertex order); k: stiffness; ptr, idx: one-ring
     # CSR.  reach >= max(max rn, max rt) bounds every interaction distance.  cell .. Ps: the fields
@@ -169,6 +169,9 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
     # Queries run in slot order, so consecutive ones read the same cells (cache-friendly); the
     # query of vertex i writes only row i and visits its candidates in the hash's fixed order,
     # so the result is the same, bit for bit, whatever the number of threads.
+    # motion (Cabbage-Collision): the largest distance a point moved since the hash was built
+    # (0: the hash is of these positions).  ijk and the buckets hold the cells at build time,
+    # Ps the current positions; every query's cell range is widened by motion.
     n = order.shape[0]
     reach2 = reach * reach
     inv = 1.0 / cell
@@ -194,6 +197,7 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
         rr2 = rr * rr
         box = max(reach, rr)
         box2 = box * box
+        box += motion  # cells of a hash built before the points moved (Cabbage-Collision)
         nr = 0
         ilo = np.int64(math.floor((xi - box - origin[0]) * inv))
         ihi = np.int64(math.floor((xi + box - origin[0]) * inv))
@@ -510,7 +514,7 @@ _NO_RECORD = np.zeros((0, 0), dtype=np.int64)
 
 
 def _collision_forces(V, N, ptr, idx, rn, rt, k, grid, half=None, cover=None, slack=0.0,
-                      rec=_NO_RECORD, nrec=None):
+                      rec=_NO_RECORD, nrec=None, motion=0.0):
     """``collision_forces`` on validated arrays (and the crossing guard's recording)."""
     n = V.shape[0]
     f = np.zeros((n, 3))
@@ -530,6 +534,7 @@ def _collision_forces(V, N, ptr, idx, rn, rt, k, grid, half=None, cover=None, sl
         rt, rn, k, ptr, idx, reach,
         grid.cell, grid.origin, grid.strides, np.int64(grid.mask), grid.start, grid.order,
         grid.ijk, grid.P, N[grid.order], f, events, up, half, cover, float(slack), rec, nrec,
+        float(motion),
     )  # fmt: skip
     return CollisionForces(f, events, int(up.sum()))
 
@@ -553,6 +558,7 @@ def corrective_collision(
     L0: float = 1.0,
     rim_spheres: bool = False,
     record: tuple[np.ndarray, np.ndarray, float] | None = None,
+    grid: SpatialHash | None = None,
 ) -> CollisionResult:
     """One corrective-collision pass (SPEC section 1, stage 7); see the module docstring.
 
@@ -595,6 +601,12 @@ def corrective_collision(
         within ``max(half_i + cover_j, half_j + cover_i) + slack`` of each other (``half``,
         ``cover``: (n,) float64, see ``crossing.pair_radii``), each pair once, at no change to
         the collision itself.
+    grid : SpatialHash, optional
+        A hash of the same ``n`` vertices at earlier positions (Cabbage-Collision builds one per
+        step for its repulsion, ``cabbage.forces.repulsion``): the pass queries it at ``V``
+        with every query's cell range widened by the largest distance a vertex moved since
+        (``spatial_hash.moved_hash``) instead of hashing ``V`` again; after a move of more
+        than half a cell ``V`` is hashed afresh.  Omitted: ``V`` is hashed here.
 
     Returns
     -------
@@ -655,9 +667,13 @@ def corrective_collision(
 
     rnv = rim_normal_radii(rn, rt, ptr, fptr) if rim_spheres else np.full(n, rn)
     # broad phase: hash with the largest interaction radius; narrow phase: eq. 10-11
-    grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
+    motion = 0.0
+    if grid is not None:
+        grid, motion = moved_hash(grid, V)
+    if grid is None:
+        grid = build_hash(V, CELL_PER_REACH * max(rn, float(rt.max())))
     if record is None:
-        raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid)
+        raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid, motion=motion)
         rec = nrec = None
     else:
         half = np.ascontiguousarray(record[0], dtype=np.float64)
@@ -668,7 +684,7 @@ def corrective_collision(
         rec = np.empty((n, RECORD_ROOM), dtype=np.int64)
         nrec = np.zeros(n, dtype=np.int64)
         raw = _collision_forces(V, N, ptr, idx, rnv, rt, k, grid, half, cover,
-                                float(record[2]), rec, nrec)
+                                float(record[2]), rec, nrec, motion)
     if raw.n_pairs == 0:
         return CollisionResult(V.copy(), 0, 0, rec, nrec)
 

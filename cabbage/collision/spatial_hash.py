@@ -53,6 +53,7 @@ __all__ = [
     "SpatialHash",
     "build_hash",
     "cell_bucket",
+    "moved_hash",
     "query_ball",
     "neighbour_lists",
     "pairs_within",
@@ -228,6 +229,40 @@ def build_hash(P: np.ndarray, cell: float) -> SpatialHash:
         bucket = np.empty(n, dtype=np.int64)
         _build(P, cell, origin, strides, np.int64(mask), start, order, ijk, Ps, bucket)
     return SpatialHash(cell, origin, strides, mask, start, order, ijk, Ps)
+
+
+#: :func:`moved_hash` keeps a hash while no point moved further than this many cells.
+MOVED_MAX_CELLS = 0.5
+
+
+def moved_hash(grid: SpatialHash, P: np.ndarray,
+               max_cells: float = MOVED_MAX_CELLS) -> tuple[SpatialHash | None, float]:
+    """A hash of points that have moved since it was built, without hashing them again.
+
+    ``P`` holds the same points, in the same order, at new positions.  Returns
+    ``(hash, motion)``: the buckets, ``order`` and cells ``ijk`` of ``grid`` with the
+    slot-ordered positions replaced by ``P[order]``, and ``motion``, the largest distance a
+    point moved.  A query for the points within ``r`` of ``q`` must then read the cells that
+    meet the box of half-width ``r + motion`` (each point is filed under the cell of its old
+    position, at most ``motion`` from where it is now) and measure distances on the new
+    positions; filtering on ``ijk`` still reports every point once.  When the motion exceeds
+    ``max_cells`` cells the widened queries would cost more than a new hash:
+    ``(None, motion)``, and the caller hashes ``P`` afresh.
+
+    Raises
+    ------
+    MeshError
+        When ``P`` does not hold as many points as the hash.
+    """
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    n = grid.order.shape[0]
+    if P.shape != (n, 3):
+        raise MeshError(f"spatial hash holds {n} points, got positions of shape {P.shape}")
+    Ps = P[grid.order]
+    motion = float(np.sqrt(((Ps - grid.P) ** 2).sum(axis=1)).max(initial=0.0))
+    if not motion <= max_cells * grid.cell:  # NaN too
+        return None, motion
+    return grid._replace(P=Ps), motion
 
 
 @njit(cache=True)
