@@ -9,7 +9,9 @@
   boundary vertices included;
 * the number of self-intersecting faces, decided exactly by :mod:`cabbage.intersect`;
 * counts (vertices, faces, edges, boundary loops, Euler characteristic), edge-length
-  statistics and total area, in the units of ``V``.
+  statistics and total area, in the units of ``V``;
+* how far a sheet has buckled: its area over its **projected area** (:func:`projected_area`,
+  the area of its shadow on a plane), 1 for a flat sheet in that plane.
 
 Nothing here assumes a consistent face orientation: the dihedral angle of an edge is built from
 the edge's own direction and its two opposite vertices (SPEC section 1), so the metrics are the
@@ -18,9 +20,11 @@ same for any winding of the faces and are meaningful on a Möbius band.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
+from numba import njit
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -177,6 +181,84 @@ def _components(edges: np.ndarray, nodes: np.ndarray, n: int) -> int:
     g = coo_matrix((np.ones(edges.shape[0]), (edges[:, 0], edges[:, 1])), shape=(n, n))
     _, labels = connected_components(g, directed=False)
     return int(np.unique(labels[nodes]).size)
+
+
+@njit(cache=True)
+def _raster(P, F, x0, y0, h, mask):  # pragma: no cover - compiled
+    # P: (n, 2) projected points; mask: (ny, nx) bool, pixel (r, c) has its centre at
+    # (x0 + (c + 0.5) h, y0 + (r + 0.5) h).  Sets the pixels whose centre lies in a triangle
+    # (closed; either winding).
+    ny, nx = mask.shape
+    for f in range(F.shape[0]):
+        ax, ay = P[F[f, 0], 0], P[F[f, 0], 1]
+        bx, by = P[F[f, 1], 0], P[F[f, 1], 1]
+        cx, cy = P[F[f, 2], 0], P[F[f, 2], 1]
+        area2 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area2 == 0.0:
+            continue
+        sgn = 1.0 if area2 > 0 else -1.0
+        c0 = max(int(math.floor((min(ax, bx, cx) - x0) / h - 0.5)), 0)
+        c1 = min(int(math.ceil((max(ax, bx, cx) - x0) / h - 0.5)), nx - 1)
+        r0 = max(int(math.floor((min(ay, by, cy) - y0) / h - 0.5)), 0)
+        r1 = min(int(math.ceil((max(ay, by, cy) - y0) / h - 0.5)), ny - 1)
+        for r in range(r0, r1 + 1):
+            y = y0 + (r + 0.5) * h
+            for c in range(c0, c1 + 1):
+                if mask[r, c]:
+                    continue
+                x = x0 + (c + 0.5) * h
+                w0 = sgn * ((bx - ax) * (y - ay) - (by - ay) * (x - ax))
+                w1 = sgn * ((cx - bx) * (y - by) - (cy - by) * (x - bx))
+                w2 = sgn * ((ax - cx) * (y - cy) - (ay - cy) * (x - cx))
+                if w0 >= 0.0 and w1 >= 0.0 and w2 >= 0.0:
+                    mask[r, c] = True
+
+
+def projected_area(V: np.ndarray, F: np.ndarray, axis: Any = (0.0, 0.0, 1.0),
+                   pixels: int = 1024) -> float:
+    """Area of the shadow of the surface on the plane normal to ``axis``.
+
+    The faces are projected onto the plane and the area of their union is measured on a
+    square grid of ``pixels`` cells along the longer side of the projection's bounding box (a
+    cell counts when its centre lies in a projected face).  Layers that overlap in the
+    projection count once, so a sheet folded flat in two has half its area as shadow.  The
+    error is about one cell along the outline: below 0.5 % for a disk at 1024 cells.
+
+    Parameters
+    ----------
+    V : (n, 3) float64 array
+    F : (m, 3) int array
+    axis : 3 numbers
+        Direction of projection (normalised here; not zero).
+    pixels : int
+        Grid cells along the longer side, >= 16.
+
+    Returns
+    -------
+    float
+        Units of ``V`` squared.  ``area / projected_area`` is 1 for a flat sheet normal to
+        ``axis`` and grows as the sheet buckles out of that plane.
+    """
+    V, F = _validated(V, F)
+    a = np.asarray(axis, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.isfinite(a).all() or not np.linalg.norm(a) > 0:
+        raise MeshError(f"axis must be three finite numbers, not all zero, got {axis!r}")
+    if int(pixels) != pixels or pixels < 16:
+        raise MeshError(f"pixels must be a whole number >= 16, got {pixels!r}")
+    a = a / np.linalg.norm(a)
+    u = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(a, u)
+    P = np.ascontiguousarray(np.stack([V @ u, V @ w], axis=1))
+    lo = P[F.ravel()].min(axis=0)
+    hi = P[F.ravel()].max(axis=0)
+    h = float((hi - lo).max()) / int(pixels)
+    if not h > 0:
+        return 0.0
+    shape = (int(math.ceil((hi[1] - lo[1]) / h)) + 1, int(math.ceil((hi[0] - lo[0]) / h)) + 1)
+    mask = np.zeros(shape, dtype=np.bool_)
+    _raster(P, np.ascontiguousarray(F, dtype=np.int64), float(lo[0]), float(lo[1]), h, mask)
+    return float(np.count_nonzero(mask)) * h * h
 
 
 def mesh_metrics(V: np.ndarray, F: np.ndarray, intersections: bool = True) -> dict[str, Any]:

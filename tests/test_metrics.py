@@ -275,3 +275,28 @@ def test_command_refuses_bad_files_with_one_line(tmp_path, capsys):
     garbage.write_text("hello\n")
     assert main(["metrics", str(garbage)]) == 2
     assert "unsupported" in capsys.readouterr().err
+
+
+def test_projected_area_of_flat_tilted_and_folded_sheets():
+    from cabbage.mesh.shapes import make_shape
+    from cabbage.metrics import projected_area
+
+    V, F = make_shape("disk", vertices=1500)
+    area = face_areas(V, F).sum()
+    assert projected_area(V, F) == pytest.approx(area, rel=5e-3)
+    # tilted by 60 degrees about x: the shadow shrinks by cos 60
+    a = np.pi / 3
+    R = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    assert projected_area(V @ R.T, F) == pytest.approx(0.5 * area, rel=5e-3)
+    # the same sheet seen along its own normal from any side
+    assert projected_area(V @ R.T, F, axis=R @ [0, 0, -1.0]) == pytest.approx(area, rel=5e-3)
+    # folded flat in two: the layers overlap in the projection and count once
+    top = V.copy()
+    top[:, 2] += 0.1
+    both_V = np.vstack([V, top])
+    both_F = np.vstack([F, F + V.shape[0]])
+    assert projected_area(both_V, both_F) == pytest.approx(area, rel=5e-3)
+    with pytest.raises(MeshError, match="axis"):
+        projected_area(V, F, axis=(0, 0, 0))
+    with pytest.raises(MeshError, match="pixels"):
+        projected_area(V, F, pixels=4)
