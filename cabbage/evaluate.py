@@ -2,8 +2,9 @@
 
 ``evaluate`` builds ``count`` random initial surfaces spread evenly over the four topology
 types (disk, annulus, Möbius band, punctured torus; run ``i`` gets topology ``SHAPES[i % 4]``
-and seed ``seed0 + i``), grows each with the Cabbage-Shell simulation until it has
-``max_vertices`` vertices, and records per run:
+and seed ``seed0 + i``), grows each with the simulation (Cabbage-Shell by default,
+Cabbage-Collision with the override ``method = "collision"``) until it has ``max_vertices``
+vertices, and records per run:
 
 * whether faces ever crossed: the simulation checks self-intersection exactly every
   ``monitor_interval`` steps (``Params.monitor_interval``) and the final mesh is checked once
@@ -399,9 +400,11 @@ def _open_client(jobs: int, scheduler: str | None) -> tuple[Any, Any]:
 
 def warm_up() -> str:
     """Load (or compile) every numba kernel a run uses: a few steps of each topology with
-    monitoring and the final metrics.  Returns the worker's name."""
+    monitoring and the final metrics, with either growth method.  Returns the worker's name."""
     for i, topology in enumerate(TOPOLOGIES):
         run_one(RunSpec(i, topology, 0, max_vertices=600, max_steps=3, monitor_interval=1))
+    run_one(RunSpec(0, TOPOLOGIES[0], 0, max_vertices=600, max_steps=3, monitor_interval=1,
+                    params=(("method", "collision"),)))
     return _worker_name()
 
 
@@ -654,7 +657,12 @@ def _fmt(value: Any, digits: int = 3) -> str:
     return str(value)
 
 
-def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None = None) -> str:
+#: How the summary names the growth methods (``Params.method``).
+METHOD_NAMES: dict[str, str] = {"shell": "Cabbage-Shell", "collision": "Cabbage-Collision"}
+
+
+def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None = None,
+                     method: str = "shell") -> str:
     """A markdown report: the paper's Table 3 layout, then per-topology rows and timings.
 
     Parameters
@@ -663,6 +671,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
         Result rows.
     meta : dict, optional
         Extra lines for the header (command, wall time, jobs, ...), printed as ``key: value``.
+    method : str
+        The growth method of the runs (``Params.method``), named in the Table 3 row.
 
     Returns
     -------
@@ -700,7 +710,8 @@ def summary_markdown(rows: Sequence[dict[str, Any]], meta: dict[str, Any] | None
             f"{_fmt(s['valence_mean'])} |"
         )
 
-    lines.append(table_row(f"**This implementation** ({total['runs']} meshes)", total))
+    name = METHOD_NAMES.get(method, method)
+    lines.append(table_row(f"**This implementation, {name}** ({total['runs']} meshes)", total))
     lines += ["", "Per topology (mean ± standard deviation over runs):", "",
               "| Topology | runs | (1) % | (2) % | (3) face quality | (4) mean θ² | "
               "(5) valence | reached target % | steps | seconds / run | CPU s / run |",
@@ -939,7 +950,7 @@ def evaluate(
                      f"{summary.get('cpu_seconds_total', 0.0):.0f} s)",
     }
     summary_path = out_dir / "summary.md"
-    text = summary_markdown(rows, meta)
+    text = summary_markdown(rows, meta, method=specs[0].make_params().method)
     fd, tmp = tempfile.mkstemp(prefix=".summary.", dir=out_dir)
     with os.fdopen(fd, "w", encoding="utf-8") as fh:
         fh.write(text)

@@ -3,9 +3,12 @@
 Three studies, all on the same seeded initial meshes (``meshes_per_topology`` of each of the
 four topologies, seeds ``seed0 + i``):
 
-1. **Knob sweeps** (:func:`knob_specs`, :func:`knob_run`).  From the defaults, one knob at a
-   time: the geodesic refresh interval, the time step ``dt``, the corrective collision (off,
-   its stiffness and its normal radius).  Each run grows to the vertex target with
+1. **Knob sweeps** (:func:`knob_specs`, :func:`knob_run`).  From the defaults (or from base
+   overrides such as ``method = "collision"``), one knob at a time: the geodesic refresh
+   interval, the time step ``dt``, the corrective collision (off, its stiffness and its normal
+   radius), the growth method, and the growth-driving collision of Cabbage-Collision (its
+   stiffness and threshold, run with ``method = "collision"``; the ``method=collision`` row
+   is their baseline).  Each run grows to the vertex target with
    self-intersection monitoring and records wall time per step and per run, the
    self-intersection events and the final-mesh quality metrics, like ``cabbage evaluate``.
 2. **Staleness of the growth field** (:class:`GrowthStaleness`).  Between geodesic refreshes the
@@ -62,12 +65,18 @@ KNOBS: dict[str, tuple[Any, ...]] = {
     "collision": (True, False),
     "collision_stiffness": (0.1, 0.25, 0.5, 1.0),
     "rn_factor": (0.1, 0.25, 0.5),
+    "method": ("shell", "collision"),
+    "growth_collision_stiffness": (1.0, 2.0, 4.0),
+    "growth_collision_threshold": (0.0, 0.1, 0.3),
 }
 
 #: Parameters held fixed while a knob is swept, so that its values mean what they say:
-#: ``geodesic_refresh_vertices`` would otherwise lengthen the refresh interval on large meshes.
+#: ``geodesic_refresh_vertices`` would otherwise lengthen the refresh interval on large meshes,
+#: and the knobs of the growth-driving collision only act with the collision method.
 COMPANIONS: dict[str, dict[str, Any]] = {
     "geodesic_refresh": {"geodesic_refresh_vertices": 0},
+    "growth_collision_stiffness": {"method": "collision"},
+    "growth_collision_threshold": {"method": "collision"},
 }
 
 #: Extra columns of ``tradeoff.csv`` (after :data:`CSV_COLUMNS`).
@@ -151,6 +160,7 @@ def knob_specs(
     max_steps: int = 5000,
     monitor_interval: int = 10,
     presets: Sequence[str] = (),
+    params: dict[str, Any] | None = None,
 ) -> list[RunSpec]:
     """One run per (knob value, mesh); the baseline (all defaults) is run once per mesh.
 
@@ -166,33 +176,43 @@ def knob_specs(
         First seed.
     presets : sequence of str
         Names in :data:`PRESETS` to run as whole parameter sets too (label ``preset:NAME``).
+    params : dict, optional
+        Base overrides of every run (e.g. ``{"method": "collision"}``): the baseline is
+        ``Params`` with them, and each knob changes one value from there.
 
     Returns
     -------
     list of RunSpec
         ``label`` is ``"default"`` for the baseline, else ``"knob=value"``; ``params`` holds
-        the knob and its :data:`COMPANIONS`.
+        the base overrides, the knob and its :data:`COMPANIONS`.  A knob at the baseline's
+        value is not run again (``growth_collision_stiffness=2`` is the ``method=collision``
+        setting).
     """
     knobs = dict(KNOBS if knobs is None else knobs)
     _check_int("meshes_per_topology", meshes_per_topology, 1)
     _check_int("max_vertices", max_vertices, 4)
     _check_int("seed0", seed0, 0)
-    defaults = Params()
-    variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [("default", ())]
+    base = dict(params or {})
+    defaults = Params().replace(**base)  # validates
+    variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [
+        ("default", tuple(sorted(base.items())))]
     for knob, values in knobs.items():
         if knob not in Params.names():
             raise ParameterError(f"unknown knob {knob!r}; knobs are Params fields: "
                                  f"{', '.join(Params.names())}")
+        companions = COMPANIONS.get(knob, {})
         for value in values:
-            checked = defaults.replace(**{knob: value})  # validates
-            v = getattr(checked, knob)
-            if v == getattr(defaults, knob):
+            fixed = {**base, **companions, knob: value}
+            checked = Params().replace(**fixed)  # validates
+            if getattr(checked, knob) == getattr(defaults, knob):
+                # the baseline's value: run as the baseline (or, for the knobs of the
+                # collision method, as the method=collision setting)
                 continue
-            fixed = {**COMPANIONS.get(knob, {}), knob: v}
-            variants.append((_label(knob, v), tuple(sorted(fixed.items()))))
+            fixed[knob] = getattr(checked, knob)
+            variants.append((_label(knob, fixed[knob]), tuple(sorted(fixed.items()))))
     for name in presets:
-        changes = preset(name)  # refuses an unknown name
-        defaults.replace(**changes)  # validates
+        changes = {**base, **preset(name)}  # refuses an unknown name
+        Params().replace(**changes)  # validates
         variants.append((f"preset:{name}", tuple(sorted(changes.items()))))
     meshes = [(t, seed0 + j * len(TOPOLOGIES) + i) for j in range(meshes_per_topology)
               for i, t in enumerate(TOPOLOGIES)]
@@ -520,13 +540,19 @@ def plot_tradeoff(rows: Sequence[dict[str, Any]], geo_rows: Sequence[dict[str, A
     paths = []
     table = knob_table(rows)
     base = next((t for t in table if t["label"] == "default"), None)
-    knobs = [k for k in KNOBS if any(t["knob"] == k for t in table)]
+    # numeric knobs only (the method is a choice, in the table); a knob whose companions
+    # change the method is drawn against the baseline of that method
+    knobs = [k for k in KNOBS if any(t["knob"] == k for t in table)
+             and all(isinstance(v, (int, float)) for v in KNOBS[k])]
     if knobs and base is not None:
         fig, axes = plt.subplots(3, len(knobs), figsize=(3.2 * len(knobs), 8.5), squeeze=False)
         for j, knob in enumerate(knobs):
             pts = [t for t in table if t["knob"] == knob]
             default_value = getattr(Params(), knob)
-            pts.append(dict(base, value=default_value))
+            own = COMPANIONS.get(knob, {}).get("method")
+            ref = next((t for t in table if t["label"] == _label("method", own)), base) \
+                if own else base
+            pts.append(dict(ref, value=default_value))
             pts.sort(key=lambda t: float(t["value"]))
             xs = [float(t["value"]) for t in pts]
             ax = axes[0, j]
@@ -663,6 +689,7 @@ def tradeoff(
     progress: bool = True,
     plots: bool = True,
     presets: Sequence[str] = (),
+    params: dict[str, Any] | None = None,
 ) -> TradeoffResult:
     """Run the three studies and write ``tradeoff.csv``, ``geodesics.csv``, ``tradeoff.md``
     and plots into ``out``.
@@ -687,13 +714,16 @@ def tradeoff(
         Also run these :data:`PRESETS` as whole parameter sets.
     plots : bool
         Write the plots (needs matplotlib).
+    params : dict, optional
+        Base overrides of every run, e.g. ``{"method": "collision"}`` (see :func:`knob_specs`).
 
     Returns
     -------
     TradeoffResult
     """
     _check_int("jobs", jobs, 1)
-    specs = knob_specs(knobs, meshes_per_topology, max_vertices, seed0, presets=presets)
+    specs = knob_specs(knobs, meshes_per_topology, max_vertices, seed0, presets=presets,
+                       params=params)
     out_dir = prepare_out_dir(out)
     start = time.perf_counter()
     columns = (*CSV_COLUMNS, *KNOB_COLUMNS)
@@ -709,7 +739,8 @@ def tradeoff(
     geo_specs = []
     if geodesics:
         geo_specs = [RunSpec(10_000 + s.index, s.topology, s.seed, max_vertices,
-                             label="geodesics") for s in specs if s.label == "default"]
+                             params=s.params, label="geodesics")
+                     for s in specs if s.label == "default"]
     # the geodesic comparison first: its tasks are few and long
     rows = run_specs(geo_specs, geodesic_accuracy, jobs=jobs, scheduler=scheduler,
                      in_process=in_process, progress=progress, desc="geodesics", warm=True
@@ -733,8 +764,12 @@ def tradeoff(
     meta = {
         "meshes": f"{meshes_per_topology} per topology, seeds from {seed0}; grown to "
                   f"{max_vertices} vertices, self-intersection checked every 10 steps",
-        "baseline": "Params defaults (geodesic_refresh 10, geodesic_growth_tol 0.3, dt 0.01, "
-                    "collision on, collision_stiffness 0.5, rn_factor 0.25)",
+        "baseline": "Params defaults (method shell, geodesic_refresh 10, geodesic_growth_tol "
+                    "0.3, dt 0.01, collision on, collision_stiffness 0.5, rn_factor 0.25)"
+                    + (" with " + ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
+                       if params else "")
+                    + "; the growth_collision_* knobs run with method=collision, whose row "
+                    "is their baseline",
         "precision": "float64 only: the engine has no single-precision mode",
         "executor": f"dask scheduler {scheduler}" if scheduler else
                     "in-process" if in_process else f"dask LocalCluster, {jobs} workers",

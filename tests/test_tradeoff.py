@@ -187,3 +187,37 @@ def test_cli_bad_knobs_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "unknown knob" in err[0]
     assert main(["tradeoff", "--jobs", "0", "--out", str(tmp_path)]) == 2
+
+
+def test_knob_specs_for_the_collision_method():
+    knobs = {"method": ("shell", "collision"), "growth_collision_stiffness": (1.0, 2.0),
+             "dt": (0.02,)}
+    labels = {s.label: s.make_params() for s in knob_specs(knobs, max_vertices=500)}
+    # the collision knobs run with the collision method; k = 2 is the method=collision run
+    assert sorted(labels) == ["default", "dt=0.02", "growth_collision_stiffness=1.0",
+                              "method=collision"]
+    assert labels["growth_collision_stiffness=1.0"].method == "collision"
+    assert labels["dt=0.02"].method == "shell"
+    # base overrides: the whole sweep from the collision method
+    based = {s.label: s.make_params()
+             for s in knob_specs(knobs, max_vertices=500, params={"method": "collision"})}
+    assert sorted(based) == ["default", "dt=0.02", "growth_collision_stiffness=1.0",
+                             "method=shell"]
+    assert based["default"].method == "collision" and based["dt=0.02"].method == "collision"
+    with pytest.raises(ParameterError, match="method"):
+        knob_specs(knobs, params={"method": "springs"})
+
+
+def test_small_collision_study_and_cli_set(tmp_path, capsys):
+    from cabbage.cli import main
+
+    result = tradeoff(tmp_path, knobs={"growth_collision_threshold": (0.3,)},
+                      max_vertices=600, in_process=True, geodesics=False, progress=False,
+                      params={"method": "collision"})
+    rows = read_csv(tmp_path / "tradeoff.csv")
+    assert [r["label"] for r in rows] == ["default"] * 4 + ["growth_collision_threshold=0.3"] * 4
+    assert all(r["failed"] == 0 and r["vertices"] >= 600 for r in rows)
+    assert "method=collision" in (tmp_path / "tradeoff.md").read_text()
+    assert len(result.table) == 2
+    assert main(["tradeoff", "--set", "method=springs", "--out", str(tmp_path)]) == 2
+    assert "method must be one of" in capsys.readouterr().err

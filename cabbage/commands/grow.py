@@ -11,16 +11,19 @@ from cabbage.errors import ParameterError, SimulationError
 from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
-MAIN_KEYS = ("bending_stiffness", "stretch_stiffness", "collision_stiffness", "dt", "steepness",
-             "cutoff")
+MAIN_KEYS = ("method", "bending_stiffness", "stretch_stiffness", "collision_stiffness", "dt",
+             "steepness", "cutoff")
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
         "grow",
         help="grow a surface and write the result",
-        description="Grow a surface by differential growth (Cabbage-Shell) and write the result "
-        "(.ply keeps the growth factor and source flags as vertex properties).",
+        description="Grow a surface by differential growth and write the result (.ply keeps "
+        "the growth factor and source flags as vertex properties). The default method is "
+        "Cabbage-Shell (stretch and bending forces); --set method=collision grows with "
+        "Cabbage-Collision (vertex-vertex repulsion within L0, growth_collision_stiffness and "
+        "growth_collision_threshold).",
     )
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--init", metavar="SHAPE",
@@ -185,6 +188,7 @@ def summary(sim, seconds: float, out: Path) -> str:
     total = sum(stage.values()) or 1.0
     lines = [
         f"wrote {out}",
+        f"  method           {sim.params.method}",
         f"  steps            {sim.step_count}   ({seconds:.2f} s, "
         f"{sim.step_count / max(seconds, 1e-9):.0f} steps/s)",
         f"  vertices, faces  {m['vertices']:,}, {m['faces']:,}",

@@ -12,9 +12,11 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``tradeoff`` subcommand to ``sub``."""
     p = sub.add_parser(
         "tradeoff",
-        help="time per step against accuracy for the geodesic refresh, dt and collision",
+        help="time per step against accuracy for the geodesic refresh, dt, collision and "
+        "the growth method",
         description="Sweep one knob at a time from the defaults (geodesic refresh interval and "
-        "growth tolerance, time step, corrective collision on/off, stiffness and radius) on "
+        "growth tolerance, time step, corrective collision on/off, stiffness and radius, growth "
+        "method and the growth-driving collision's stiffness and threshold) on "
         "seeded meshes of the four topologies, measuring time per step, self-intersections, "
         "quality metrics and the growth-field error of carrying g between geodesic refreshes; "
         "and compare the heat method with the exact geodesic distance (needs the optional "
@@ -36,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--in-process", action="store_true", help="run sequentially, without dask")
     p.add_argument("--presets", default="", metavar="LIST",
                    help="also run these presets as whole parameter sets, e.g. preview,final")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a base parameter of every run (repeatable), e.g. method=collision "
+                   "to sweep the knobs of Cabbage-Collision")
     p.add_argument("--no-geodesics", action="store_true",
                    help="skip the heat-method vs exact geodesic comparison")
     p.add_argument("--no-plots", action="store_true", help="do not write plots")
@@ -47,7 +52,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Run the study; exit status 0."""
-    from cabbage.evaluate import check_scheduler_address
+    from cabbage.commands.evaluate import _dash_to_underscore
+    from cabbage.evaluate import check_scheduler_address, parse_overrides
     from cabbage.tradeoff import parse_knobs, tradeoff
 
     if args.meshes_per_topology < 1:
@@ -62,12 +68,14 @@ def run(args: argparse.Namespace) -> int:
     if args.scheduler:
         check_scheduler_address(args.scheduler)
     knobs = parse_knobs(args.knobs) if args.knobs is not None else None
+    base = parse_overrides(_dash_to_underscore(item) for item in args.set)
     result = tradeoff(
         args.out, knobs=knobs, meshes_per_topology=args.meshes_per_topology,
         max_vertices=args.max_vertices, seed0=args.seed0, jobs=args.jobs,
         scheduler=args.scheduler, in_process=args.in_process, geodesics=not args.no_geodesics,
         progress=not args.quiet, plots=not args.no_plots,
         presets=tuple(x.strip() for x in args.presets.split(",") if x.strip()),
+        params=base,
     )
     if not args.quiet:
         print(f"{len(result.rows)} runs in {result.wall_seconds:.0f} s; wrote "
