@@ -90,9 +90,10 @@ class Params:
     bending_ramp_steps: int = _f(200, 1, 1_000_000, "steps", "length of the bending ramp")
     # growth-driving collision of Cabbage-Collision (SPEC 2)
     growth_collision_stiffness: float = _f(2.0, 0.0, 8.0, "1/time", "collision method: "
-                                           "stiffness k of the repulsion k (L0 - |d|) that "
-                                           "pushes a vertex away from every vertex closer "
-                                           "than L0, one-ring and beyond", (0.5, 4.0))
+                                           "stiffness k of the repulsion k (L0 - distance) "
+                                           "that pushes a vertex away from every vertex "
+                                           "closer than L0, one-ring and beyond; k dt <= 0.1",
+                                           (0.5, 4.0))
     growth_collision_threshold: float = _f(0.1, 0.0, 0.99, "", "collision method: only "
                                            "vertices whose growth factor is above this feel "
                                            "the repulsion; the paper tunes it as low as 0.1",

@@ -12,7 +12,7 @@ from cabbage.intersect import self_intersecting_faces
 from cabbage.mesh.shapes import SHAPES, make_shape
 from cabbage.mesh.validate import assert_valid, topology
 from cabbage.metrics import mesh_metrics
-from cabbage.params import Params
+from cabbage.params import METHOD_FIELDS, Params
 from cabbage.scene import Scene
 from cabbage.simulation import Simulation
 
@@ -110,6 +110,8 @@ def _extremes():
             continue
         if name in ("seed", "monitor_interval", "bending_ramp_steps", "max_edge",
                     "min_face_quality", "geodesic_growth_tol"):
+            continue
+        if name in METHOD_FIELDS["collision"]:  # no effect here: test_collision_method.py
             continue
         for value in (spec.low, spec.high):
             out.append((name, value))
