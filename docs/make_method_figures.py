@@ -13,7 +13,8 @@ step.  Writes
   (``assets/scenes/savoy.toml``, ``anemone.toml``), grown to their ``max_vertices``;
 * ``docs/results/methods/curves.json`` and ``summary.json`` -- the numbers behind them.
 
-``--scenes-only`` renders just the scenes.
+``--scenes-only`` renders just the scenes; ``--replot`` redraws the plots and the onsets from
+the saved curves.
 
 Run with one thread so that CPU times compare (the machine may be shared)::
 
@@ -41,7 +42,9 @@ OUT = ROOT / "results" / "methods"
 TARGETS = (3000, 10000)
 #: buckling onset: the first state with area over projected area (relative) above this
 ONSET_RATIO = 1.05
-#: ... and the first with mean theta^2 above this (rad^2)
+#: ... and the first whose mean theta^2 exceeds its lowest value so far by this (rad^2): the
+#: refinement burst of the first steps lowers theta^2 of a curved initial mesh (the punctured
+#: torus starts at 0.14), so the rise from the minimum is what marks buckling
 ONSET_THETA2 = 0.02
 
 
@@ -85,12 +88,21 @@ def grow(kind: str, method: str) -> dict:
                             boundary_edges=s.boundary_edges,
                             title=f"{kind}, {method}: step {stats.step}, "
                                   f"{s.n_vertices:,} vertices")
-    onset = {}
-    for key, limit in (("ratio", ONSET_RATIO), ("theta2", ONSET_THETA2)):
-        i = next((i for i, v in enumerate(curve[key]) if v > limit), None)
-        onset[key] = None if i is None else {"step": curve["step"][i],
-                                             "vertices": curve["vertices"][i]}
-    return {"curve": curve, "finals": finals, "onset": onset}
+    return {"curve": curve, "finals": finals, "onset": onsets(curve)}
+
+
+def onsets(curve: dict) -> dict:
+    """Step and vertex count at which each buckling measure first passes its onset mark."""
+    ratio = np.asarray(curve["ratio"], dtype=float)
+    theta2 = np.asarray(curve["theta2"], dtype=float)
+    passed = {"ratio": ratio > ONSET_RATIO,
+              "theta2": theta2 - np.minimum.accumulate(theta2) > ONSET_THETA2}
+    out = {}
+    for key, hit in passed.items():
+        i = int(np.argmax(hit)) if hit.any() else None
+        out[key] = None if i is None else {"step": curve["step"][i],
+                                           "vertices": curve["vertices"][i]}
+    return out
 
 
 def plot(results: dict) -> None:
@@ -120,7 +132,6 @@ def plot(results: dict) -> None:
         ax.axhline(ONSET_RATIO, color="grey", lw=0.8, ls=":")
     for ax in axes[1]:
         ax.set_ylabel("mean θ² (rad²)")
-        ax.axhline(ONSET_THETA2, color="grey", lw=0.8, ls=":")
     axes[0, 0].legend(fontsize=7, ncol=2)
     fig.suptitle("buckling: Cabbage-Shell (solid) and Cabbage-Collision (dashed), default "
                  "parameters, canonical initial meshes", fontsize=10)
@@ -128,17 +139,33 @@ def plot(results: dict) -> None:
     fig.savefig(IMG / "method_buckling.png", dpi=100)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4))
+    edges = np.geomspace(600, 10000, 13)
     for (kind, method), r in results.items():
         c = r["curve"]
-        ax.plot(c["vertices"][1:], c["cpu_ms"][1:], color=colours[kind], ls=styles[method],
-                lw=1.0, label=f"{kind}, {method}")
-    ax.set_xscale("log")
+        n = np.asarray(c["vertices"][1:], dtype=float)
+        ms = np.asarray(c["cpu_ms"][1:], dtype=float)
+        kw = {"color": colours[kind], "ls": styles[method], "lw": 1.3,
+              "label": f"{kind}, {method}"}
+        # median per logarithmic bin of vertex counts: steps that refresh the geodesics cost
+        # several times more than the others and would hide the trend
+        mid, med = [], []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = (n >= lo) & (n < hi)
+            if sel.any():
+                mid.append(np.sqrt(lo * hi))
+                med.append(np.median(ms[sel]))
+        ax.plot(mid, med, marker="o", ms=3, **kw)
+        bx.plot(n, np.cumsum(ms) / 1e3, **kw)
+    for a in (ax, bx):
+        a.set_xscale("log")
+        a.set_xlabel("vertices")
     ax.set_yscale("log")
-    ax.set_xlabel("vertices")
-    ax.set_ylabel("CPU ms per step (one thread)")
-    ax.legend(fontsize=7, ncol=2)
-    ax.set_title("cost per step (crossing guard on)", fontsize=10)
+    ax.set_ylabel("CPU ms per step, median per size bin")
+    ax.set_title("cost per step (one thread, crossing guard on)", fontsize=10)
+    bx.set_ylabel("CPU seconds from the start")
+    bx.set_title("cost of growing to that size", fontsize=10)
+    bx.legend(fontsize=7, ncol=2)
     fig.tight_layout()
     fig.savefig(IMG / "method_cost.png", dpi=100)
     plt.close(fig)
@@ -181,6 +208,17 @@ def main() -> None:
           f"{os.getloadavg()[0]:.1f}", flush=True)
     if "--scenes-only" in sys.argv[1:]:
         render_scenes()
+        return
+    if "--replot" in sys.argv[1:]:  # from the saved curves, no growth
+        curves = json.loads((OUT / "curves.json").read_text())
+        summary = json.loads((OUT / "summary.json").read_text())
+        results = {}
+        for key, curve in curves.items():
+            kind, method = key.split("/")
+            summary[key]["onset"] = onsets(curve)
+            results[(kind, method)] = {"curve": curve}
+        plot(results)
+        (OUT / "summary.json").write_text(json.dumps(summary, indent=1))
         return
     warm = Simulation.from_arrays(*make_shape("disk"), params=Params(method="collision"))
     warm.run(max_steps=2)
