@@ -497,7 +497,11 @@ class Simulation:
                         stats, reuse, crossing = self._step(params, dt, frozen, freeze_all,
                                                             reuse)
                     if crossing is not None:
-                        # faces cross: grow the step again, holding back their vertices
+                        # faces cross: grow the step again, holding back their vertices --
+                        # unless the step blew up, which holding back does not mend
+                        blown = self._guard(params, catastrophic_only=True)
+                        if blown is not None:
+                            raise _Blown(blown)
                         if freeze_all:
                             raise SimulationError(
                                 f"step {saved[5] + 1}: faces cross even with every vertex held "
@@ -510,6 +514,9 @@ class Simulation:
                         self._restore(saved)
                         continue
                     problem = self._guard(params)
+                except _Blown as blown:
+                    problem = blown.problem
+                    stats = None
                 except (FloatingPointError, ValueError, ZeroDivisionError, IndexError) as err:
                     problem = ("exception", f"{type(err).__name__}: {err}", "dt")
                     stats = None
@@ -843,8 +850,12 @@ class Simulation:
         verts = np.union1d(verts, E[near].ravel())
         return {int(i) for i in m.vid[verts]}
 
-    def _guard(self, p: Params) -> tuple[str, str, str] | None:
-        """Stability guards; returns (check, detail, likely cause) or None when all pass."""
+    def _guard(self, p: Params, catastrophic_only: bool = False) -> tuple[str, str, str] | None:
+        """Stability guards; returns (check, detail, likely cause) or None when all pass.
+
+        ``catastrophic_only``: only non-finite positions and exploding edges (what the crossing
+        guard asks before it grows a step again: no holding back mends an explosion).
+        """
         t0 = time.perf_counter()
         m = self.mesh
         bad, shortest, longest, worst = _guard_scan(m.V, m.F, np.int64(m.nv), np.int64(m.nf))
@@ -853,6 +864,8 @@ class Simulation:
         if longest > p.max_edge:
             return ("exploding-edge",
                     f"an edge is {longest:.3g} L0 long, the limit is {p.max_edge}", "dt")
+        if catastrophic_only:
+            return None
         if shortest < 1e-6:
             return ("vanishing-edge", f"an edge is {shortest:.2g} L0 long",
                     "collision_stiffness")
@@ -866,6 +879,14 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+class _Blown(Exception):
+    """A step whose result failed a catastrophic stability guard (carries the problem)."""
+
+    def __init__(self, problem: tuple[str, str, str]) -> None:
+        super().__init__(problem[1])
+        self.problem = problem
 
 
 @njit(cache=True, parallel=True)

@@ -222,12 +222,19 @@ def test_coupled_limits_follow_the_method_in_use():
 def test_forced_instability_rolls_back_with_a_clear_error():
     sim = run("disk", 15, method="collision")
     before = sim.snapshot()
-    # (crossing guard off: on an exploded mesh its exact check costs seconds before the
-    # stability guards fire, which tests/test_simulation.py already covers)
-    sim._force_params(Params.unchecked(method="collision", growth_collision_stiffness=5000.0,
-                                       crossing_guard=False))
+    # the crossing guard on: an exploded step fails at once, without growing it again
+    sim._force_params(Params.unchecked(method="collision", growth_collision_stiffness=5000.0))
+    attempts = []
+    real_step = sim._step
+
+    def counted(*args, **kwargs):
+        attempts.append(1)
+        return real_step(*args, **kwargs)
+
+    sim._step = counted
     with pytest.raises(SimulationError) as info:
         sim.run(max_steps=5)
+    assert len(attempts) == 1
     err = info.value
     assert "rolled back to step 15" in str(err) and err.check == "exploding-edge"
     assert sim.step_count == 15 and np.array_equal(sim.snapshot().V, before.V)
