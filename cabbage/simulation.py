@@ -114,6 +114,107 @@ class StepStats:
     stage_seconds: dict[str, float] = field(default_factory=dict)
 
 
+@dataclass(frozen=True, eq=False)
+class Checkpoint:
+    """A complete, immutable copy of a simulation's state between two steps.
+
+    :meth:`Simulation.checkpoint` takes one; :meth:`Simulation.restore` (or
+    :meth:`Simulation.from_checkpoint`) goes back to it, after which the simulation grows on
+    exactly -- bit for bit -- as it did from that state the first time, given the same
+    parameters.  A checkpoint holds the mesh with its attributes and persistent ids, the step
+    number, the parameters in effect, the geodesic cache, the scheduled events and the commands
+    received so far (so :meth:`Simulation.scene` of a restored simulation reproduces the
+    checkpoint's state), and what the run started from.
+
+    Its arrays are read-only.  ``geodesic_distance`` and the initial mesh are shared with the
+    other checkpoints of the same run that have the same ones, not copied: :attr:`nbytes`
+    counts only the checkpoint's own arrays, :meth:`shared_arrays` lists the shared ones.
+
+    Attributes
+    ----------
+    step : int
+    params : Params
+        The parameters the next step would use.
+    V : (n, 3) float64
+        Positions in units of ``L0`` (the simulation's internal units).
+    F : (m, 3) int32
+    ids : (n,) int64
+        Persistent vertex ids.
+    vcorner : (n,) int32
+        One corner incident to each vertex (the mesh's own choice, kept for an exact restore).
+    attr : (n, k) float64
+        Per-vertex attributes, columns named by ``attr_names``.
+    boundary_edges : (b, 2) int64
+    L0 : float
+        The rest edge length: world positions are ``V * L0``.
+    """
+
+    step: int
+    params: Params
+    V: np.ndarray
+    F: np.ndarray
+    ids: np.ndarray
+    vcorner: np.ndarray
+    attr: np.ndarray
+    next_id: int
+    attr_names: tuple[str, ...]
+    split_rules: tuple[int, ...]
+    collapse_rules: tuple[int, ...]
+    boundary_edges: np.ndarray
+    L0: float
+    geodesic_distance: np.ndarray | None
+    geodesic_state: tuple[int, int, int, int]  # last solve step, n at solve, changes, solves
+    sources_changed: bool
+    topology_changes: int
+    schedule: tuple[tuple[int, tuple[dict[str, Any], ...]], ...]
+    events: tuple[dict[str, Any], ...]
+    history: tuple[StepStats, ...]
+    first_intersection_step: int | None
+    initial_arrays: tuple[np.ndarray, np.ndarray]
+    initial_params: Params
+    initial_picked: tuple[int, ...]
+    has_boundary: bool
+    origin: Any
+
+    @property
+    def n_vertices(self) -> int:
+        """Number of vertices."""
+        return int(self.V.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the checkpoint's own arrays (the shared ones not counted)."""
+        return int(self.V.nbytes + self.F.nbytes + self.ids.nbytes + self.vcorner.nbytes
+                   + self.attr.nbytes + self.boundary_edges.nbytes)
+
+    def shared_arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays this checkpoint may share with others of its run (geodesic distance,
+        initial mesh), for a caller that counts memory once per array."""
+        out = self.initial_arrays
+        return out if self.geodesic_distance is None else (self.geodesic_distance, *out)
+
+    def snapshot(self) -> Snapshot:
+        """The state as :meth:`Simulation.snapshot` showed it (sources for the next step)."""
+        n = self.n_vertices
+        picked = self.attr[:, self.attr_names.index("picked")] > 0.5
+        mode = self.params.sources
+        sources = np.zeros(n, dtype=bool)
+        if mode != "picked":
+            sources[self.boundary_edges.ravel()] = True
+        if mode != "boundary":
+            sources = sources | picked
+        return Snapshot(
+            V=self.V * self.L0,
+            F=self.F.astype(np.int64),
+            growth=self.attr[:, self.attr_names.index("growth")].copy(),
+            sources=sources,
+            picked=picked,
+            ids=self.ids,
+            boundary_edges=self.boundary_edges,
+            step=self.step,
+        )
+
+
 class _Tables:
     """Adjacency of the current (compact) mesh, derived once per topology phase."""
 
@@ -404,6 +505,97 @@ class Simulation:
         g = self._geo
         g.distance, g.last_solve_step, g._n_at_solve, g._changes_since_solve = (
             dist, last, n_at, changes)
+
+    # ------------------------------------------------------------------ checkpoints
+    def checkpoint(self) -> Checkpoint:
+        """A complete copy of the current state (see :class:`Checkpoint`); O(n) copies."""
+        with self.lock:
+            m = self.mesh
+            if not m.is_compact():  # never between steps; a restore needs dense arrays
+                m.compact()
+            n, nf = m.nv, m.nf
+            g = self._geo
+
+            def frozen(a: np.ndarray) -> np.ndarray:
+                a.flags.writeable = False
+                return a
+
+            return Checkpoint(
+                step=self.step_count,
+                params=self._params,
+                V=frozen(m.V[:n].copy()),
+                F=frozen(m.F[:nf].astype(np.int32)),
+                ids=frozen(m.vid[:n].copy()),
+                vcorner=frozen(m.vcorner[:n].astype(np.int32)),
+                attr=frozen(m.attr[:n].copy()),
+                next_id=int(m.next_id),
+                attr_names=tuple(m.attr_names),
+                split_rules=tuple(int(r) for r in m.split_rules),
+                collapse_rules=tuple(int(r) for r in m.collapse_rules),
+                boundary_edges=frozen(boundary_edges_from_corners(m.F, m.O, nf)),
+                L0=self.L0,
+                geodesic_distance=g.distance,
+                geodesic_state=(int(g.last_solve_step), int(g._n_at_solve),
+                                int(g._changes_since_solve), int(g.n_solves)),
+                sources_changed=bool(self._sources_changed),
+                topology_changes=int(self._topology_changes),
+                schedule=tuple((k, tuple(v)) for k, v in sorted(self.schedule.items())),
+                events=tuple(self.events),
+                history=tuple(self.history),
+                first_intersection_step=self.first_intersection_step,
+                initial_arrays=self._initial_arrays,
+                initial_params=self._initial_params,
+                initial_picked=tuple(self._initial_picked),
+                has_boundary=self.has_boundary,
+                origin=self.origin,
+            )
+
+    def restore(self, checkpoint: Checkpoint) -> None:
+        """Go back (or over) to ``checkpoint``: its mesh, step, parameters, geodesic cache,
+        schedule, commands and run origin.  Stepping on from here repeats what followed the
+        checkpoint bit for bit, unless parameters or picks are changed first."""
+        cp = checkpoint
+        with self.lock:
+            m = SurfaceMesh.from_arrays(cp.V, cp.F, ids=cp.ids)
+            for name, sr, cr in zip(cp.attr_names, cp.split_rules, cp.collapse_rules,
+                                    strict=True):
+                m.add_attribute(name, sr, cr, 0.0)
+            m.attr[: m.nv] = cp.attr
+            m.vcorner[: m.nv] = cp.vcorner
+            m.next_id = cp.next_id
+            self.mesh = m
+            self._col = {name: m.attribute_index(name) for name in m.attr_names}
+            self.L0 = cp.L0
+            self.step_count = cp.step
+            self._params = cp.params
+            g = self._geo
+            g.geodesic_refresh = cp.params.geodesic_refresh
+            g.geodesic_growth_tol = cp.params.geodesic_growth_tol
+            g.distance = cp.geodesic_distance
+            g.last_solve_step, g._n_at_solve, g._changes_since_solve, g.n_solves = (
+                cp.geodesic_state)
+            self._sources_changed = cp.sources_changed
+            self._topology_changes = cp.topology_changes
+            self.schedule = {k: list(v) for k, v in cp.schedule}
+            self.events = list(cp.events)
+            self.history = list(cp.history)
+            self.last_stats = self.history[-1] if self.history else None
+            self.first_intersection_step = cp.first_intersection_step
+            self._initial_arrays = cp.initial_arrays
+            self._initial_params = cp.initial_params
+            self._initial_picked = list(cp.initial_picked)
+            self.has_boundary = cp.has_boundary
+            self.origin = cp.origin
+            self._snapshot = self._make_snapshot()
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Checkpoint) -> Simulation:
+        """A new simulation at ``checkpoint`` (built from its run's start, then restored)."""
+        V0, F0 = checkpoint.initial_arrays
+        sim = cls.from_arrays(V0, F0, params=checkpoint.initial_params,
+                              picked=checkpoint.initial_picked)
+        sim.restore(checkpoint)
+        return sim
 
     # ------------------------------------------------------------------ stepping
     def step(self) -> StepStats:
