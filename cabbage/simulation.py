@@ -401,6 +401,43 @@ class Simulation:
                 self.events.append({"step": self.step_count, "unpick": ids})
             self._refresh_snapshot_flags()
 
+    def set_picked(self, vertex_ids: Any, on: bool = True) -> list[int]:
+        """Pick (``on``) or unpick many vertices at once, recorded as one event.
+
+        Returns
+        -------
+        list of int
+            The ids whose state changed, ascending (ones already in that state are left out).
+
+        Raises
+        ------
+        ParameterError
+            Naming the first id that does not exist; nothing changes then.
+        """
+        with self.lock:
+            m = self.mesh
+            ids = np.unique(np.asarray(list(vertex_ids), dtype=np.int64))
+            if ids.size == 0:
+                return []
+            vid = m.vid[: m.nv]
+            order = np.argsort(vid, kind="stable")
+            pos = np.minimum(np.searchsorted(vid, ids, sorter=order), len(vid) - 1)
+            slots = order[pos]
+            found = (vid[slots] == ids) & m.valive[: m.nv][slots]
+            if not found.all():
+                missing = int(ids[~found][0])
+                raise ParameterError(f"no vertex with id {missing} (it may have been removed)")
+            col = self._col["picked"]
+            change = (m.attr[slots, col] > 0.5) != bool(on)
+            if not change.any():
+                return []
+            m.attr[slots[change], col] = 1.0 if on else 0.0
+            self._sources_changed = True
+            changed = [int(i) for i in ids[change]]
+            self.events.append({"step": self.step_count, "pick" if on else "unpick": changed})
+            self._refresh_snapshot_flags()
+            return changed
+
     def schedule_events(self, events: list[dict[str, Any]]) -> None:
         """Queue scene events (``{"step": N, "set"|"pick"|"unpick": ...}``), applied before
         step ``N + 1`` runs."""

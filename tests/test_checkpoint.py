@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from cabbage.errors import ParameterError
 from cabbage.params import Params
 from cabbage.scene import Scene
 from cabbage.simulation import Checkpoint, Simulation, Snapshot
@@ -97,3 +98,24 @@ def test_restore_moves_a_simulation_to_another_run():
     a.run(max_steps=10)
     b.run(max_steps=10)
     _same(b.snapshot(), a.snapshot())
+
+
+def test_set_picked_changes_many_picks_in_one_event():
+    sim = Scene(shape="disk").build()
+    sim.run(max_steps=5)
+    ids = [int(i) for i in sim.snapshot().ids[10:40]]
+    sim.pick(ids[0])
+    assert sim.set_picked(ids) == sorted(ids[1:])  # the one already picked is left out
+    assert sim.picked_ids == frozenset(ids) and sim.snapshot().picked.sum() == 30
+    assert sim.events[-1] == {"step": 5, "pick": sorted(ids[1:])}
+    assert sim.set_picked(ids[:5], on=False) == sorted(ids[:5])
+    assert sim.picked_ids == frozenset(ids[5:])
+    with pytest.raises(ParameterError, match="no vertex with id 999999"):
+        sim.set_picked([ids[6], 999999], on=False)
+    assert sim.picked_ids == frozenset(ids[5:])  # nothing changed
+    # the scene replays the bulk events (applied before the next step)
+    replay = Scene.from_toml(sim.scene().to_toml()).build()
+    replay.run(max_steps=6)
+    sim.step()
+    assert replay.picked_ids == sim.picked_ids
+    np.testing.assert_array_equal(replay.snapshot().V, sim.snapshot().V)
