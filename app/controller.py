@@ -1,18 +1,31 @@
-"""What the app does, without a browser: play, pause, step, reset, parameters, picking.
+"""What the app does, without a browser: play, pause, step, reset, parameters, picking,
+history and undo.
 
 The :class:`Controller` owns the :class:`~cabbage.simulation.Simulation`.  Browser callbacks run
 in viser's thread pool and must never wait for a step (one step of a 100k-vertex mesh takes
 seconds), so every command only records what changed — a parameter into ``pending``, a pick,
-a reset, a single step — and returns at once.  One simulation thread calls :meth:`advance`
-in a loop: it applies the recorded commands, runs ``steps_per_frame`` steps when playing and
-publishes the resulting snapshot, which the display thread picks up with
-:meth:`wait_for_snapshot` (always the newest: a slow display skips frames, it never queues
-them).
+a reset, a single step, a history position, an undo — and returns at once.  One simulation
+thread calls :meth:`advance` in a loop: it applies the recorded commands, runs
+``steps_per_frame`` steps when playing and publishes the resulting snapshot, which the display
+thread picks up with :meth:`wait_for_snapshot` (always the newest: a slow display skips frames,
+it never queues them).
 
 Parameter values are validated when they are set (so a refused value is reported to the user
 who moved the slider, immediately) and applied before the next step.  A step that fails the
 engine's guards has already been rolled back by the engine; the controller pauses, keeps the
 last good snapshot on show and reports the engine's message.
+
+**History.**  After every step (and after a pick changes the newest state) the controller
+keeps a :class:`~cabbage.simulation.Checkpoint` in a :class:`~cabbage.app.history.History`.
+:meth:`show_state` puts a kept state on show (and pauses); the simulation itself stays where it
+was until something changes the shown state -- Play, Step or a pick.  Then the controller
+*checks it out*: the simulation is restored to that state and the current settings (the
+sliders) are applied to it as a change at that step.  If the state was the last of its branch,
+that branch grows on; otherwise a new branch starts there and the states after it stay in their
+old branch, which the branch list still offers.
+
+**Undo.**  Every change the user makes to the settings or the picks is pushed on an undo stack
+(a slider dragged through many values is one change); :meth:`undo` reverts the newest one.
 """
 
 from __future__ import annotations
@@ -26,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from cabbage.app.history import DEFAULT_BUDGET_BYTES, History
 from cabbage.app.picking import pick_vertex
 
 from cabbage.errors import CabbageError, ParameterError, SimulationError
@@ -34,8 +48,11 @@ from cabbage.scene import Scene
 from cabbage.simulation import Simulation, Snapshot
 
 __all__ = [
+    "Change",
     "Controller",
     "Event",
+    "Shown",
+    "check_history_bytes",
     "check_max_vertices",
     "check_steps_per_frame",
     "pick_vertex_id",
@@ -72,10 +89,55 @@ class Event:
     level: str = "info"
 
 
+@dataclasses.dataclass(frozen=True)
+class Shown:
+    """Which state the published snapshot is.
+
+    ``branch`` is the history branch whose lineage it is on, ``live`` whether it is the
+    simulation's current state (False: an earlier kept state on show), ``params`` the
+    parameters that grew it and ``time`` when it was published (``time.monotonic()``).
+    """
+
+    branch: int
+    step: int
+    live: bool
+    params: Params
+    time: float
+
+
+@dataclasses.dataclass
+class Change:
+    """One entry of the undo stack: what to put back.
+
+    ``params`` are the parameter values before the change, ``toggled`` the vertex ids whose
+    pick it flipped; ``label`` says what it was (for the Undo button).
+    """
+
+    label: str
+    params: dict[str, Any]
+    toggled: tuple[int, ...] = ()
+    time: float = 0.0
+
+
+def _param_label(names: Any) -> str:
+    names = sorted(names)
+    if len(names) > 2:
+        return f"{len(names)} settings"
+    return " and ".join(n.replace("_", " ") for n in names)
+
+
 def check_steps_per_frame(n: Any) -> int:
     """``n`` as a valid steps-per-frame count (1 to 1000); :class:`ParameterError` otherwise."""
     if isinstance(n, bool) or int(n) != n or not 1 <= n <= 1000:
         raise ParameterError(f"steps per frame must be a whole number in [1, 1000], got {n}")
+    return int(n)
+
+
+def check_history_bytes(n: Any) -> int:
+    """``n`` as a valid history budget in bytes (at least 10 MB); :class:`ParameterError`
+    otherwise."""
+    if isinstance(n, bool) or int(n) != n or n < 10_000_000:
+        raise ParameterError(f"history memory must be at least 10 MB, got {n / 1e6:g} MB")
     return int(n)
 
 
@@ -133,7 +195,12 @@ class Controller:
         Pause once the mesh has this many vertices.
     playing : bool
         Start growing at once.
+    history_bytes : int
+        Memory budget of the kept states (default 1 GB).
     """
+
+    #: a slider dragged through several values within this many seconds is one undo entry
+    UNDO_MERGE_SECONDS = 1.5
 
     def __init__(
         self,
@@ -142,6 +209,7 @@ class Controller:
         steps_per_frame: int = 1,
         max_vertices: int = 30_000,
         playing: bool = True,
+        history_bytes: int = DEFAULT_BUDGET_BYTES,
     ) -> None:
         self._lock = threading.Lock()
         self._cond = threading.Condition(self._lock)
@@ -149,19 +217,29 @@ class Controller:
         self.scene = scene or Scene()
         self.sim = sim or self.scene.build()
         self._pending: dict[str, Any] = {}
-        self._picks: deque[int] = deque()
-        self._clear_picks = False
-        self._reset_to: tuple[Scene, Simulation | None, str] | None = None
+        self._picks: deque[tuple[str, Any, bool, str]] = deque()
+        self._reset_to: tuple[Scene, Simulation | None, str, bool] | None = None
         #: what the current run started from, for messages
         self.label = scene_label(self.scene)
         self._single_steps = 0
+        self._undo_requests = 0
+        self._view_request: tuple[int | None, int] | None = None
+        self._budget_request: int | None = None
         self._playing = bool(playing)
         self._steps_per_frame = 1
         self._max_vertices = 30_000
+        self._max_steps: int | None = None
         self.set_steps_per_frame(steps_per_frame)
         self.set_max_vertices(max_vertices)
-        self._snapshot = self.sim.snapshot()
+        self.undo_stack: list[Change] = []
+        self.history = History(check_history_bytes(history_bytes))
+        self.branch = self.history.new_run(self.label)
+        self.history.add(self.branch, self.sim.checkpoint())
+        self._view: tuple[int, int] | None = None  # an earlier state on show
         self._version = 1
+        self._snapshot = self.sim.snapshot()
+        self._shown = self._shown_now()
+        self._info = self._make_info()
         self._step_times: deque[tuple[float, int]] = deque(maxlen=64)
         self._closed = False
 
@@ -206,6 +284,11 @@ class Controller:
         return self._snapshot
 
     @property
+    def shown(self) -> Shown:
+        """Which state :attr:`snapshot` is (live or an earlier kept one, its branch)."""
+        return self._shown
+
+    @property
     def version(self) -> int:
         """Increases with every published snapshot."""
         return self._version
@@ -219,6 +302,39 @@ class Controller:
         (t0, s0), (t1, s1) = times[0], times[-1]
         return (s1 - s0) / (t1 - t0) if t1 > t0 else 0.0
 
+    @property
+    def undo_label(self) -> str | None:
+        """What :meth:`undo` would revert, or None when there is nothing to undo."""
+        with self._lock:
+            if len(self.undo_stack) <= self._undo_requests:
+                return None
+            return self.undo_stack[-1 - self._undo_requests].label
+
+    def history_info(self) -> dict[str, Any]:
+        """What the History panel shows: the lineage on show, its span and spacing, every
+        branch, the memory used and allowed (as of the last :meth:`advance`)."""
+        return self._info
+
+    def _make_info(self) -> dict[str, Any]:
+        h = self.history
+        bid = self._shown.branch
+        lo, hi = h.span(bid)
+        return {
+            "branch": bid,
+            "live_branch": self.branch,
+            "step": self._shown.step,
+            "live": self._shown.live,
+            "lo": lo if lo is not None else 0,
+            "hi": hi if hi is not None else 0,
+            "branches": [(b, h.describe(b)) for b in sorted(h.branches)],
+            "states": h.n_states,
+            "bytes": h.nbytes,
+            "budget": h.budget_bytes,
+            "spacing": h.spacing(bid),
+            "undo": self.undo_label,
+            "max_vertices": self._max_vertices,
+        }
+
     def status(self) -> str:
         """The status line of the newest snapshot."""
         return status_line(self._snapshot)
@@ -229,7 +345,7 @@ class Controller:
             self._cond.notify_all()
 
     def play(self) -> None:
-        """Start stepping continuously."""
+        """Start stepping continuously (from the state on show)."""
         if not self._playing:
             self._playing = True
             self._emit(Event("playing"))
@@ -249,33 +365,41 @@ class Controller:
         self._wake()
 
     def reset(
-        self, scene: Scene | None = None, sim: Simulation | None = None, label: str = ""
+        self, scene: Scene | None = None, sim: Simulation | None = None, label: str = "",
+        limits: bool = False,
     ) -> None:
-        """Start over from ``scene``, or from the current run's scene.
+        """Start a new run from ``scene``, or from the current run's scene.
 
         Parameters
         ----------
         scene : Scene, optional
-            The new start; its parameters are used as they are.  Default: the current run's
-            initial surface with the current parameters (no picks, no schedule).
+            The new start; its parameters and schedule are used as they are.  Default: the
+            current run's initial surface with the current parameters (no picks, no schedule).
         sim : Simulation, optional
             ``scene`` already built (an upload validated in the browser callback).
         label : str
             What to call the start in messages (an uploaded file's name).
+        limits : bool
+            Take the scene's ``max_vertices`` as the new stop-at count and pause at its
+            ``max_steps`` (scenes chosen from the library or uploaded).
         """
         if scene is None:
             scene = dataclasses.replace(self.scene, params=self.params, picked=[], schedule=[])
             label = label or self.label
         with self._lock:
-            self._reset_to = (scene, sim, label or scene_label(scene))
+            self._reset_to = (scene, sim, label or scene_label(scene), bool(limits))
         self._wake()
 
     def set_param(self, name: str, value: Any) -> Params:
         """Change one parameter; see :meth:`set_params`."""
         return self.set_params(**{name: value})
 
-    def set_params(self, **changes: Any) -> Params:
+    def set_params(self, undo_label: str | None = None, **changes: Any) -> Params:
         """Change parameters of the running simulation (applied before its next step).
+
+        The change goes on the undo stack (as ``undo_label``, default: the names changed);
+        repeated changes of the same parameters within :attr:`UNDO_MERGE_SECONDS` are one
+        entry, so dragging a slider is undone in one click.
 
         Returns
         -------
@@ -289,10 +413,23 @@ class Controller:
         """
         with self._lock:
             merged = {**self._pending, **changes}
+            before = self.sim.params.replace(**self._pending) if self._pending else self.sim.params
             new = self.sim.params.replace(**merged)  # validates (names, ranges, coupled limits)
             self._pending = merged
+            self._record_change(undo_label or _param_label(changes),
+                                {k: getattr(before, k) for k in changes})
         self._wake()
         return new
+
+    def _record_change(self, label: str, old: dict[str, Any]) -> None:
+        now = time.monotonic()
+        top = self.undo_stack[-1] if self.undo_stack else None
+        if (top is not None and not top.toggled and set(top.params) == set(old)
+                and now - top.time < self.UNDO_MERGE_SECONDS and not self._undo_requests):
+            top.time = now  # the same slider still moving: keep the value from before it
+            return
+        self.undo_stack.append(Change(label, old, (), now))
+        del self.undo_stack[:-200]
 
     def set_steps_per_frame(self, n: int) -> None:
         """Steps per published frame while playing, 1 to 1000."""
@@ -306,14 +443,50 @@ class Controller:
     def toggle_pick(self, vertex_id: int) -> None:
         """Toggle the vertex with persistent id ``vertex_id`` as a picked growth source."""
         with self._lock:
-            self._picks.append(int(vertex_id))
+            self._picks.append(("toggle", int(vertex_id), True, "pick"))
         self._wake()
+
+    def pick_ids(self, vertex_ids: Any, on: bool = True, label: str = "") -> None:
+        """Pick (``on``) or unpick many vertices at once: one undo entry, one event."""
+        ids = tuple(int(i) for i in vertex_ids)
+        if ids:
+            with self._lock:
+                self._picks.append(("set", ids, bool(on), label or ("pick" if on else "unpick")))
+            self._wake()
 
     def clear_picks(self) -> None:
         """Drop every picked source."""
         with self._lock:
-            self._clear_picks = True
-            self._picks.clear()
+            self._picks.append(("clear", None, False, "clear picks"))
+        self._wake()
+
+    def undo(self) -> None:
+        """Revert the newest change to the settings or the picks."""
+        with self._lock:
+            self._undo_requests += 1
+        self._wake()
+
+    def show_state(self, step: int, branch: int | None = None) -> None:
+        """Put the kept state nearest to ``step`` on show (pausing).
+
+        ``branch`` selects whose lineage (default: the one on show); the newest state of the
+        growing branch is the live simulation itself.
+        """
+        with self._lock:
+            self._view_request = (branch, int(step))
+        self._wake()
+
+    def select_branch(self, branch: int) -> None:
+        """Show the newest state of history branch ``branch``."""
+        if branch not in self.history.branches:
+            raise ParameterError(f"no history branch #{branch}")
+        tip = self.history.span(branch)[1]
+        self.show_state(0 if tip is None else tip, branch)
+
+    def set_history_bytes(self, n: int) -> None:
+        """Set the history's memory budget (bytes); states beyond it are dropped at once."""
+        with self._lock:
+            self._budget_request = check_history_bytes(n)
         self._wake()
 
     def pick_ray(
@@ -343,9 +516,19 @@ class Controller:
         """The parameters the simulation itself holds (pending changes not yet applied)."""
         return self.sim.params
 
-    def scene_toml(self, step: int) -> str:
-        """The scene file (TOML) that grows the current run again up to ``step``."""
-        return reproducing_scene(self.sim, step).to_toml()
+    def scene_toml(self, step: int, branch: int | None = None) -> str:
+        """The scene file (TOML) that grows the state at ``step`` of ``branch``'s lineage
+        again (default: the lineage on show), with every change made along it."""
+        bid = self._shown.branch if branch is None else int(branch)
+        try:
+            cp = self.history.get(bid, int(step))
+        except KeyError:  # the branch was dropped meanwhile
+            cp = None
+        if cp is None:
+            if bid == self.branch and step == self.sim.step_count:
+                return reproducing_scene(self.sim, step).to_toml()
+            raise CabbageError(f"step {step} of branch #{bid} is no longer kept")
+        return reproducing_scene(Simulation.from_checkpoint(cp), step).to_toml()
 
     def close(self) -> None:
         """Make :meth:`wait_for_snapshot` and :meth:`wait_for_work` return at once."""
@@ -364,9 +547,11 @@ class Controller:
             self._closed
             or self._pending
             or self._picks
-            or self._clear_picks
             or self._reset_to is not None
             or self._single_steps
+            or self._undo_requests
+            or self._view_request is not None
+            or self._budget_request is not None
             or (self._playing and self.sim.n_vertices < self._max_vertices)
         )
 
@@ -385,35 +570,48 @@ class Controller:
             pending, self._pending = self._pending, {}
             picks = list(self._picks)
             self._picks.clear()
-            clear, self._clear_picks = self._clear_picks, False
             single, self._single_steps = self._single_steps, 0
+            undo, self._undo_requests = self._undo_requests, 0
+            view, self._view_request = self._view_request, None
+            budget, self._budget_request = self._budget_request, None
         changed = False
+        state = False  # the panel needs a refresh without a new snapshot
         if reset_to is not None:
             changed |= self._do_reset(*reset_to)
+        if budget is not None:
+            self.history.budget_bytes = budget
+            state = True
+        if view is not None:
+            changed |= self._do_view(*view)
         if pending:
             try:
                 self.sim.set_params(**pending)
             except ParameterError as err:  # valid when set, refused against a new start
                 self._message("warning", str(err))
                 self._emit(Event("params"))
-        if clear:
-            self.sim.clear_picks()
-            changed = True
-        for vid in picks:
-            changed |= self._do_pick(vid)
+        for _ in range(undo):
+            changed |= self._do_undo()
+            state = True
+        picked = False
+        for kind, arg, on, label in picks:
+            picked |= self._do_pick(kind, arg, on, label)
+        changed |= picked
         n_steps = single
         if self._playing:
-            if self.sim.n_vertices >= self._max_vertices:
-                self._playing = False
-                self._emit(Event("playing"))
-                self._message(
-                    "info",
-                    f"paused at {self.sim.n_vertices:,} vertices (stop at "
-                    f"{self._max_vertices:,}); raise 'stop at' to grow further",
-                )
+            if self.sim.n_vertices >= self._max_vertices and self._view is None:
+                self._stop(f"paused at {self.sim.n_vertices:,} vertices (stop at "
+                           f"{self._max_vertices:,}); raise 'stop at' to grow further")
             else:
                 n_steps = max(n_steps, self._steps_per_frame)
+        if n_steps and self._view is not None:
+            changed |= self._checkout()
+        stepped = 0
         for _ in range(n_steps):
+            if self._max_steps is not None and self.sim.step_count >= self._max_steps:
+                self._max_steps = None
+                self._stop(f"paused at step {self.sim.step_count:,}, the scene's max_steps; "
+                           "press Play to grow on")
+                break
             try:
                 stats = self.sim.step()
             except SimulationError as err:
@@ -422,21 +620,96 @@ class Controller:
                 self._message("error", f"{err} -- paused; the last good mesh stays on screen")
                 changed = True
                 break
+            self.history.add(self.branch, self.sim.checkpoint())
+            stepped += 1
             self._step_times.append((time.perf_counter(), stats.step))
             changed = True
             if self._playing and stats.n_vertices >= self._max_vertices:
                 break
+        if picked and not stepped:  # the newest state changed without a step: keep it
+            self.history.add(self.branch, self.sim.checkpoint())
         if changed:
             self._publish()
+        if changed or state:
+            self._info = self._make_info()
+            self._emit(Event("state"))
         return changed
 
+    def _stop(self, text: str) -> None:
+        self._playing = False
+        self._emit(Event("playing"))
+        self._message("info", text)
+
+    def _shown_now(self) -> Shown:
+        if self._view is not None:
+            bid, step = self._view
+            cp = self.history.get(bid, step)
+            return Shown(bid, step, False, cp.params, time.monotonic())
+        return Shown(self.branch, self.sim.step_count, True, self.sim.params, time.monotonic())
+
     def _publish(self) -> None:
+        if self._view is not None:
+            snap = self.history.get(*self._view).snapshot()
+        else:
+            snap = self.sim.snapshot()
         with self._cond:
-            self._snapshot = self.sim.snapshot()
+            self._snapshot = snap
+            self._shown = self._shown_now()
             self._version += 1
             self._cond.notify_all()
 
-    def _do_reset(self, scene: Scene, sim: Simulation | None, label: str) -> bool:
+    def _do_view(self, branch: int | None, step: int) -> bool:
+        h = self.history
+        bid = self._shown.branch if branch is None else branch
+        if bid not in h.branches:
+            self._message("warning", f"no history branch #{bid}")
+            return False
+        s = h.nearest(bid, step)
+        if s is None:
+            return False
+        owner = h.owner(bid, s)
+        live = owner == self.branch and s == self.sim.step_count
+        new_view = None if live else (bid, s)
+        if new_view == self._view and (live or self._shown.branch == bid):
+            return False
+        if self._playing:
+            self._playing = False
+            self._emit(Event("playing"))
+        self._view = new_view
+        h.show(bid, s)
+        return True
+
+    def _checkout(self) -> bool:
+        """Make the state on show the simulation's: restore it, apply the current settings,
+        and grow on its branch (its last state) or a new branch (an earlier one)."""
+        assert self._view is not None
+        h = self.history
+        bid, step = self._view
+        owner = h.owner(bid, step)
+        cp = h.get(bid, step)
+        current = self.sim.params
+        if step == h.branches[owner].tip:
+            new_branch, note = owner, f"growing on branch #{owner} from step {step:,}"
+        else:
+            new_branch = h.fork(owner, step)
+            note = (f"growing on from step {step:,} as branch #{new_branch}; the later states "
+                    f"stay in branch #{owner} (History → branch)")
+        self.sim.restore(cp)
+        diff = {k: getattr(current, k) for k in Params.names()
+                if getattr(current, k) != getattr(cp.params, k)}
+        if diff:
+            self.sim.set_params(**diff)  # the current settings, recorded at this step
+        self.branch = new_branch
+        if isinstance(cp.origin, Scene):
+            self.scene = cp.origin
+        self.label = h.branches[owner].label
+        self._view = None
+        h.show(None)
+        self._step_times.clear()
+        self._message("info", note)
+        return True
+
+    def _do_reset(self, scene: Scene, sim: Simulation | None, label: str, limits: bool) -> bool:
         try:
             sim = sim or scene.build()
         except CabbageError as err:
@@ -445,30 +718,96 @@ class Controller:
         self.sim = sim
         self.scene = scene
         self.label = label
+        self._view = None
+        self.branch = self.history.new_run(label)
+        self.history.show(None)
+        self.history.add(self.branch, sim.checkpoint())
+        self.undo_stack.clear()
+        self._max_steps = None
+        if limits:
+            if scene.max_vertices is not None:
+                self._max_vertices = check_max_vertices(scene.max_vertices)
+            self._max_steps = scene.max_steps
         self._step_times.clear()
         self._emit(Event("reset"))
         self._emit(Event("params"))
         self._message("info", f"started from {label}")
         return True
 
-    def _do_pick(self, vid: int) -> bool:
+    def _do_pick(self, kind: str, arg: Any, on: bool, label: str) -> bool:
+        if self._view is not None:
+            self._checkout()  # a pick on an earlier state grows from there
         sim = self.sim
-        switch = sim.params.sources == "boundary" and vid not in sim.picked_ids
-        if switch:  # first, so that the new source counts (and grows) at once
-            sim.set_params(sources="both")
+        mode = sim.params.sources
         try:
-            sim.toggle_pick(vid)
+            if kind == "clear":
+                ids = sorted(sim.picked_ids)
+                sim.set_picked(ids, on=False)
+                changed = ids
+            else:
+                if kind == "toggle":
+                    on = arg not in sim.picked_ids
+                    ids = [arg]
+                    label = "pick" if on else "unpick"
+                else:
+                    ids = list(arg)
+                if on and mode == "boundary":  # first, so that the new source grows at once
+                    sim.set_params(sources="both")
+                changed = sim.set_picked(ids, on=on)
         except ParameterError:
-            if switch:
-                sim.set_params(sources="boundary")
-            self._message("warning", f"vertex {vid} no longer exists; click again")
+            if sim.params.sources != mode:
+                sim.set_params(sources=mode)
+            missing = arg if kind == "toggle" else "of the selection"
+            self._message("warning", f"vertex {missing} no longer exists; click again")
             return False
-        if switch:
+        if not changed:
+            if sim.params.sources != mode:
+                sim.set_params(sources=mode)
+            return False
+        old = {"sources": mode} if sim.params.sources != mode else {}
+        with self._lock:
+            self.undo_stack.append(Change(
+                label if len(changed) == 1 or kind != "set" else f"{label} ({len(changed)})",
+                old, tuple(changed), time.monotonic()))
+        if old:
             self._emit(Event("params"))
             self._message(
                 "info", "growth sources switched to 'both' so that the picked vertex grows"
             )
         return True
+
+    def _do_undo(self) -> bool:
+        with self._lock:
+            if not self.undo_stack:
+                change = None
+            else:
+                change = self.undo_stack.pop()
+        if change is None:
+            self._message("info", "nothing to undo")
+            return False
+        published = False
+        if change.toggled:
+            if self._view is not None:
+                self._checkout()
+            sim = self.sim
+            picked = sim.picked_ids
+            alive = set(sim.snapshot().ids.tolist())
+            present = [i for i in change.toggled if i in alive]
+            try:
+                sim.set_picked([i for i in present if i in picked], on=False)
+                sim.set_picked([i for i in present if i not in picked], on=True)
+            except ParameterError:
+                self._message("warning", "some of those vertices no longer exist")
+            self.history.add(self.branch, sim.checkpoint())
+            published = True
+        if change.params:
+            try:
+                self.sim.set_params(**change.params)
+            except ParameterError as err:
+                self._message("warning", f"undo refused: {err}")
+            self._emit(Event("params"))
+        self._message("info", f"undid: {change.label}")
+        return published
 
     def wait_for_snapshot(self, newer_than: int, timeout: float) -> tuple[Snapshot, int] | None:
         """The newest snapshot once its version exceeds ``newer_than``.

@@ -232,7 +232,9 @@ class History:
         if old is not None and old != self._shown and old[0] in self.branches:
             b = self.branches[old[0]]
             if old[1] in b.states:
-                self._push(b, b.steps.index(old[1]))
+                i = b.steps.index(old[1])
+                if 0 < i < len(b.steps) - 1:
+                    self._push(b, i)
         self._thin()
 
     # ------------------------------------------------------------------ memory

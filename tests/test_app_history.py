@@ -115,3 +115,147 @@ def test_over_budget_with_only_protected_states_drops_other_branches_first():
     assert current in h.branches and h.steps(current) == [0, 1]
     assert a not in h.branches and other not in h.branches
     assert h.nbytes == 200 == _recount(h)
+
+
+# ---------------------------------------------------------------- the controller's history
+
+from cabbage.app.controller import Controller  # noqa: E402
+
+from cabbage.params import Params  # noqa: E402
+from cabbage.scene import Scene  # noqa: E402
+
+
+def _grow(c: Controller, until_step: int) -> None:
+    c.play()
+    while c.sim.step_count < until_step:
+        c.set_steps_per_frame(min(10, until_step - c.sim.step_count))
+        c.advance()
+    c.pause()
+    c.advance()
+
+
+def _same_mesh(a, b) -> bool:
+    return a.V.shape == b.V.shape and np.array_equal(a.V, b.V) and np.array_equal(a.F, b.F)
+
+
+def test_rewind_shows_an_earlier_state_and_play_grows_a_branch_from_it():
+    c = Controller(Scene(shape="disk"), playing=False)
+    _grow(c, 80)
+    first = c.branch
+    tip = c.snapshot
+    c.show_state(40)
+    assert c.advance() is True
+    shown = c.snapshot
+    assert shown.step == 40 and shown.n_vertices < tip.n_vertices
+    assert not c.shown.live and c.sim.step_count == 80  # the simulation has not moved
+    assert c.history_info()["hi"] == 80 and c.history_info()["step"] == 40
+    c.set_param("cutoff", 0.7)  # a current setting, for the growth from here
+    c.play()
+    c.advance()  # checks the state out and grows on
+    assert c.branch != first and c.shown.live and c.sim.step_count > 40
+    assert c.sim.params.cutoff == 0.7
+    assert {"step": 40, "set": {"cutoff": 0.7}} in c.sim.events
+    _grow(c, 60)
+    assert c.history.span(c.branch) == (0, 60)  # the new lineage: 0..40 shared, then its own
+    # the old branch is still there, with its later states, and grows on from its own end
+    c.select_branch(first)
+    c.advance()
+    assert c.snapshot.step == 80 and _same_mesh(c.snapshot, tip)
+    c.request_step()
+    c.advance()
+    assert c.branch == first and c.sim.step_count == 81 and c.sim.params.cutoff == 0.7
+
+
+def test_scene_of_a_shown_state_reproduces_it_with_the_changes_along_its_branch():
+    c = Controller(Scene(shape="disk"), playing=False)
+    c.set_param("bending_stiffness", 0.02)
+    _grow(c, 50)
+    c.show_state(25)
+    c.advance()
+    k = int(np.argmin(np.linalg.norm(c.snapshot.V - c.snapshot.V.mean(axis=0), axis=1)))
+    c.toggle_pick(int(c.snapshot.ids[k]))  # a pick on the earlier state: a branch from there
+    c.set_param("steepness", 0.3)
+    _grow(c, 70)
+    c.show_state(62)
+    c.advance()
+    shown = c.snapshot
+    text = c.scene_toml(shown.step)
+    replay = Scene.from_toml(text).build()
+    replay.run(max_steps=shown.step)
+    assert _same_mesh(replay.snapshot(), shown)
+    assert np.array_equal(replay.snapshot().picked, shown.picked) and shown.picked.sum() == 1
+    assert "steepness" in text and "bending_stiffness" in text
+
+
+def test_undo_reverts_settings_and_picks_one_change_at_a_time():
+    c = Controller(Scene(shape="disk"), playing=False)
+    assert c.undo_label is None
+    for v in (0.45, 0.4, 0.35):  # a slider dragged through three values: one change
+        c.set_param("cutoff", v)
+    c.set_param("gravity", 0.1)
+    c.advance()
+    assert c.undo_label == "gravity"
+    c.undo()
+    c.advance()
+    assert c.sim.params.gravity == 0.0 and c.sim.params.cutoff == 0.35
+    assert c.undo_label == "cutoff"
+    c.undo()
+    c.advance()
+    assert c.sim.params.cutoff == 0.5
+    ids = [int(i) for i in c.snapshot.ids[:12]]
+    c.pick_ids(ids, on=True, label="box pick")
+    c.advance()
+    assert c.snapshot.picked.sum() == 12 and c.sim.params.sources == "both"
+    assert c.undo_label == "box pick (12)"
+    c.undo()
+    c.advance()
+    assert c.snapshot.picked.sum() == 0 and c.sim.params.sources == "boundary"
+    events = []
+    c.subscribe(events.append)
+    c.undo()
+    c.advance()
+    assert any(e.kind == "message" and "nothing to undo" in e.text for e in events)
+
+
+def test_history_stays_within_its_budget_on_a_long_run():
+    budget = 12_000_000
+    c = Controller(Scene(shape="disk"), playing=True, steps_per_frame=5, max_vertices=10_000,
+                   history_bytes=budget)
+    rows = []
+    while c.playing:
+        c.advance()
+        h = c.history
+        rows.append((c.sim.step_count, h.nbytes, _recount(h)))
+    steps = c.history.steps(c.branch)
+    assert max(r[1] for r in rows) <= budget and all(r[1] == r[2] for r in rows)
+    assert rows[-1][1] > 0.8 * budget  # it did fill up and thin
+    assert steps[0] == 0 and steps[-1] == c.sim.step_count > 300
+    assert len(steps) < c.sim.step_count  # thinned ...
+    gaps = np.diff(steps)[:-3]
+    assert gaps.max() <= 3 * np.median(gaps)  # ... evenly over the run
+    # every kept state is exact: a replay of its scene to its step gives the same mesh
+    cp = c.history.get(c.branch, steps[len(steps) // 2])
+    replay = Scene.from_toml(c.scene_toml(cp.step)).build()
+    replay.run(max_steps=cp.step)
+    assert _same_mesh(replay.snapshot(), cp.snapshot())
+
+
+def test_reset_and_scenes_start_new_runs_that_stay_in_the_history():
+    c = Controller(Scene(shape="disk"), playing=False)
+    _grow(c, 20)
+    first = c.branch
+    c.reset(Scene(shape="annulus", max_vertices=5000, max_steps=7,
+                  params=Params(cutoff=0.4)), label="ring.toml", limits=True)
+    c.advance()
+    assert c.branch != first and c.max_vertices == 5000 and c.label == "ring.toml"
+    c.play()
+    for _ in range(5):
+        c.advance()
+    assert not c.playing and c.sim.step_count == 7  # the scene's max_steps
+    c.select_branch(first)
+    c.advance()
+    assert c.snapshot.step == 20 and not c.shown.live
+    c.request_step()
+    c.advance()  # grows the first run on, with the current settings
+    assert c.branch == first and c.sim.step_count == 21 and c.sim.params.cutoff == 0.4
+    assert c.scene.shape == "disk"
