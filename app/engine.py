@@ -10,11 +10,13 @@ talks to it over a pipe:
 * commands go down as ``("call", seq, method, args, kwargs)`` and are applied by the child's
   controller before its next step, in the order sent;
 * the child sends up ``("event", Event, state)`` for every controller event and
-  ``("snapshot", Snapshot, version, state)`` for the newest snapshot — at most two
+  ``("snapshot", Snapshot, version, Shown, state)`` for the newest snapshot — at most two
   unacknowledged at a time, so a busy parent gets the latest snapshot, never a queue of old
-  ones, and the child never waits for it;
+  ones, and the child never waits for it (a sender thread pickles and writes it while the
+  next step runs);
 * ``state`` carries what the panel shows: the engine's parameters, playing, steps per second,
-  the label and the sequence number of the last command applied.
+  the label, the history and undo information and the sequence number of the last command
+  applied.
 
 :class:`EngineProcess` validates what it can locally (parameter ranges, counts) so that a
 refused value is reported at once to the user who set it.
@@ -34,6 +36,8 @@ import numpy as np
 from cabbage.app.controller import (
     Controller,
     Event,
+    Shown,
+    check_history_bytes,
     check_max_vertices,
     check_steps_per_frame,
     pick_vertex_id,
@@ -51,7 +55,8 @@ __all__ = ["EngineProcess"]
 #: Methods of the child's controller the parent may call.
 _CALLS = frozenset({
     "play", "pause", "request_step", "reset", "set_params", "set_steps_per_frame",
-    "set_max_vertices", "toggle_pick", "clear_picks",
+    "set_max_vertices", "toggle_pick", "pick_ids", "clear_picks", "undo", "show_state",
+    "select_branch", "set_history_bytes",
 })
 #: Requests that return a value.
 _REQUESTS = frozenset({"scene_toml"})
@@ -63,36 +68,74 @@ def _state(ctrl: Controller, applied: int) -> dict[str, Any]:
         "playing": ctrl.playing,
         "steps_per_second": ctrl.steps_per_second,
         "label": ctrl.label,
+        "history": ctrl.history_info(),
         "applied": applied,
     }
 
 
+class _Sender:
+    """Writes messages to the pipe from a thread of the child, so that pickling a large
+    snapshot and waiting for the parent to read it overlap the next step.  Messages go out in
+    order; ``send`` only queues."""
+
+    def __init__(self, conn) -> None:
+        import queue
+
+        self._conn = conn
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="cabbage-engine-tx", daemon=True)
+        self._thread.start()
+
+    def send(self, msg: tuple) -> None:
+        if self.error is not None:
+            raise BrokenPipeError(str(self.error))
+        self._queue.put(msg)
+
+    def _run(self) -> None:
+        while True:
+            msg = self._queue.get()
+            if msg is None:
+                return
+            try:
+                self._conn.send(msg)
+            except (EOFError, OSError) as err:
+                self.error = err
+                return
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(10)
+
+
 def _child_main(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
-                playing: bool) -> None:  # pragma: no cover - runs in the child process
+                playing: bool, history_bytes: int) -> None:  # pragma: no cover - child process
     """The child process: a Controller stepping, fed by and reporting to ``conn``.
 
     Ctrl-C is left to the parent, which stops the child through the pipe; if the parent dies
     the pipe closes and the child ends too.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sender = _Sender(conn)
     try:
-        _child_loop(conn, scene, steps_per_frame, max_vertices, playing)
+        _child_loop(conn, sender, scene, steps_per_frame, max_vertices, playing, history_bytes)
     except (EOFError, BrokenPipeError, ConnectionResetError):
         pass  # the parent went away
     finally:
+        sender.close()
         conn.close()
 
 
-def _child_loop(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
-                playing: bool) -> None:  # pragma: no cover - runs in the child process
+def _child_loop(conn, sender: _Sender, scene: Scene, steps_per_frame: int, max_vertices: int,
+                playing: bool, history_bytes: int) -> None:  # pragma: no cover - child process
     applied = 0
     try:
         ctrl = Controller(scene, steps_per_frame=steps_per_frame, max_vertices=max_vertices,
-                          playing=playing)
+                          playing=playing, history_bytes=history_bytes)
     except CabbageError as err:
-        conn.send(("fatal", f"cannot start: {err}"))
+        sender.send(("fatal", f"cannot start: {err}"))
         return
-    ctrl.subscribe(lambda ev: conn.send(("event", ev, _state(ctrl, applied))))
+    ctrl.subscribe(lambda ev: sender.send(("event", ev, _state(ctrl, applied))))
     credits = 2  # snapshots in flight: one being unpickled while the next is stepped
     sent = 0
     running = True
@@ -117,9 +160,11 @@ def _child_loop(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
             elif kind == "request":
                 _, rid, name, args = msg
                 try:
-                    conn.send(("reply", rid, True, getattr(ctrl, name)(*args)))
+                    sender.send(("reply", rid, True, getattr(ctrl, name)(*args)))
+                except CabbageError as err:
+                    sender.send(("reply", rid, False, str(err)))
                 except Exception as err:
-                    conn.send(("reply", rid, False, f"{type(err).__name__}: {err}"))
+                    sender.send(("reply", rid, False, f"{type(err).__name__}: {err}"))
         if not running:
             break
         try:
@@ -128,11 +173,12 @@ def _child_loop(conn, scene: Scene, steps_per_frame: int, max_vertices: int,
             ctrl.pause()
             ctrl._message("error", f"simulation stopped: {type(err).__name__}: {err}")
         if credits and ctrl.version > sent:
-            conn.send(("snapshot", ctrl.snapshot, ctrl.version, _state(ctrl, applied)))
+            sender.send(("snapshot", ctrl.snapshot, ctrl.version, ctrl.shown,
+                         _state(ctrl, applied)))
             sent = ctrl.version
             credits -= 1
         elif applied != reported:  # commands applied without a new snapshot (a slider moved)
-            conn.send(("state", _state(ctrl, applied)))
+            sender.send(("state", _state(ctrl, applied)))
 
 
 class EngineProcess:
@@ -149,7 +195,8 @@ class EngineProcess:
     """
 
     def __init__(self, scene: Scene, steps_per_frame: int = 1, max_vertices: int = 30_000,
-                 playing: bool = True, start_timeout: float = 300.0) -> None:
+                 playing: bool = True, start_timeout: float = 300.0,
+                 history_bytes: int = 1_000_000_000) -> None:
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._send_lock = threading.Lock()
@@ -160,18 +207,20 @@ class EngineProcess:
         self._replies: dict[int, tuple[bool, Any]] = {}
         self._pending: list[tuple[int, dict[str, Any]]] = []  # sent, not yet applied
         self._snapshot: Snapshot | None = None
+        self._shown: Shown | None = None
         self._version = 0
         self._closed = False
         self.label = scene_label(scene)
         self._state: dict[str, Any] = {"params": scene.params, "playing": playing,
                                        "steps_per_second": 0.0, "label": self.label,
-                                       "applied": 0}
+                                       "history": {}, "applied": 0}
         self._steps_per_frame = check_steps_per_frame(steps_per_frame)
         self._max_vertices = check_max_vertices(max_vertices)
         self._fatal: str | None = None
         self._proc = ctx.Process(
             target=_child_main, name="cabbage-engine", daemon=True,
-            args=(child, scene, self._steps_per_frame, self._max_vertices, bool(playing)),
+            args=(child, scene, self._steps_per_frame, self._max_vertices, bool(playing),
+                  check_history_bytes(history_bytes)),
         )
         self._proc.start()
         child.close()
@@ -226,6 +275,9 @@ class EngineProcess:
         self._state = state
         self.label = state["label"]
         self._pending = [(seq, ch) for seq, ch in self._pending if seq > state["applied"]]
+        limit = state["history"].get("max_vertices")
+        if limit is not None:
+            self._max_vertices = limit
 
     def _receive(self) -> None:
         while True:
@@ -235,15 +287,16 @@ class EngineProcess:
                 break
             kind = msg[0]
             if kind == "snapshot":
-                _, snap, version, state = msg
+                _, snap, version, shown, state = msg
                 with self._cond:
                     self._update_state(state)
-                    self._snapshot, self._version = snap, version
+                    self._snapshot, self._shown, self._version = snap, shown, version
                     self._cond.notify_all()
                 self._send(("ack",))
             elif kind == "state":
                 with self._cond:
                     self._update_state(msg[1])
+                self._emit(Event("state"))
             elif kind == "event":
                 _, ev, state = msg
                 with self._cond:
@@ -311,9 +364,24 @@ class EngineProcess:
         return self._snapshot
 
     @property
+    def shown(self) -> Shown:
+        """Which state :attr:`snapshot` is (see :class:`~cabbage.app.controller.Shown`)."""
+        assert self._shown is not None
+        return self._shown
+
+    @property
     def version(self) -> int:
         """Increases with every snapshot received."""
         return self._version
+
+    @property
+    def undo_label(self) -> str | None:
+        """What Undo would revert (None: nothing)."""
+        return self._state["history"].get("undo")
+
+    def history_info(self) -> dict[str, Any]:
+        """The history information as the child last reported it."""
+        return self._state["history"]
 
     @property
     def steps_per_second(self) -> float:
@@ -344,19 +412,20 @@ class EngineProcess:
         """Run exactly one step."""
         self._call("request_step")
 
-    def reset(self, scene: Scene | None = None, sim: Any = None, label: str = "") -> None:
+    def reset(self, scene: Scene | None = None, sim: Any = None, label: str = "",
+              limits: bool = False) -> None:
         """Start over (see :meth:`Controller.reset`; a prebuilt ``sim`` is not sent)."""
-        self._call("reset", scene, None, label)
+        self._call("reset", scene, None, label, limits)
 
     def set_param(self, name: str, value: Any) -> Params:
         """Change one parameter; see :meth:`set_params`."""
         return self.set_params(**{name: value})
 
-    def set_params(self, **changes: Any) -> Params:
+    def set_params(self, undo_label: str | None = None, **changes: Any) -> Params:
         """Validate here (raising :class:`~cabbage.errors.ParameterError` at once), then send."""
         new = self.params.replace(**changes)
         with self._cond:
-            seq = self._call("set_params", **changes)
+            seq = self._call("set_params", undo_label, **changes)
             self._pending.append((seq, dict(changes)))
         return new
 
@@ -374,9 +443,29 @@ class EngineProcess:
         """Toggle the vertex with persistent id ``vertex_id`` as a picked source."""
         self._call("toggle_pick", int(vertex_id))
 
+    def pick_ids(self, vertex_ids: Any, on: bool = True, label: str = "") -> None:
+        """Pick (``on``) or unpick many vertices at once (one undo entry)."""
+        self._call("pick_ids", [int(i) for i in vertex_ids], bool(on), label)
+
     def clear_picks(self) -> None:
         """Drop every picked source."""
         self._call("clear_picks")
+
+    def undo(self) -> None:
+        """Revert the newest change to the settings or the picks."""
+        self._call("undo")
+
+    def show_state(self, step: int, branch: int | None = None) -> None:
+        """Put the kept state nearest to ``step`` on show (see :meth:`Controller.show_state`)."""
+        self._call("show_state", int(step), branch)
+
+    def select_branch(self, branch: int) -> None:
+        """Show the newest state of history branch ``branch``."""
+        self._call("select_branch", int(branch))
+
+    def set_history_bytes(self, n: int) -> None:
+        """Set the history's memory budget in bytes."""
+        self._call("set_history_bytes", check_history_bytes(n))
 
     def pick_ray(self, origin: np.ndarray, direction: np.ndarray,
                  snapshot: Snapshot | None = None) -> int | None:
@@ -386,9 +475,9 @@ class EngineProcess:
             self.toggle_pick(vid)
         return vid
 
-    def scene_toml(self, step: int) -> str:
-        """The scene file (TOML) that grows the current run again up to ``step``."""
-        return self._request("scene_toml", int(step))
+    def scene_toml(self, step: int, branch: int | None = None) -> str:
+        """The scene file (TOML) that grows the state at ``step`` of ``branch`` again."""
+        return self._request("scene_toml", int(step), branch)
 
     def wait_for_snapshot(self, newer_than: int, timeout: float) -> tuple[Snapshot, int] | None:
         """The newest snapshot once its version exceeds ``newer_than`` (None on timeout)."""

@@ -1,4 +1,4 @@
-"""Screen picking: which vertex did a click land on?
+"""Screen picking: which vertex did a click land on, which vertices lie in a box?
 
 viser reports a click on a scene node as a world-space ray (origin and direction) and nothing
 else, so the app intersects that ray with the triangles it is showing and takes the corner of
@@ -9,14 +9,35 @@ intersection", 1997): solve ``o + t d = (1 - u - v) a + u b + v c`` for ``(t, u,
 Cramer's rule with scalar triple products.  It is two-sided (an open surface is clicked from
 either side) and keeps the nearest hit in front of the origin.  Brute force over all faces takes
 a few milliseconds for the 200k faces of a 100k-vertex mesh, which is all a click needs.
+
+**Brush.**  :func:`brush_vertices` widens a click to the vertices within a radius of the hit
+vertex that the surface connects to it inside that ball (a fold passing close by is not taken).
+
+**Box.**  viser reports a box selection as a screen rectangle and the tab's camera.
+:func:`box_select` projects the vertices with that camera (OpenCV convention: +z forward, +y
+down, vertical field of view), keeps those inside the rectangle, and of those the ones on the
+visible side: a depth buffer of the triangles over the rectangle (each pixel the nearest
+surface, depth interpolated perspective-correctly as 1/z) tells whether something nearer hides
+a vertex by more than a tolerance.  :func:`box_select_reference` answers the same by casting a
+ray to every vertex, for the tests.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from numba import njit
 
-__all__ = ["pick_vertex", "ray_mesh_hit", "nearest_vertex_to_ray"]
+__all__ = [
+    "Camera",
+    "box_select",
+    "box_select_reference",
+    "brush_vertices",
+    "nearest_vertex_to_ray",
+    "pick_vertex",
+    "ray_mesh_hit",
+]
 
 
 @njit(cache=True)
@@ -211,3 +232,236 @@ def pick_vertex(
     hit = o + t * d
     dist = np.linalg.norm(np.asarray(V, dtype=np.float64)[corners] - hit, axis=1)
     return int(corners[int(np.argmin(dist))])
+
+
+# ---------------------------------------------------------------------------- brush
+
+
+def brush_vertices(V: np.ndarray, F: np.ndarray, centre: int, radius: float) -> np.ndarray:
+    """The vertices within ``radius`` of vertex ``centre`` that edges inside that ball connect
+    to it (flood fill), ``centre`` included.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+    centre : int
+    radius : float
+        In the unit of ``V``; 0 gives ``[centre]``.
+
+    Returns
+    -------
+    (k,) int64 array of vertex indices, ascending.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if radius <= 0:
+        return np.array([centre], dtype=np.int64)
+    inside = np.linalg.norm(V - V[centre], axis=1) <= radius
+    F = np.asarray(F, dtype=np.int64)
+    E = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    E = E[inside[E[:, 0]] & inside[E[:, 1]]]
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = len(V)
+    g = coo_matrix((np.ones(len(E)), (E[:, 0], E[:, 1])), shape=(n, n))
+    _, label = connected_components(g, directed=False)
+    return np.flatnonzero(inside & (label == label[centre])).astype(np.int64)
+
+
+# ---------------------------------------------------------------------------- box selection
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+    """A pinhole camera as a viser tab reports it.
+
+    Attributes
+    ----------
+    position : (3,) float
+        World position.
+    wxyz : (4,) float
+        Rotation camera -> world as a unit quaternion; the camera looks along its +z axis,
+        +x right, +y down (OpenCV).
+    fov : float
+        Vertical field of view, radians.
+    aspect : float
+        Width / height of the image.
+    """
+
+    position: tuple[float, float, float]
+    wxyz: tuple[float, float, float, float]
+    fov: float
+    aspect: float
+
+    @classmethod
+    def of(cls, handle) -> Camera:
+        """From a viser ``CameraHandle`` (``client.camera``)."""
+        return cls(tuple(map(float, handle.position)), tuple(map(float, handle.wxyz)),
+                   float(handle.fov), float(handle.aspect))
+
+    def rotation(self) -> np.ndarray:
+        """The 3 x 3 camera -> world rotation matrix."""
+        w, x, y, z = np.asarray(self.wxyz, dtype=np.float64) / np.linalg.norm(self.wxyz)
+        return np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ])
+
+    def project(self, V: np.ndarray) -> np.ndarray:
+        """Screen coordinates of world points: ``(x, y, z)`` with ``x, y`` in [0, 1] from the
+        upper-left corner across the image (OpenCV image coordinates, as viser reports boxes)
+        and ``z`` the depth along the view direction (<= 0: behind the camera)."""
+        P = (np.asarray(V, dtype=np.float64) - np.asarray(self.position)) @ self.rotation()
+        z = P[:, 2]
+        t = np.tan(0.5 * self.fov)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = 0.5 + P[:, 0] / (z * 2.0 * t * self.aspect)
+            y = 0.5 + P[:, 1] / (z * 2.0 * t)
+        return np.stack([x, y, z], axis=1)
+
+    def ray(self, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+        """The world ray through screen point ``(x, y)`` (coordinates as in :meth:`project`)."""
+        t = np.tan(0.5 * self.fov)
+        d = np.array([(x - 0.5) * 2.0 * t * self.aspect, (y - 0.5) * 2.0 * t, 1.0])
+        d = self.rotation() @ d
+        return np.asarray(self.position, dtype=np.float64), d / np.linalg.norm(d)
+
+
+@njit(cache=True)
+def _depth_buffer(S, F, x0, y0, w, h, near, depth):  # pragma: no cover - compiled
+    # S: (n, 3) pixel x, pixel y, camera depth z.  depth: (h, w) float64 filled with inf,
+    # covering pixels [x0, x0 + w) x [y0, y0 + h).  Every triangle entirely in front of `near`
+    # is rasterised over the window (pixel centres, both windings), keeping the nearest depth;
+    # 1/z is linear in screen space, so it is interpolated and inverted.
+    for f in range(F.shape[0]):
+        a = F[f, 0]
+        b = F[f, 1]
+        c = F[f, 2]
+        za = S[a, 2]
+        zb = S[b, 2]
+        zc = S[c, 2]
+        if za <= near or zb <= near or zc <= near:
+            continue
+        ax = S[a, 0]
+        ay = S[a, 1]
+        bx = S[b, 0]
+        by = S[b, 1]
+        cx = S[c, 0]
+        cy = S[c, 1]
+        area = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+        if area == 0.0:
+            continue
+        lo_x = max(int(np.floor(min(ax, bx, cx) - 0.5)), x0)
+        hi_x = min(int(np.ceil(max(ax, bx, cx) - 0.5)), x0 + w - 1)
+        lo_y = max(int(np.floor(min(ay, by, cy) - 0.5)), y0)
+        hi_y = min(int(np.ceil(max(ay, by, cy) - 0.5)), y0 + h - 1)
+        if lo_x > hi_x or lo_y > hi_y:
+            continue
+        inv = 1.0 / area
+        ia = 1.0 / za
+        ib = 1.0 / zb
+        ic = 1.0 / zc
+        for py in range(lo_y, hi_y + 1):
+            qy = py + 0.5
+            for px in range(lo_x, hi_x + 1):
+                qx = px + 0.5
+                wa = ((bx - qx) * (cy - qy) - (by - qy) * (cx - qx)) * inv
+                wb = ((cx - qx) * (ay - qy) - (cy - qy) * (ax - qx)) * inv
+                wc = 1.0 - wa - wb
+                if wa < 0.0 or wb < 0.0 or wc < 0.0:
+                    continue
+                z = 1.0 / (wa * ia + wb * ib + wc * ic)
+                if z < depth[py - y0, px - x0]:
+                    depth[py - y0, px - x0] = z
+    return depth
+
+
+def _box_candidates(V, camera, box_min, box_max):
+    S = camera.project(V)
+    x0, y0 = float(min(box_min[0], box_max[0])), float(min(box_min[1], box_max[1]))
+    x1, y1 = float(max(box_min[0], box_max[0])), float(max(box_min[1], box_max[1]))
+    inside = (S[:, 2] > 0) & (S[:, 0] >= x0) & (S[:, 0] <= x1) & (S[:, 1] >= y0) & (
+        S[:, 1] <= y1)
+    return S, inside, (x0, y0, x1, y1)
+
+
+def box_select(
+    V: np.ndarray, F: np.ndarray, camera: Camera, box_min: tuple[float, float],
+    box_max: tuple[float, float], image_height: int = 720, tolerance: float = 0.0,
+) -> np.ndarray:
+    """The vertices inside a screen box that are not hidden by the surface.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+    F : (m, 3) int array
+    camera : Camera
+    box_min, box_max : (2,) float
+        Opposite corners of the box in [0, 1] image coordinates (viser's ``screen_min`` /
+        ``screen_max``).
+    image_height : int
+        Pixels of the depth buffer over the image height (the tab's canvas height; capped at
+        2048); the width follows from the aspect ratio.
+    tolerance : float
+        A vertex counts as visible when no surface lies nearer than its depth minus this
+        (unit of ``V``); default half the mean edge length.
+
+    Returns
+    -------
+    (k,) int64 array of vertex indices, ascending.
+    """
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if len(V) == 0:
+        return np.zeros(0, dtype=np.int64)
+    if tolerance <= 0.0:
+        e = V[F[:, 0]] - V[F[:, 1]]
+        tolerance = 0.5 * float(np.sqrt((e * e).sum(axis=1)).mean()) if len(F) else 0.0
+    S, inside, (x0, y0, x1, y1) = _box_candidates(V, camera, box_min, box_max)
+    if not inside.any():
+        return np.zeros(0, dtype=np.int64)
+    H = int(min(max(image_height, 16), 2048))
+    W = max(int(round(H * camera.aspect)), 16)
+    P = S.copy()
+    P[:, 0] *= W
+    P[:, 1] *= H
+    px0, py0 = max(int(np.floor(x0 * W)) - 1, 0), max(int(np.floor(y0 * H)) - 1, 0)
+    px1, py1 = min(int(np.ceil(x1 * W)) + 1, W), min(int(np.ceil(y1 * H)) + 1, H)
+    w, h = max(px1 - px0, 1), max(py1 - py0, 1)
+    depth = np.full((h, w), np.inf)
+    near = 1e-9 * max(float(np.abs(S[:, 2]).max()), 1.0)
+    _depth_buffer(P, F, np.int64(px0), np.int64(py0), np.int64(w), np.int64(h), near, depth)
+    idx = np.flatnonzero(inside)
+    ix = np.clip(np.floor(P[idx, 0]).astype(np.int64) - px0, 0, w - 1)
+    iy = np.clip(np.floor(P[idx, 1]).astype(np.int64) - py0, 0, h - 1)
+    visible = S[idx, 2] <= depth[iy, ix] + tolerance
+    return idx[visible]
+
+
+def box_select_reference(
+    V: np.ndarray, F: np.ndarray, camera: Camera, box_min: tuple[float, float],
+    box_max: tuple[float, float], tolerance: float = 0.0,
+) -> np.ndarray:
+    """:func:`box_select` by brute force: a ray from the camera to each vertex inside the box;
+    the vertex is visible when the first surface the ray meets is less than ``tolerance``
+    nearer than the vertex."""
+    V = np.ascontiguousarray(V, dtype=np.float64)
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    if tolerance <= 0.0:
+        e = V[F[:, 0]] - V[F[:, 1]]
+        tolerance = 0.5 * float(np.sqrt((e * e).sum(axis=1)).mean())
+    S, inside, _ = _box_candidates(V, camera, box_min, box_max)
+    o = np.asarray(camera.position, dtype=np.float64)
+    d_axis = camera.rotation()[:, 2]
+    out = []
+    for i in np.flatnonzero(inside):
+        d = V[i] - o
+        dist = float(np.linalg.norm(d))
+        face, t, _, _ = ray_mesh_hit(V, F, o, d)
+        # compare along the view axis, as the depth buffer does
+        cos = float(d @ d_axis) / dist
+        if face < 0 or t * cos >= dist * cos - tolerance:
+            out.append(i)
+    return np.asarray(out, dtype=np.int64)

@@ -1,16 +1,24 @@
 """Turn simulation snapshots into what the browser shows, and push it.
 
-One persistent scene node per thing shown, updated in place (never re-created, so click
+Two persistent scene nodes per browser tab, updated in place (never re-created, so click
 bindings survive):
 
-* ``/cabbage/mesh``      the surface as a GLB with per-vertex colours and normals,
-* ``/cabbage/boundary``  boundary edges as line segments,
-* ``/cabbage/sources``   growth sources as a point cloud,
-* ``/cabbage/picked``    the user's picked sources, larger and red.
+* ``/cabbage/mesh``    the surface and its boundary as one compact GLB (:func:`display_glb`),
+* ``/cabbage/picked``  the user's picked sources, larger and red.
+
+The GLB is what crosses the network every frame, so it is small: positions quantised to 16 bits
+(glTF's ``KHR_mesh_quantization``, the node's scale and offset restore them), the colour as an
+8-bit index into a 256-texel colormap texture, 16-bit triangle indices below 65,535 vertices,
+no normals (the viewer computes them from the faces), and the boundary edges as a line
+primitive indexing the same vertices (orange where the boundary is a growth source, grey
+where it is not).  About 19 bytes per vertex before viser's zstd, against 52 for float
+positions, normals and RGBA colours.  Growth sources always are boundary vertices (modes
+``boundary`` and ``both``) or picked ones, so the boundary's colour and the red dots show them
+all.
 
 The engine keeps no consistent face orientation (the Möbius band has none), but the browser
 shades by winding, so :func:`orient_faces` re-winds the faces of every orientable component
-consistently for display only, and the vertex normals are computed from those windings.
+consistently for display only.
 
 Building a :class:`Frame` (:func:`build_frame`) is pure and testable; :class:`MeshView` only
 assigns the frame's buffers to the scene handles.
@@ -19,6 +27,8 @@ assigns the frame's buffers to the scene handles.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import io
 import json
 import struct
 
@@ -35,7 +45,10 @@ __all__ = [
     "MeshView",
     "apply_colormap",
     "build_frame",
+    "colormap_png",
+    "colour_index",
     "colour_values",
+    "display_glb",
     "display_mesh",
     "encode_glb",
     "gaussian_curvature",
@@ -583,29 +596,199 @@ def encode_glb(
     )
 
 
+def colour_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """Scalars as 8-bit positions in a colormap: 0 at ``lo``, 255 at ``hi``, clamped; NaN -> 0.
+
+    Parameters
+    ----------
+    values : (n,) float array
+    lo, hi : float
+
+    Returns
+    -------
+    (n,) uint8 array
+    """
+    values = np.asarray(values, dtype=np.float64)
+    span = hi - lo if hi > lo else 1.0
+    x = np.clip((values - lo) * (255.0 / span), 0.0, 255.0)
+    return np.rint(np.where(np.isfinite(x), x, 0.0)).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=8)
+def colormap_png(colouring: str) -> bytes:
+    """The colouring's colormap as a 256 x 1 sRGB PNG (texel ``i`` is index ``i``)."""
+    from PIL import Image
+
+    anchors = COLOURINGS[colouring].anchors
+    x = np.linspace(0.0, 1.0, 256)
+    pos = np.linspace(0.0, 1.0, len(anchors))
+    rgb = np.stack([np.interp(x, pos, anchors[:, k]) for k in range(3)], axis=-1)
+    buf = io.BytesIO()
+    Image.fromarray(np.rint(rgb).astype(np.uint8)[None]).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+#: Largest quantised coordinate (int16, symmetric so that -1 and 1 are exact).
+_QMAX = 32767
+
+
+def quantise_positions(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Positions as int16 about the bounding-box centre, one scale for all axes.
+
+    Returns
+    -------
+    q : (n, 3) int16
+    centre : (3,) float64
+    scale : float
+        ``V`` is ``centre + scale * q / 32767`` up to ``scale / 65534`` per coordinate.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if len(V) == 0:
+        return np.zeros((0, 3), np.int16), np.zeros(3), 1.0
+    lo, hi = V.min(axis=0), V.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    scale = max(0.5 * float((hi - lo).max()), 1e-30)
+    q = np.rint((V - centre) * (_QMAX / scale))
+    return np.clip(q, -_QMAX, _QMAX).astype(np.int16), centre, scale
+
+
+def _linear_rgb(rgb: tuple[int, int, int]) -> list[float]:
+    c = np.asarray(rgb, dtype=np.float64) / 255.0
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).tolist()
+
+
+def display_glb(
+    V: np.ndarray, F: np.ndarray, index: np.ndarray, colouring: str,
+    lines: np.ndarray | None = None, line_rgb: tuple[int, int, int] = (255, 120, 30),
+) -> bytes:
+    """The compact GLB the browser shows: quantised positions, colormap index, optional lines.
+
+    Parameters
+    ----------
+    V : (n, 3) float array
+        Positions (quantised to int16 with :func:`quantise_positions`).
+    F : (m, 3) int array
+        Triangles, wound for display; uint16 indices when ``n < 65535``, else uint32.
+    index : (n,) uint8 array
+        Each vertex's position in the colouring's colormap (:func:`colour_index`).
+    colouring : str
+        A key of :data:`COLOURINGS`: the 256 x 1 texture embedded (:func:`colormap_png`).
+    lines : (b, 2) int array, optional
+        Edges drawn as a line primitive over the same vertices, in ``line_rgb``.
+
+    Returns
+    -------
+    bytes
+        A glTF 2.0 binary that requires ``KHR_mesh_quantization``: one interleaved vertex
+        buffer (int16 x, y, z normalised, then uint8 u, v normalised; 8 bytes a vertex), the
+        node's translation and uniform scale undoing the quantisation.
+    """
+    q, centre, scale = quantise_positions(V)
+    n = len(q)
+    index = np.asarray(index, dtype=np.uint8)
+    if index.shape != (n,):
+        raise ValueError("display_glb: index must have one entry per vertex")
+    inter = np.empty((n, 4), dtype=np.int16)
+    inter[:, :3] = q
+    inter[:, 3] = index  # little-endian: bytes (u, v) = (index, 0)
+    small = n < 65535
+    itype, icode = (np.uint16, 5123) if small else (np.uint32, 5125)
+    tri = np.ascontiguousarray(F, dtype=itype)
+    blobs = [tri.tobytes(), inter.tobytes()]
+    png = colormap_png(colouring)
+    has_lines = lines is not None and len(lines) > 0
+    if has_lines:
+        blobs.append(np.ascontiguousarray(lines, dtype=itype).tobytes())
+    blobs.append(png)
+    views = []
+    offset = 0
+    for i, blob in enumerate(blobs):
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(blob)}
+        if i == 1:
+            view.update(target=34962, byteStride=8)
+        elif i == 0 or (has_lines and i == 2):
+            view["target"] = 34963
+        views.append(view)
+        offset += len(blob) + (-len(blob) % 4)
+    qmin = (q.min(axis=0) / _QMAX).tolist() if n else [0.0] * 3
+    qmax = (q.max(axis=0) / _QMAX).tolist() if n else [0.0] * 3
+    accessors = [
+        {"bufferView": 0, "componentType": icode, "count": int(tri.size), "type": "SCALAR"},
+        {"bufferView": 1, "byteOffset": 0, "componentType": 5122, "normalized": True,
+         "count": n, "type": "VEC3", "min": qmin, "max": qmax},
+        {"bufferView": 1, "byteOffset": 6, "componentType": 5121, "normalized": True,
+         "count": n, "type": "VEC2"},
+    ]
+    primitives = [{"attributes": {"POSITION": 1, "TEXCOORD_0": 2}, "indices": 0,
+                   "material": 0, "mode": 4}]
+    materials = [{
+        "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0,
+                                 "roughnessFactor": 0.8},
+        "doubleSided": True,
+    }]
+    if has_lines:
+        accessors.append({"bufferView": 2, "componentType": icode,
+                          "count": int(2 * len(lines)), "type": "SCALAR"})
+        primitives.append({"attributes": {"POSITION": 1}, "indices": 3, "material": 1,
+                           "mode": 1})
+        materials.append({"pbrMetallicRoughness": {
+            "baseColorFactor": [*_linear_rgb(line_rgb), 1.0], "metallicFactor": 0.0,
+            "roughnessFactor": 1.0}})
+    gltf = {
+        "asset": {"version": "2.0", "generator": "cabbage"},
+        "extensionsUsed": ["KHR_mesh_quantization"],
+        "extensionsRequired": ["KHR_mesh_quantization"],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": "cabbage", "translation": centre.tolist(),
+                   "scale": [scale, scale, scale]}],
+        "meshes": [{"primitives": primitives}],
+        "materials": materials,
+        "textures": [{"source": 0, "sampler": 0}],
+        "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}],
+        "images": [{"bufferView": len(blobs) - 1, "mimeType": "image/png"}],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": offset}],
+    }
+    js = _pad4(json.dumps(gltf, separators=(",", ":")).encode(), b" ")
+    binary = b"".join(_pad4(b, b"\0") for b in blobs)
+    total = 12 + 8 + len(js) + 8 + len(binary)
+    return b"".join([
+        struct.pack("<III", 0x46546C67, 2, total),
+        struct.pack("<II", len(js), 0x4E4F534A),
+        js,
+        struct.pack("<II", len(binary), 0x004E4942),
+        binary,
+    ])
+
+
 @dataclasses.dataclass(frozen=True)
 class Frame:
-    """Everything the browser shows for one snapshot, ready to assign to scene handles."""
+    """Everything a browser tab shows for one snapshot, ready to assign to scene handles."""
 
     step: int
     n_vertices: int
     n_faces: int
     n_sources: int  # growth sources, picked ones included
     n_picked: int
-    glb: bytes  # the coloured mesh
-    boundary: np.ndarray  # (b, 2, 3) float32 boundary edge segments
-    sources: np.ndarray  # (s, 3) float32 growth sources that were not picked
+    n_boundary: int  # boundary edges
+    glb: bytes  # the surface and its boundary (display_glb)
     picked: np.ndarray  # (p, 3) float32 picked sources
     marker_size: float  # world-space point size, about half the mean edge length
     legend: str  # HTML colour bar
     colouring: str
-    mean_face_quality: float  # 2 r_in / r_circ averaged over faces
-    mean_dihedral_sq: float  # mean of theta^2 over interior edges, rad^2
-    mean_valence: float  # mean number of edges per vertex
     bbox: np.ndarray  # (2, 3) float64 min and max corner
+    twin: np.ndarray | None = None  # half-edge twins of the snapshot's faces (for stats)
 
 
-def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
+_BOUNDARY_RGB = (255, 120, 30)  # a boundary that is a growth source
+_BOUNDARY_IDLE_RGB = (150, 150, 150)  # a boundary that is not (sources = picked)
+_PICKED_RGB = (230, 20, 60)
+
+
+def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = True,
+                sources_mode: str | None = None) -> Frame:
     """Build the display data of a simulation snapshot.
 
     Parameters
@@ -615,6 +798,11 @@ def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
         (n,) bool, ``boundary_edges`` (b, 2) and ``step``.
     colouring : str
         A key of :data:`COLOURINGS`.
+    boundary : bool
+        Draw the boundary edges.
+    sources_mode : str, optional
+        The growth-source mode, to colour the boundary (grey when it is not a source);
+        default: read from ``snapshot.sources``.
 
     Returns
     -------
@@ -624,14 +812,18 @@ def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
     F = np.ascontiguousarray(snapshot.F, dtype=np.int64)
     n = len(V)
     BE = np.asarray(snapshot.boundary_edges, dtype=np.int64).reshape(-1, 2)
-    boundary = np.zeros(n, dtype=bool)
-    boundary[BE.ravel()] = True
-    values, lo, hi = colour_values(V, F, snapshot.growth, boundary, colouring)
-    rgba = apply_colormap(values, lo, hi, COLOURINGS[colouring].anchors)
+    on_boundary = np.zeros(n, dtype=bool)
+    on_boundary[BE.ravel()] = True
+    values, lo, hi = colour_values(V, F, snapshot.growth, on_boundary, colouring)
     twin = half_edge_twins(F, n)
-    Fo, N = display_mesh(V, F, twin)
-    glb = encode_glb(V, Fo, srgb_to_linear(rgba), N)
-    stats = mesh_stats(V, F, twin)
+    Fo = _orient_faces(F, twin) if len(F) else F
+    if sources_mode is None:
+        growing = bool(len(BE)) and bool(np.asarray(snapshot.sources)[BE[0, 0]])
+    else:
+        growing = sources_mode != "picked"
+    glb = display_glb(V, Fo, colour_index(values, lo, hi), colouring,
+                      lines=BE if boundary else None,
+                      line_rgb=_BOUNDARY_RGB if growing else _BOUNDARY_IDLE_RGB)
     if len(BE):
         mean_edge = float(np.linalg.norm(V[BE[:, 0]] - V[BE[:, 1]], axis=1).mean())
     elif len(F):
@@ -639,68 +831,52 @@ def build_frame(snapshot, colouring: str = "growth factor") -> Frame:
     else:
         mean_edge = 1.0
     picked = np.asarray(snapshot.picked, dtype=bool)
-    sources = np.asarray(snapshot.sources, dtype=bool) & ~picked
     return Frame(
         step=int(snapshot.step),
         n_vertices=n,
         n_faces=len(F),
         n_sources=int(np.count_nonzero(snapshot.sources)),
         n_picked=int(np.count_nonzero(picked)),
+        n_boundary=len(BE),
         glb=glb,
-        boundary=V[BE].astype(np.float32).reshape(-1, 2, 3),
-        sources=V[sources].astype(np.float32),
         picked=V[picked].astype(np.float32),
         marker_size=0.5 * mean_edge,
         legend=legend_html(colouring, lo, hi),
         colouring=colouring,
-        mean_face_quality=stats["face_quality_mean"],
-        mean_dihedral_sq=stats["dihedral_sq_mean"],
-        mean_valence=stats["valence_mean"],
         bbox=np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3)),
+        twin=twin,
     )
 
 
-_BOUNDARY_RGB = (255, 120, 30)
-_SOURCE_RGB = (250, 250, 250)
-_PICKED_RGB = (230, 20, 60)
 _EMPTY_POINTS = np.zeros((1, 3), dtype=np.float32)
-_EMPTY_SEGMENTS = np.zeros((1, 2, 3), dtype=np.float32)
+
+
+def configure_scene(scene) -> None:
+    """Lights for the mesh, once per server: no shadows or environment map (software WebGL
+    takes seconds a frame with them and they add nothing to reading the shape), a fill light
+    so that folds facing away from the key light do not turn black."""
+    scene.configure_environment_map(None)
+    scene.configure_default_lights(enabled=True, cast_shadow=False)
+    scene.add_light_ambient("/cabbage/fill", intensity=0.9)
 
 
 class MeshView:
-    """The persistent scene nodes that show the growing mesh.
+    """The persistent scene nodes that show the growing mesh, on one server or one tab.
 
     Parameters
     ----------
-    server : viser.ViserServer
+    target : viser.ViserServer or viser.ClientHandle
+        Whose ``scene`` the nodes are added to and whose ``atomic()`` groups an update.
     """
 
-    def __init__(self, server) -> None:
-        self.server = server
-        self.show_boundary = True
-        self.show_sources = True
-        empty = encode_glb(np.zeros((3, 3)), np.array([[0, 1, 2]]), np.zeros((3, 4), np.uint8))
-        scene = server.scene
-        # Shadows and an environment map make software WebGL (no GPU) take seconds a frame and
-        # add nothing to reading the shape; plain lights are enough.
-        scene.configure_environment_map(None)
-        scene.configure_default_lights(enabled=True, cast_shadow=False)
-        # Fill light, so that folds facing away from the key light do not turn black.
-        self.fill = scene.add_light_ambient("/cabbage/fill", intensity=0.9)
+    def __init__(self, target) -> None:
+        self.target = target
+        self.show_picked = True
+        empty = display_glb(np.eye(3), np.array([[0, 1, 2]]), np.zeros(3, np.uint8),
+                            "growth factor")
+        scene = target.scene
         self.mesh = scene.add_glb(
             "/cabbage/mesh", empty, visible=False, cast_shadow=False, receive_shadow=False
-        )
-        self.boundary = scene.add_line_segments(
-            "/cabbage/boundary", _EMPTY_SEGMENTS, _BOUNDARY_RGB, thickness=0.01, visible=False
-        )
-        self.sources = scene.add_point_cloud(
-            "/cabbage/sources",
-            _EMPTY_POINTS,
-            _SOURCE_RGB,
-            point_size=0.05,
-            point_shape="circle",
-            precision="float32",
-            visible=False,
         )
         self.picked = scene.add_point_cloud(
             "/cabbage/picked",
@@ -708,27 +884,17 @@ class MeshView:
             _PICKED_RGB,
             point_size=0.1,
             point_shape="circle",
-            precision="float32",
+            precision="float16",
             visible=False,
         )
         self.frame: Frame | None = None
 
     def show(self, frame: Frame) -> None:
-        """Assign a frame's buffers to the scene nodes, grouped so clients apply them at once."""
-        with self.server.atomic():
+        """Assign a frame's buffers to the scene nodes, grouped so the tab applies them at once."""
+        with self.target.atomic():
             self.mesh.glb_data = frame.glb
             self.mesh.visible = True
-            has_b = self.show_boundary and len(frame.boundary) > 0
-            if has_b:
-                self.boundary.points = frame.boundary
-                self.boundary.thickness = 0.25 * frame.marker_size
-            self.boundary.visible = has_b
-            has_s = self.show_sources and len(frame.sources) > 0
-            if has_s:
-                self.sources.points = frame.sources
-                self.sources.point_size = 0.7 * frame.marker_size
-            self.sources.visible = has_s
-            has_p = len(frame.picked) > 0
+            has_p = self.show_picked and len(frame.picked) > 0
             if has_p:
                 self.picked.points = frame.picked
                 self.picked.point_size = 2.5 * frame.marker_size

@@ -136,3 +136,111 @@ def test_a_degenerate_ray_is_refused():
         ray_mesh_hit(V, F, [0, 0, 1], [0, 0, 0])
     with pytest.raises(ValueError, match="finite"):
         ray_mesh_hit(V, F, [np.nan, 0, 1], [0, 0, 1])
+
+
+# ---------------------------------------------------------------- brush and box selection
+
+from cabbage.app.picking import (  # noqa: E402
+    Camera,
+    box_select,
+    box_select_reference,
+    brush_vertices,
+)
+
+
+def _look_down_z(position=(0.5, 0.5, -3.0), fov=0.8, aspect=1.5) -> Camera:
+    return Camera(position, (1.0, 0.0, 0.0, 0.0), fov, aspect)  # looks along +z, y down
+
+
+def test_camera_projection_and_rays_agree():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.standard_normal(4)
+        cam = Camera(tuple(rng.standard_normal(3)), tuple(q / np.linalg.norm(q)),
+                     float(rng.uniform(0.3, 1.5)), float(rng.uniform(0.5, 2.0)))
+        x, y = rng.uniform(0, 1, 2)
+        o, d = cam.ray(x, y)
+        S = cam.project((o + 7.0 * d)[None])[0]
+        np.testing.assert_allclose(S, [x, y, 7.0 * d @ cam.rotation()[:, 2]], atol=1e-9)
+        R = cam.rotation()
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    # the image's top edge is -y in the camera frame (OpenCV): a point above the axis is high up
+    cam = _look_down_z((0.0, 0.0, -5.0))
+    assert cam.project(np.array([[0.0, -1.0, 0.0]]))[0, 1] < 0.5
+
+
+def _two_layers():
+    """A unit square in front (z = 0) over a larger square behind it (z = 1)."""
+    Vf, Ff = _grid(11)
+    Vb, Fb = _grid(31)
+    Vb = Vb * 3.0 - np.array([1.0, 1.0, 0.0])
+    Vb[:, 2] = 1.0
+    return np.vstack([Vf, Vb]), np.vstack([Ff, Fb + len(Vf)]), len(Vf)
+
+
+def test_box_select_takes_the_front_layer_and_the_uncovered_part_of_the_back():
+    V, F, n_front = _two_layers()
+    cam = _look_down_z()
+    got = box_select(V, F, cam, (0.0, 0.0), (1.0, 1.0), image_height=400)
+    ref = box_select_reference(V, F, cam, (0.0, 0.0), (1.0, 1.0))
+    front = got[got < n_front]
+    assert len(front) == n_front  # every front vertex is visible
+    back = V[got[got >= n_front]]
+    # a back vertex seen through the front square would project into the square: none may
+    covered = (back[:, 0] > 0.02) & (back[:, 0] < 0.98) & (back[:, 1] > 0.02) & (back[:, 1] < 0.98)
+    assert not covered.any()
+    assert len(back) > 100  # the uncovered rim of the back square is taken
+    # the ray-cast reference agrees but for grazing lines of sight along the front square's edge
+    odd = np.asarray(sorted(set(got) ^ set(ref)), dtype=np.int64)
+    seen_at = 0.5 + 0.75 * (V[odd, :2] - 0.5)  # where the line of sight crosses z = 0
+    to_edge = np.minimum(np.abs(seen_at), np.abs(seen_at - 1.0)).min(axis=1)
+    assert len(odd) <= 4 and (to_edge < 0.02).all()
+    # a small box inside the front square takes only front vertices, and only inside the box
+    S = cam.project(V)
+    small = box_select(V, F, cam, (0.45, 0.4), (0.6, 0.6), image_height=400)
+    assert len(small) > 3 and (small < n_front).all()
+    assert ((S[small, 0] >= 0.45) & (S[small, 0] <= 0.6)).all()
+    assert len(box_select(V, F, cam, (0.0, 0.0), (0.01, 0.01))) == 0
+
+
+def test_box_select_agrees_with_ray_casting_on_a_grown_sheet():
+    from cabbage.scene import Scene
+
+    sim = Scene(shape="disk").build()
+    sim.run(max_vertices=3000)
+    s = sim.snapshot()
+    centre = s.V.mean(axis=0)
+    radius = float(np.linalg.norm(s.V - centre, axis=1).max())
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        direction = rng.standard_normal(3)
+        direction /= np.linalg.norm(direction)
+        position = centre - 3.0 * radius * direction
+        # camera looking at the centre: z axis along `direction`
+        z = direction
+        x = np.cross([0.0, 0.0, 1.0], z)
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R = np.column_stack([x, y, z])
+        from scipy.spatial.transform import Rotation
+
+        xyzw = Rotation.from_matrix(R).as_quat()
+        cam = Camera(tuple(position), (xyzw[3], *xyzw[:3]), 0.7, 1.4)
+        got = set(box_select(s.V, s.F, cam, (0.3, 0.3), (0.7, 0.7), image_height=700))
+        ref = set(box_select_reference(s.V, s.F, cam, (0.3, 0.3), (0.7, 0.7)))
+        assert len(ref) > 50 and len(got ^ ref) <= 0.03 * len(ref), seed
+        S = cam.project(s.V)
+        inside = (S[:, 0] > 0.3) & (S[:, 0] < 0.7) & (S[:, 1] > 0.3) & (S[:, 1] < 0.7)
+        assert len(ref) < inside.sum()  # the sheet hides part of itself
+
+
+def test_brush_takes_the_ball_but_not_a_layer_passing_close_by():
+    V, F = _grid(21)  # spacing 0.05
+    picked = brush_vertices(V, F, centre=220, radius=0.12)  # centre vertex (0.5, 0.5)
+    d = np.linalg.norm(V - V[220], axis=1)
+    assert set(picked) == set(np.flatnonzero(d <= 0.12)) and len(picked) > 9
+    assert list(brush_vertices(V, F, 220, 0.0)) == [220]
+    # a second sheet 0.05 above is inside the ball but not connected to it
+    V2 = np.vstack([V, V + [0.0, 0.0, 0.05]])
+    F2 = np.vstack([F, F + len(V)])
+    assert set(brush_vertices(V2, F2, 220, 0.12)) == set(picked)
