@@ -173,7 +173,7 @@ def _two_layers():
     """A unit square in front (z = 0) over a larger square behind it (z = 1)."""
     Vf, Ff = _grid(11)
     Vb, Fb = _grid(31)
-    Vb = Vb * 3.0 - np.array([1.0, 1.0, 0.0])
+    Vb = Vb * 3.0 - np.array([1.0123, 1.0371, 0.0])  # no line of sight along a front edge
     Vb[:, 2] = 1.0
     return np.vstack([Vf, Vb]), np.vstack([Ff, Fb + len(Vf)]), len(Vf)
 
@@ -190,11 +190,7 @@ def test_box_select_takes_the_front_layer_and_the_uncovered_part_of_the_back():
     covered = (back[:, 0] > 0.02) & (back[:, 0] < 0.98) & (back[:, 1] > 0.02) & (back[:, 1] < 0.98)
     assert not covered.any()
     assert len(back) > 100  # the uncovered rim of the back square is taken
-    # the ray-cast reference agrees but for grazing lines of sight along the front square's edge
-    odd = np.asarray(sorted(set(got) ^ set(ref)), dtype=np.int64)
-    seen_at = 0.5 + 0.75 * (V[odd, :2] - 0.5)  # where the line of sight crosses z = 0
-    to_edge = np.minimum(np.abs(seen_at), np.abs(seen_at - 1.0)).min(axis=1)
-    assert len(odd) <= 4 and (to_edge < 0.02).all()
+    assert set(got) == set(ref)  # the ray-cast reference agrees
     # a small box inside the front square takes only front vertices, and only inside the box
     S = cam.project(V)
     small = box_select(V, F, cam, (0.45, 0.4), (0.6, 0.6), image_height=400)
