@@ -293,6 +293,11 @@ class Controller:
         """Increases with every published snapshot."""
         return self._version
 
+    def latest(self) -> tuple[Snapshot, int, Shown]:
+        """The newest snapshot, its version and which state it is, read together."""
+        with self._cond:
+            return self._snapshot, self._version, self._shown
+
     @property
     def steps_per_second(self) -> float:
         """Steps per wall-clock second over the last few seconds (0 when idle)."""
@@ -331,6 +336,7 @@ class Controller:
             "bytes": h.nbytes,
             "budget": h.budget_bytes,
             "spacing": h.spacing(bid),
+            "lineage": list(h.lineage(bid)),
             "undo": self.undo_label,
             "max_vertices": self._max_vertices,
         }

@@ -374,6 +374,12 @@ class EngineProcess:
         """Increases with every snapshot received."""
         return self._version
 
+    def latest(self) -> tuple[Snapshot, int, Shown]:
+        """The newest snapshot, its version and which state it is, read together."""
+        with self._cond:
+            assert self._snapshot is not None and self._shown is not None
+            return self._snapshot, self._version, self._shown
+
     @property
     def undo_label(self) -> str | None:
         """What Undo would revert (None: nothing)."""

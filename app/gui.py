@@ -8,6 +8,7 @@ out; :mod:`cabbage.app.main` connects the handles to the controller.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -95,17 +96,45 @@ def quality_of(params: Params) -> str | None:
 #: Labels of the download buttons (one button group).
 DOWNLOADS: tuple[str, ...] = ("PLY", "OBJ", "GLB", "TOML", "PNG", "3DM")
 
+#: Where the shipped scenes live (the repository's ``assets/scenes``).
+SCENE_DIR = Path(__file__).resolve().parent.parent / "assets" / "scenes"
+
+#: The scene dropdown's entry that loads nothing.
+NO_SCENE = "(choose a scene)"
+
+
+def scene_library(folder: Path = SCENE_DIR) -> dict[str, Path]:
+    """The shipped scenes by name (file stem), sorted; empty when the folder is missing."""
+    if not folder.is_dir():
+        return {}
+    return {p.stem: p for p in sorted(folder.glob("*.toml"))}
+
+
+def slider_label_of(field: str) -> str:
+    """The panel label of a parameter (its slider's label, else the field name spelled out)."""
+    for specs in SLIDERS.values():
+        for spec in specs:
+            if spec.field == field:
+                return spec.label
+    return field.replace("_", " ")
+
 
 @dataclasses.dataclass
 class GuiHandles:
     """Every control of the panel."""
 
-    status: Any  # markdown: "step 120 · 2,431 vertices · 48 sources · 1 picked"
-    rates: Any  # markdown: steps/s, frames/s, message size, quality numbers
+    rates: Any  # markdown: steps/s and the quality numbers (each tab has its own status line)
     message: Any  # markdown: the last warning or error, or the last info
     play: Any  # button, "Play" / "Pause"
     step: Any  # button
     reset: Any  # button
+    undo: Any  # button, "Undo ..." naming the change it reverts
+    history: Any  # slider over the kept steps of the lineage on show
+    branch: Any  # dropdown of the history's branches
+    history_info: Any  # markdown: kept states, spacing, memory, what the shown state was grown with
+    history_mb: Any  # number, the memory budget in MB
+    scene: Any  # dropdown of the shipped scenes
+    scene_upload: Any  # upload button for a scene TOML
     steps_per_frame: Any  # slider
     max_vertices: Any  # number
     quality: Any  # dropdown standard / preview / final
@@ -114,10 +143,13 @@ class GuiHandles:
     upload: Any  # upload button
     sources: Any  # dropdown boundary / picked / both
     clear_picks: Any  # button
+    box_pick: Any  # button: the next box dragged on the canvas picks
+    box_unpick: Any  # button: the next box dragged on the canvas unpicks
+    brush: Any  # slider, click brush radius in mean edge lengths
     params: dict[str, Any]  # Params field -> slider
     colouring: Any  # dropdown
     show_boundary: Any  # checkbox
-    show_sources: Any  # checkbox
+    show_picked: Any  # checkbox
     legend: Any  # html colour bar
     follow: Any  # checkbox: zoom out as the mesh grows
     frame_camera: Any  # button
@@ -142,7 +174,8 @@ def empty_plot_data(series: int) -> tuple[np.ndarray, ...]:
 
 
 def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int,
-              shape: str, seed: int | None, sources: str) -> GuiHandles:
+              shape: str, seed: int | None, sources: str,
+              history_mb: float = 1000.0) -> GuiHandles:
     """Lay out the panel on ``server.gui`` with the given initial values.
 
     Parameters
@@ -156,6 +189,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
     seed : int or None
     sources : str
         Initial growth-source mode.
+    history_mb : float
+        Memory budget of the history, MB.
 
     Returns
     -------
@@ -163,7 +198,6 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
     """
     gui = server.gui
     server.gui.configure_theme(control_width="medium", show_share_button=False)
-    status = gui.add_markdown("step 0 · 0 vertices · 0 sources · 0 picked")
     rates = gui.add_markdown("")
     message = gui.add_markdown("")
     with gui.add_folder("Run"):
@@ -172,6 +206,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
                               hint="Run one step (while paused)")
         reset = gui.add_button("Reset", icon="refresh",
                                hint="Start over from the chosen initial shape")
+        undo = gui.add_button("Undo", icon="arrow-back-up", disabled=True,
+                              hint="Revert the last change to a setting or to the picks")
         steps_per_frame_h = gui.add_slider(
             "steps per frame", min=1, max=20, step=1, initial_value=steps_per_frame,
             hint="Simulation steps between two updates of the view",
@@ -183,7 +219,31 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         quality_h = gui.add_dropdown("quality", QUALITY_MODES,
                                      initial_value=quality_of(params) or "standard",
                                      hint=QUALITY_HINT)
+    with gui.add_folder("History"):
+        history = gui.add_slider(
+            "history", min=0, max=1, step=1, initial_value=0,
+            hint="Show an earlier state of the run (pauses); Play grows on from the state shown",
+        )
+        branch = gui.add_dropdown(
+            "branch", ("#1",), initial_value="#1",
+            hint="Growing on from an earlier state starts a branch; the later states stay "
+            "in theirs. Pick one to show its newest state",
+        )
+        history_info = gui.add_markdown("")
+        history_mb_h = gui.add_number(
+            "memory (MB)", initial_value=history_mb, min=10, max=1_000_000, step=10,
+            hint="Memory the kept states may take; beyond it earlier states are thinned out",
+        )
+    library = scene_library()
     with gui.add_folder("Initial shape"):
+        scene = gui.add_dropdown(
+            "scene", (NO_SCENE, *library), initial_value=NO_SCENE,
+            hint="Start one of the shipped scenes (assets/scenes), with its schedule",
+        )
+        scene_upload = gui.add_upload_button(
+            "Upload scene", icon="file-upload", mime_type=".toml",
+            hint="Start a scene file (TOML): shape or inline mesh, parameters, picks, schedule",
+        )
         shape_h = gui.add_dropdown("shape", SHAPES, initial_value=shape,
                                    hint="Built-in initial surface used by Reset")
         seed_h = gui.add_number(
@@ -200,6 +260,20 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
             hint="Growth sources: the boundary, the vertices you click, or both",
         )
         clear_picks = gui.add_button("Clear picked sources", icon="eraser")
+        box_pick = gui.add_button(
+            "Box pick", icon="box-multiple",
+            hint="Then drag a box on the canvas: every visible vertex in it becomes a picked "
+            "source (Shift-drag removes instead)",
+        )
+        box_unpick = gui.add_button(
+            "Box unpick", icon="box-off",
+            hint="Then drag a box on the canvas: the visible picked vertices in it are dropped",
+        )
+        brush = gui.add_slider(
+            "brush radius", min=0.0, max=10.0, step=0.5, initial_value=0.0,
+            hint="A click picks (or unpicks) every vertex this many mean edge lengths around "
+            "the one hit; 0: just that vertex",
+        )
         sliders = {s.field: _slider_for(gui, s, getattr(params, s.field))
                    for s in SLIDERS["Growth"]}
     for folder in ("Forces", "Integration"):
@@ -210,8 +284,11 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         colouring = gui.add_dropdown("colour by", tuple(COLOURINGS),
                                      initial_value="growth factor")
         legend = gui.add_html("")
-        show_boundary = gui.add_checkbox("boundary edges", initial_value=True)
-        show_sources = gui.add_checkbox("growth sources", initial_value=True)
+        show_boundary = gui.add_checkbox(
+            "boundary edges", initial_value=True,
+            hint="Orange where the boundary grows (a source), grey where it does not")
+        show_picked = gui.add_checkbox("picked sources", initial_value=True,
+                                       hint="The vertices you picked, as red dots")
         follow = gui.add_checkbox("follow growth", initial_value=True,
                                   hint="Zoom out as the mesh grows (keeps your view direction)")
         frame_camera = gui.add_button("Frame mesh", icon="focus-2",
@@ -239,11 +316,14 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
                                   hint="Record the scene as it grows, for playback in a browser")
         download_recording = gui.add_button("Download recording", icon="movie", disabled=True)
     return GuiHandles(
-        status=status, rates=rates, message=message, play=play, step=step, reset=reset,
+        rates=rates, message=message, play=play, step=step, reset=reset, undo=undo,
+        history=history, branch=branch, history_info=history_info, history_mb=history_mb_h,
+        scene=scene, scene_upload=scene_upload, box_pick=box_pick, box_unpick=box_unpick,
+        brush=brush,
         steps_per_frame=steps_per_frame_h, max_vertices=max_vertices_h, quality=quality_h,
         shape=shape_h,
         seed=seed_h, upload=upload, sources=sources_h, clear_picks=clear_picks, params=sliders,
-        colouring=colouring, show_boundary=show_boundary, show_sources=show_sources,
+        colouring=colouring, show_boundary=show_boundary, show_picked=show_picked,
         legend=legend, follow=follow, frame_camera=frame_camera, plot_vertices=plot_vertices,
         plot_quality=plot_quality, downloads=downloads, cad_thickness=cad_thickness,
         record=record,

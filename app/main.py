@@ -1,11 +1,17 @@
-"""The Cabbage web app: a viser server, a simulation thread and a display thread.
+"""The Cabbage web app: a viser server, the simulation, a display thread and one feeder per tab.
 
-* The **simulation thread** loops over :meth:`Controller.advance`: apply the commands the panel
-  recorded, step while playing, publish a snapshot.
-* The **display thread** takes the newest snapshot (skipping any it had no time for), builds a
-  :class:`~cabbage.app.view.Frame` and assigns it to the persistent scene nodes, then updates the
-  status line, rates and plots.  viser itself drops stale updates for a slow browser, so a slow
-  tab gets the latest frame, not a backlog.
+* The **simulation** runs in a child process (:mod:`cabbage.app.engine`) or, for tests, in a
+  thread that loops over :meth:`Controller.advance`: apply the commands the panel recorded,
+  step while playing, keep the state in the history, publish a snapshot.
+* The **display thread** takes the newest snapshot, builds one compact
+  :class:`~cabbage.app.view.Frame` from it (only when some tab is ready for one) and updates
+  the server-wide panel: colour bar, quality numbers, plots, the History folder.
+* Every **browser tab** has its own scene nodes and status line and a feeder thread
+  (:class:`Tab`): it sends the newest frame, then waits until the tab has taken it in -- a
+  round trip through the tab's message queue (a ``localStorage`` read, answered only after the
+  frame's messages before it were applied) -- before it sends the next.  A slow tab therefore
+  gets fewer frames, never a backlog: every tab shows a state at most one frame behind the
+  engine, however many are open and however slow each renders.
 * Panel callbacks (viser's thread pool) only talk to the controller, which never blocks them on
   a step.
 
@@ -14,15 +20,18 @@ Every control lives on the server-wide GUI, so several tabs watch and steer one 
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
 import viser
-from cabbage.app.controller import Controller, Event, status_line
+from cabbage.app.controller import Controller, Event, Shown, pick_vertex_id, status_line
 from cabbage.app.engine import EngineProcess
 from cabbage.app.export import (
     cad_3dm_bytes,
@@ -32,19 +41,32 @@ from cabbage.app.export import (
     ply_bytes,
     png_bytes,
 )
-from cabbage.app.gui import GuiHandles, build_gui, quality_changes, quality_of
-from cabbage.app.view import Frame, MeshView, build_frame
+from cabbage.app.gui import (
+    NO_SCENE,
+    GuiHandles,
+    build_gui,
+    quality_changes,
+    quality_of,
+    scene_library,
+    slider_label_of,
+)
+from cabbage.app.picking import Camera, box_select, brush_vertices
+from cabbage.app.view import Frame, MeshView, build_frame, configure_scene, mesh_stats
 
-from cabbage.errors import CabbageError, MeshError
+from cabbage.errors import CabbageError, MeshError, ParameterError
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
-__all__ = ["App", "History", "read_uploaded_mesh"]
+__all__ = ["App", "PlotSeries", "Tab", "read_uploaded_mesh", "read_uploaded_scene"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
 _POLL = 0.25
-#: The display thread pushes at most this many frames per second.
+#: The display thread builds at most this many frames per second.
 MAX_FPS = 30.0
+#: Quality numbers, plots and the History folder are refreshed at most this often while growing.
+PANEL_PERIOD = 0.25
+#: A tab that has not taken a frame in within this many seconds gets the next one anyway.
+ACK_TIMEOUT = 10.0
 #: Recording: seconds of playback per recorded frame, and a cap on the recorded bytes.
 RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
@@ -98,48 +120,208 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
     return np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
 
 
-class History:
-    """Per-frame series for the plots: step, vertex count, face quality, mean θ²."""
+def read_uploaded_scene(name: str, content: bytes) -> Scene:
+    """Parse and check an uploaded scene file (TOML).
+
+    Raises
+    ------
+    ParameterError
+        Not a ``.toml`` file, empty, too large, not UTF-8 text, not a valid scene, or naming a
+        mesh file (an upload cannot bring it along; the app's TOML download has the mesh
+        inline).
+    """
+    if not name.lower().endswith(".toml"):
+        raise ParameterError(f"{name!r}: a scene file ends in .toml")
+    if not content:
+        raise ParameterError(f"{name!r} is empty")
+    if len(content) > UPLOAD_MAX_BYTES:
+        raise ParameterError(f"{name!r} is larger than {UPLOAD_MAX_BYTES // 1_000_000} MB")
+    try:
+        text = content.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ParameterError(f"{name!r} is not a UTF-8 text file") from None
+    try:
+        scene = Scene.from_toml(text)
+    except CabbageError as err:
+        raise ParameterError(f"{name!r}: {err}") from None
+    if scene.mesh is not None:
+        raise ParameterError(
+            f"{name!r} names the mesh file {scene.mesh!r}, which an upload cannot bring along; "
+            "upload a scene with the mesh inline (the app's TOML download) or start the app "
+            "with --scene")
+    return scene
+
+
+class PlotSeries:
+    """Per-branch series for the plots: step, vertex count, face quality, mean θ²."""
 
     def __init__(self, max_points: int = 600) -> None:
         self.max_points = max_points
-        self._rows: list[tuple[float, float, float, float]] = []
+        self._rows: dict[int, list[tuple[float, float, float, float]]] = {}
 
     def clear(self) -> None:
-        """Forget every point (after a reset)."""
-        self._rows = []
+        """Forget every point."""
+        self._rows = {}
 
-    def add(self, frame: Frame) -> None:
-        """Append a frame's numbers (a repeated step replaces the last point)."""
-        row = (float(frame.step), float(frame.n_vertices), frame.mean_face_quality,
-               frame.mean_dihedral_sq)
-        if self._rows and self._rows[-1][0] == row[0]:
-            self._rows[-1] = row
-        else:
-            self._rows.append(row)
-        if len(self._rows) > self.max_points:
-            self._rows = self._rows[::2]  # keep the whole run, at half the resolution
+    def add(self, branch: int, step: int, n_vertices: int, quality: float,
+            dihedral_sq: float) -> None:
+        """Append a point to ``branch`` (a repeated or earlier step drops the points after it,
+        as a branch only grows forward)."""
+        rows = self._rows.setdefault(branch, [])
+        while rows and rows[-1][0] >= step:
+            rows.pop()
+        rows.append((float(step), float(n_vertices), quality, dihedral_sq))
+        if len(rows) > self.max_points:
+            self._rows[branch] = rows[::2]  # keep the whole branch, at half the resolution
 
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """``(steps, vertices, face quality, mean θ²)`` as float64 arrays."""
-        if not self._rows:
+    def arrays(self, lineage: list[tuple[int, int | None]] | None = None,
+               upto: int | None = None) -> tuple[np.ndarray, ...]:
+        """``(steps, vertices, face quality, mean θ²)`` along a history lineage (``(branch,
+        upper step)`` pairs, deepest first; default: every branch), up to step ``upto``."""
+        if lineage is None:
+            lineage = [(b, None) for b in self._rows]
+        taken: dict[float, tuple[float, float, float, float]] = {}
+        for b, limit in lineage:
+            for row in self._rows.get(b, ()):
+                if (limit is None or row[0] <= limit) and row[0] not in taken:
+                    taken[row[0]] = row
+        rows = [taken[k] for k in sorted(taken) if upto is None or k <= upto]
+        if not rows:
             return tuple(np.zeros(1) for _ in range(4))
-        return tuple(np.asarray(col, dtype=np.float64) for col in zip(*self._rows, strict=True))
+        return tuple(np.asarray(col, dtype=np.float64) for col in zip(*rows, strict=True))
 
 
 @dataclasses.dataclass
 class _Shown:
-    """What the display thread pushed last."""
+    """What the display thread built last."""
 
     snapshot: Snapshot | None = None
     frame: Frame | None = None
+    shown: Shown | None = None
     version: int = 0
     frames: int = 0
     frame_times: list[float] = dataclasses.field(default_factory=list)
 
 
+class _FrameBox:
+    """The newest frame, handed from the display thread to the tabs' feeders."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self.item: tuple[int, Frame, Snapshot, Shown | None] | None = None
+
+    def put(self, version: int, frame: Frame, snap: Snapshot, shown: Shown | None) -> None:
+        with self._cond:
+            self.item = (version, frame, snap, shown)
+            self._cond.notify_all()
+
+    def wait(self, newer_than: int, timeout: float):
+        with self._cond:
+            if self.item is None or self.item[0] <= newer_than:
+                self._cond.wait(timeout)
+            if self.item is None or self.item[0] <= newer_than:
+                return None
+            return self.item
+
+    def wake(self) -> None:
+        with self._cond:
+            self._cond.notify_all()
+
+
+class Tab:
+    """One browser tab: its own mesh nodes and status line, fed one frame at a time.
+
+    The feeder thread sends the newest frame, then reads a ``localStorage`` key of the tab:
+    the tab answers only after it has applied the messages queued before the request, so the
+    answer means the frame is in.  Only then does the next frame go out.
+    """
+
+    def __init__(self, app: App, client: Any) -> None:
+        self.app = app
+        self.client = client
+        self.view = MeshView(client)
+        self.view.show_picked = app.show_picked
+        self.status = client.gui.add_markdown("step 0 · 0 vertices · 0 sources · 0 picked",
+                                              order=-1.0)
+        self.snapshot: Snapshot | None = None  # what the tab shows (for clicks and boxes)
+        self.shown: Shown | None = None
+        self.frame: Frame | None = None
+        self.sent_version = 0
+        self.busy = False
+        self.box: str | None = None  # an armed box selection: "pick" or "unpick"
+        self.ack_times: collections.deque[float] = collections.deque(maxlen=120)
+        #: (step shown, when the engine published it, when the tab took it in)
+        self.acks: collections.deque[tuple[int, float, float]] = collections.deque(maxlen=4000)
+        self._stop = threading.Event()
+        self.view.mesh.on_click(app._on_mesh_click)
+        self._thread = threading.Thread(target=self._run, name=f"cabbage-tab-{client.client_id}",
+                                        daemon=True)
+        self._thread.start()
+
+    @property
+    def fps(self) -> float:
+        """Frames this tab took in per second over the last three seconds."""
+        now = time.monotonic()
+        recent = [t for t in self.ack_times if now - t < 3.0]
+        return (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 2 else 0.0
+
+    def close(self) -> None:
+        """Stop feeding (the tab went away)."""
+        self._stop.set()
+        self.app._frames.wake()
+
+    def _run(self) -> None:
+        app = self.app
+        while not self._stop.is_set() and not app._stop.is_set():
+            item = app._frames.wait(self.sent_version, _POLL)
+            if item is None:
+                continue
+            version, frame, snap, shown = item
+            self.busy = True
+            try:
+                self.view.show(frame)
+                self.status.content = app._tab_status(self, frame, snap, shown)
+                self.sent_version = version
+                self.client.local_storage.get_item("cabbage-frame", timeout=ACK_TIMEOUT)
+            except TimeoutError:
+                pass  # a very slow tab: it gets the next frame anyway
+            except Exception:
+                break  # the tab disconnected
+            finally:
+                self.busy = False
+                app._tab_ready()
+            now = time.monotonic()
+            self.snapshot, self.shown, self.frame = snap, shown, frame
+            self.ack_times.append(now)
+            if shown is not None:
+                self.acks.append((shown.step, shown.time, now))
+
+
+class _Recorder:
+    """Records the frames into a scene serializer of a private viser server (no browser ever
+    connects to it), so that the tabs' own nodes stay per-tab."""
+
+    def __init__(self) -> None:
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        configure_scene(self.server.scene)
+        self.view = MeshView(self.server)
+        self.serializer = self.server.get_scene_serializer()
+        self.bytes = 0
+
+    def add(self, frame: Frame) -> None:
+        self.view.show(frame)
+        self.serializer.insert_sleep(RECORD_FRAME_SECONDS)
+        self.bytes += len(frame.glb)
+
+    def html(self) -> str:
+        return self.serializer.as_html()
+
+    def close(self) -> None:
+        self.server.stop()
+
+
 class App:
-    """The running app: server, controller, view, panel and the two worker threads.
+    """The running app: server, controller, panel, display thread and one feeder per tab.
 
     Parameters
     ----------
@@ -156,6 +338,8 @@ class App:
     engine : {"process", "thread"}
         Run the simulation in a child process (the default: the engine cannot stall the web
         server) or in a thread of this process (tests that call the controller directly).
+    history_mb : float
+        Memory budget of the history in MB (default 1000: 1 GB).
     """
 
     def __init__(
@@ -168,40 +352,56 @@ class App:
         max_vertices: int = 30_000,
         verbose: bool = False,
         engine: str = "process",
+        history_mb: float = 1000.0,
     ) -> None:
         scene = scene or Scene()
         if engine not in ("process", "thread"):
             raise ValueError(f"engine must be 'process' or 'thread', got {engine!r}")
         self.engine = engine
+        history_bytes = int(history_mb * 1e6)
         if engine == "process":
             self.controller: Controller | EngineProcess = EngineProcess(
                 scene, steps_per_frame=steps_per_frame, max_vertices=max_vertices,
-                playing=playing)
+                playing=playing, history_bytes=history_bytes)
         else:
             self.controller = Controller(scene, steps_per_frame=steps_per_frame,
-                                         max_vertices=max_vertices, playing=playing)
+                                         max_vertices=max_vertices, playing=playing,
+                                         history_bytes=history_bytes)
         self.server = viser.ViserServer(host=host, port=port, label="Cabbage", verbose=verbose)
-        self.view = MeshView(self.server)
+        configure_scene(self.server.scene)
         p = self.controller.params
         self.gui: GuiHandles = build_gui(
             self.server, p, steps_per_frame=steps_per_frame, max_vertices=max_vertices,
             shape=scene.shape or "disk", seed=scene.shape_seed, sources=p.sources,
+            history_mb=history_mb,
         )
-        self.history = History()
+        self.plots = PlotSeries()
         self._shown = _Shown()
+        self._frames = _FrameBox()
+        self._tabs: dict[int, Tab] = {}
+        self._tabs_lock = threading.Lock()
+        self._ready = threading.Condition()
         self._colouring = "growth factor"
+        self.show_boundary = True
+        self.show_picked = True
         self._redraw = threading.Event()
         self._reframe = True
         self._framed_radius = np.inf
-        self._recorder: Any = None
+        self._recorder: _Recorder | None = None
         self._cad_pool: Any = None
-        self._recorded_bytes = 0
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._message_text = ""
+        self._stats: dict[str, float] = {}
+        self._stats_time = -np.inf
+        self._panel_time = -np.inf
+        self._local = threading.local()  # marks panel values set by the app, not a user
+        self._library = scene_library()
         #: the panel's shape and seed when the current run started
         self._panel_start = (self.gui.shape.value, scene.shape_seed)
         self.controller.subscribe(self._on_event)
+        self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(self._on_disconnect)
         self._wire()
         self._sync_play()
 
@@ -218,6 +418,12 @@ class App:
         host = "127.0.0.1" if host in ("0.0.0.0", "") else host
         return f"http://{host}:{self.port}"
 
+    @property
+    def tabs(self) -> list[Tab]:
+        """The connected browser tabs."""
+        with self._tabs_lock:
+            return list(self._tabs.values())
+
     def start(self) -> App:
         """Start the simulation and display threads (returns ``self``)."""
         loops = [("cabbage-view", self._view_loop)]
@@ -230,14 +436,19 @@ class App:
         return self
 
     def stop(self) -> None:
-        """Stop both threads and the server."""
+        """Stop the threads, the simulation and the server."""
         self._stop.set()
         self.controller.close()
         self._redraw.set()
+        self._frames.wake()
+        for tab in self.tabs:
+            tab.close()
         for t in self._threads:
             t.join(timeout=30)
         if self._cad_pool is not None:
             self._cad_pool.shutdown(wait=False, cancel_futures=True)
+        if self._recorder is not None:
+            self._recorder.close()
         self.server.stop()
 
     def serve_forever(self) -> None:
@@ -248,6 +459,18 @@ class App:
                 time.sleep(0.5)
         finally:
             self.stop()
+
+    def _on_connect(self, client: Any) -> None:
+        tab = Tab(self, client)
+        with self._tabs_lock:
+            self._tabs[client.client_id] = tab
+        self._frames.wake()
+
+    def _on_disconnect(self, client: Any) -> None:
+        with self._tabs_lock:
+            tab = self._tabs.pop(client.client_id, None)
+        if tab is not None:
+            tab.close()
 
     # ------------------------------------------------------------------ worker threads
     def _sim_loop(self) -> None:
@@ -263,6 +486,23 @@ class App:
                 c.pause()
                 self._show_message("error", f"simulation stopped: {type(err).__name__}: {err}")
 
+    def _tab_ready(self) -> None:
+        with self._ready:
+            self._ready.notify_all()
+
+    def _wait_for_a_free_tab(self, timeout: float) -> None:
+        """Build a frame only when a tab can take it (or none is open): no wasted frames."""
+        deadline = time.monotonic() + timeout
+        with self._ready:
+            while not self._stop.is_set():
+                tabs = self.tabs
+                if not tabs or any(not t.busy for t in tabs):
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                self._ready.wait(min(left, 0.05))
+
     def _view_loop(self) -> None:
         c = self.controller
         while not self._stop.is_set():
@@ -270,61 +510,80 @@ class App:
             redraw = self._redraw.is_set()
             if got is None and not redraw:
                 self._update_rates()
+                if time.monotonic() - self._panel_time > 1.0:
+                    self._sync_panel()
                 continue
+            self._wait_for_a_free_tab(2.0)
             self._redraw.clear()
-            if got is not None:
-                snap, version = got
-            else:
-                snap, version = c.snapshot, c.version
+            snap, version, shown = c.latest()
             t0 = time.perf_counter()
             try:
-                self._display(snap, version)
+                self._display(snap, version, shown)
             except Exception as err:
                 self._show_message("error", f"display failed: {type(err).__name__}: {err}")
             spare = 1.0 / MAX_FPS - (time.perf_counter() - t0)
             if spare > 0:
                 time.sleep(spare)
 
-    def _display(self, snap: Snapshot, version: int) -> None:
-        frame = build_frame(snap, self._colouring)
-        self.view.show(frame)
+    def _display(self, snap: Snapshot, version: int, shown: Shown | None = None) -> None:
+        shown = shown or getattr(self.controller, "shown", None)
+        mode = shown.params.sources if shown is not None else None
+        frame = build_frame(snap, self._colouring, boundary=self.show_boundary,
+                            sources_mode=mode)
+        self._frames.put(version, frame, snap, shown)
         s = self._shown
-        s.snapshot, s.frame, s.version = snap, frame, version
+        s.snapshot, s.frame, s.shown, s.version = snap, frame, shown, version
         s.frames += 1
-        s.frame_times = [t for t in s.frame_times if time.perf_counter() - t < 3.0]
-        s.frame_times.append(time.perf_counter())
-        self.gui.status.content = status_line(snap)
-        self.gui.legend.content = frame.legend
-        self.history.add(frame)
-        x, nv, q, th = self.history.arrays()
-        self.gui.plot_vertices.data = (x, nv)
-        self.gui.plot_quality.data = (x, q, th)
-        self._update_rates()
+        now = time.perf_counter()
+        s.frame_times = [t for t in s.frame_times if now - t < 3.0]
+        s.frame_times.append(now)
+        if self.gui.legend.content != frame.legend:
+            self.gui.legend.content = frame.legend
+        growing = self.controller.playing
+        if not growing or now - self._stats_time > PANEL_PERIOD:
+            self._stats_time = now
+            self._stats = mesh_stats(snap.V, snap.F, frame.twin)
+            if shown is not None and shown.live:
+                self.plots.add(shown.branch, frame.step, frame.n_vertices,
+                               self._stats["face_quality_mean"], self._stats["dihedral_sq_mean"])
+            self._update_plots(shown)
+            self._update_rates()
+            self._sync_panel()
         if self._reframe:
             self._reframe = False
             self.frame_camera(frame)
         else:
             self._follow(frame)
-        if self._recorder is not None:
-            self._recorder.insert_sleep(RECORD_FRAME_SECONDS)
-            self._recorded_bytes += len(frame.glb)
-            if self._recorded_bytes > RECORD_MAX_BYTES:
+        rec = self._recorder
+        if rec is not None:
+            rec.add(frame)
+            if rec.bytes > RECORD_MAX_BYTES:
                 self.gui.record.value = False
                 self._show_message("warning", "recording stopped at its size limit")
 
+    def _update_plots(self, shown: Shown | None) -> None:
+        info = self.controller.history_info()
+        lineage = info.get("lineage") if info else None
+        upto = None if shown is None or shown.live else shown.step
+        x, nv, q, th = self.plots.arrays(lineage, upto)
+        self.gui.plot_vertices.data = (x, nv)
+        self.gui.plot_quality.data = (x, q, th)
+
+    def _tab_status(self, tab: Tab, frame: Frame, snap: Snapshot, shown: Shown | None) -> str:
+        line = status_line(snap)
+        if shown is not None and not shown.live:
+            line += f" · earlier state (branch #{shown.branch})"
+        kb = len(frame.glb) / 1e3
+        per_vertex = len(frame.glb) / max(frame.n_vertices, 1)
+        return (f"{line}  \n{tab.fps:.1f} frames/s in this tab · {kb:,.0f} kB/frame "
+                f"({per_vertex:.0f} B/vertex before compression)")
+
     def _update_rates(self) -> None:
-        s = self._shown
-        now = time.perf_counter()
-        recent = [t for t in s.frame_times if now - t < 3.0]
-        fps = (len(recent) - 1) / (recent[-1] - recent[0]) if len(recent) > 2 else 0.0
-        f = s.frame
-        text = f"{self.controller.steps_per_second:.1f} steps/s · {fps:.1f} frames/s"
-        if f is not None:
-            text += (
-                f" · {len(f.glb) / 1e3:,.0f} kB/frame  \n"
-                f"face quality {f.mean_face_quality:.3f} · mean θ² {f.mean_dihedral_sq:.3g} rad²"
-                f" · valence {f.mean_valence:.2f}"
-            )
+        text = f"{self.controller.steps_per_second:.1f} steps/s"
+        st = self._stats
+        if st:
+            text += (f" · face quality {st['face_quality_mean']:.3f} · mean θ² "
+                     f"{st['dihedral_sq_mean']:.3g} rad² · valence {st['valence_mean']:.2f}")
         if text != self.gui.rates.content:
             self.gui.rates.content = text
 
@@ -385,9 +644,10 @@ class App:
         elif ev.kind == "params":
             self._sync_params()
         elif ev.kind == "reset":
-            self.history.clear()
             self._reframe = True
             self._sync_params()
+        elif ev.kind == "state":
+            self._sync_panel()
 
     def _sync_play(self) -> None:
         playing = self.controller.playing
@@ -395,19 +655,83 @@ class App:
         self.gui.play.icon = "player-pause" if playing else "player-play"
         self.gui.step.disabled = playing
 
+    @contextmanager
+    def _programmatic(self) -> Iterator[None]:
+        """Panel values set inside are the app following the engine, not a user's choice."""
+        self._local.active = True
+        try:
+            yield
+        finally:
+            self._local.active = False
+
+    def _by_user(self) -> bool:
+        return not getattr(self._local, "active", False)
+
     def _sync_params(self) -> None:
         p = self.controller.params
-        for name, slider in self.gui.params.items():
-            value = float(getattr(p, name))
-            if slider.value != value:
-                slider.min = min(slider.min, value)
-                slider.max = max(slider.max, value)
-                slider.value = value
-        if self.gui.sources.value != p.sources:
-            self.gui.sources.value = p.sources
-        mode = quality_of(p)
-        if mode is not None and self.gui.quality.value != mode:
-            self.gui.quality.value = mode
+        with self._programmatic():
+            for name, slider in self.gui.params.items():
+                value = float(getattr(p, name))
+                if slider.value != value:
+                    slider.min = min(slider.min, value)
+                    slider.max = max(slider.max, value)
+                    slider.value = value
+            if self.gui.sources.value != p.sources:
+                self.gui.sources.value = p.sources
+            mode = quality_of(p)
+            if mode is not None and self.gui.quality.value != mode:
+                self.gui.quality.value = mode
+
+    def _sync_panel(self) -> None:
+        """The History folder, the Undo button and the stop-at count follow the engine."""
+        self._panel_time = time.monotonic()
+        c, g = self.controller, self.gui
+        info = c.history_info()
+        if not info:
+            return
+        label = info.get("undo")
+        text = "Undo" if label is None else f"Undo {label}"
+        if g.undo.label != text:
+            g.undo.label = text
+        if g.undo.disabled != (label is None):
+            g.undo.disabled = label is None
+        with self._programmatic():
+            lo, hi = int(info["lo"]), int(info["hi"])
+            top = max(hi, lo + 1)
+            if g.history.min != lo or g.history.max != top:
+                g.history.min, g.history.max = lo, top
+            step = min(max(int(info["step"]), lo), top)
+            if g.history.value != step:
+                g.history.value = step
+            options = tuple(text for _, text in info["branches"])
+            if tuple(g.branch.options) != options:
+                g.branch.options = options
+            current = next((t for b, t in info["branches"] if b == info["branch"]), None)
+            if current is not None and g.branch.value != current:
+                g.branch.value = current
+            if int(g.max_vertices.value) != c.max_vertices:
+                g.max_vertices.value = c.max_vertices
+        g.history_info.content = self._history_text(info)
+
+    def _history_text(self, info: dict[str, Any]) -> str:
+        lo, hi = info["spacing"]
+        spacing = "every step" if hi <= 1 else (
+            f"every {lo} step{'s' if lo > 1 else ''}" if lo == hi else f"every {lo}–{hi} steps")
+        text = (f"{info['states']:,} states kept ({spacing}) · {info['bytes'] / 1e6:,.0f} of "
+                f"{info['budget'] / 1e6:,.0f} MB")
+        shown = self._shown.shown
+        if shown is not None and not shown.live:
+            text += (f"  \n**showing step {shown.step:,} of branch #{shown.branch}**: Play, "
+                     "Step or a pick grows on from it")
+            current = self.controller.params
+            diff = [f"{slider_label_of(k)} {getattr(shown.params, k):g} (now "
+                    f"{getattr(current, k):g})" for k in self.gui.params
+                    if getattr(shown.params, k) != getattr(current, k)]
+            if shown.params.sources != current.sources:
+                diff.append(f"sources {shown.params.sources} (now {current.sources})")
+            if diff:
+                text += "  \ngrown with " + ", ".join(diff)
+        return text
 
     # ------------------------------------------------------------------ callbacks
     def _wire(self) -> None:
@@ -419,8 +743,11 @@ class App:
 
         g.step.on_click(lambda _ev: c.request_step())
         g.reset.on_click(lambda _ev: self._reset_from_panel())
+        g.undo.on_click(lambda _ev: c.undo())
         g.clear_picks.on_click(lambda _ev: c.clear_picks())
         g.frame_camera.on_click(lambda _ev: self.frame_camera())
+        g.box_pick.on_click(lambda ev: self._arm_box(ev.client, "pick"))
+        g.box_unpick.on_click(lambda ev: self._arm_box(ev.client, "unpick"))
 
         @g.steps_per_frame.on_update
         def _(_ev) -> None:
@@ -428,7 +755,8 @@ class App:
 
         @g.max_vertices.on_update
         def _(ev) -> None:
-            self._guarded(lambda: c.set_max_vertices(int(g.max_vertices.value)), ev)
+            if self._by_user():
+                self._guarded(lambda: c.set_max_vertices(int(g.max_vertices.value)), ev)
 
         for name, slider in g.params.items():
             slider.on_update(self._param_callback(name, slider))
@@ -436,13 +764,31 @@ class App:
         @g.quality.on_update
         def _(ev) -> None:
             mode = str(g.quality.value)
-            if quality_of(c.params) != mode:
-                self._guarded(lambda: c.set_params(**quality_changes(mode)), ev)
+            if self._by_user() and quality_of(c.params) != mode:
+                self._guarded(lambda: c.set_params(undo_label="quality",
+                                                   **quality_changes(mode)), ev)
 
         @g.sources.on_update
         def _(ev) -> None:
-            if c.params.sources != g.sources.value:
+            if self._by_user() and c.params.sources != g.sources.value:
                 self._guarded(lambda: c.set_param("sources", g.sources.value), ev)
+
+        @g.history.on_update
+        def _(_ev) -> None:
+            if self._by_user():
+                info = c.history_info()
+                c.show_state(int(g.history.value), info.get("branch") if info else None)
+
+        @g.branch.on_update
+        def _(ev) -> None:
+            m = re.match(r"#(\d+)", str(g.branch.value))
+            if self._by_user() and m:
+                self._guarded(lambda: c.select_branch(int(m.group(1))), ev)
+
+        @g.history_mb.on_update
+        def _(ev) -> None:
+            self._guarded(lambda: c.set_history_bytes(int(float(g.history_mb.value) * 1e6)),
+                          ev)
 
         @g.colouring.on_update
         def _(_ev) -> None:
@@ -451,13 +797,25 @@ class App:
 
         @g.show_boundary.on_update
         def _(_ev) -> None:
-            self.view.show_boundary = bool(g.show_boundary.value)
+            self.show_boundary = bool(g.show_boundary.value)
             self._redraw.set()
 
-        @g.show_sources.on_update
+        @g.show_picked.on_update
         def _(_ev) -> None:
-            self.view.show_sources = bool(g.show_sources.value)
+            self.show_picked = bool(g.show_picked.value)
+            for tab in self.tabs:
+                tab.view.show_picked = self.show_picked
             self._redraw.set()
+
+        @g.scene.on_update
+        def _(ev) -> None:
+            if self._by_user() and g.scene.value != NO_SCENE:
+                self._load_library_scene(str(g.scene.value), ev.client)
+
+        @g.scene_upload.on_upload
+        def _(ev) -> None:
+            self._upload_scene(g.scene_upload.value.name, g.scene_upload.value.content,
+                               ev.client)
 
         @g.upload.on_upload
         def _(ev) -> None:
@@ -475,11 +833,6 @@ class App:
         def _(ev) -> None:
             self._download_recording(ev.client)
 
-        @self.view.mesh.on_click
-        def _(ev) -> None:
-            c.pick_ray(np.asarray(ev.ray_origin), np.asarray(ev.ray_direction),
-                       snapshot=self._shown.snapshot)
-
     def _guarded(self, fn: Callable[[], Any], ev: Any) -> bool:
         try:
             fn()
@@ -491,16 +844,104 @@ class App:
     def _param_callback(self, name: str, slider: Any) -> Callable[[Any], None]:
         def callback(ev: Any) -> None:
             value = float(slider.value)
-            if float(getattr(self.controller.params, name)) == value:
+            if not self._by_user() or float(getattr(self.controller.params, name)) == value:
                 return  # the panel catching up with the engine, not the user
-            if not self._guarded(lambda: self.controller.set_param(name, value), ev):
-                slider.value = float(getattr(self.controller.params, name))
+            if not self._guarded(lambda: self.controller.set_params(
+                    undo_label=slider_label_of(name), **{name: value}), ev):
+                with self._programmatic():
+                    slider.value = float(getattr(self.controller.params, name))
 
         return callback
 
+    # ------------------------------------------------------------------ picking
+    def _tab_of(self, client: Any) -> Tab | None:
+        with self._tabs_lock:
+            return self._tabs.get(getattr(client, "client_id", None))
+
+    def _on_mesh_click(self, ev: Any) -> None:
+        tab = self._tab_of(ev.client)
+        snap = (tab.snapshot if tab is not None else None) or self._shown.snapshot
+        if snap is None:
+            return
+        origin, direction = np.asarray(ev.ray_origin), np.asarray(ev.ray_direction)
+        vid = pick_vertex_id(snap, origin, direction)
+        if vid is None:
+            return
+        radius = float(self.gui.brush.value)
+        if radius <= 0:
+            self.controller.toggle_pick(vid)
+            return
+        k = int(np.flatnonzero(snap.ids == vid)[0])
+        BE = snap.boundary_edges
+        E = BE if len(BE) else snap.F[:, :2]
+        edge = float(np.linalg.norm(snap.V[E[:, 0]] - snap.V[E[:, 1]], axis=1).mean())
+        idx = brush_vertices(snap.V, snap.F, k, radius * edge)
+        on = not bool(snap.picked[k])
+        if not on:
+            idx = idx[snap.picked[idx]]
+        self.controller.pick_ids(snap.ids[idx], on=on, label="brush pick" if on else
+                                 "brush unpick")
+
+    def _arm_box(self, client: Any, mode: str) -> None:
+        """The next box this tab drags on the canvas picks (or unpicks); clicking the button
+        again cancels."""
+        tab = self._tab_of(client)
+        if tab is None:
+            return
+        if tab.box is not None:
+            self._disarm_box(tab)
+            client.add_notification("Box selection", "cancelled", auto_close_seconds=3.0)
+            return
+        tab.box = mode
+        scene = client.scene
+
+        @scene.on_rect_select()
+        def _(ev) -> None:
+            self._on_box(ev, remove=tab.box == "unpick")
+
+        if mode == "pick":
+            @scene.on_rect_select(modifier="shift")
+            def _(ev) -> None:
+                self._on_box(ev, remove=True)
+
+        client.add_notification(
+            "Box selection", "Drag a box over the mesh: its visible vertices become picked "
+            "sources." if mode == "pick" else "Drag a box over the mesh: its visible picked "
+            "vertices are dropped.", auto_close_seconds=6.0)
+        if mode == "pick":
+            self._show_message("info", "box pick: drag a box on the canvas (Shift-drag "
+                               "removes); press Box pick again to cancel", client=None)
+
+    def _disarm_box(self, tab: Tab) -> None:
+        tab.box = None
+        tab.client.scene.remove_rect_select_callback("all")
+
+    def _on_box(self, ev: Any, remove: bool) -> None:
+        tab = self._tab_of(ev.client)
+        if tab is None:
+            return
+        self._disarm_box(tab)
+        snap = tab.snapshot or self._shown.snapshot
+        if snap is None:
+            return
+        cam = ev.client.camera
+        idx = box_select(snap.V, snap.F, Camera.of(cam), ev.screen_min, ev.screen_max,
+                         image_height=int(cam.image_height or 720))
+        if remove:
+            idx = idx[snap.picked[idx]]
+        if not len(idx):
+            self._show_message("warning", "the box caught no visible vertex" + (
+                " that is picked" if remove else "; drag it over the mesh"), client=ev.client)
+            return
+        self.controller.pick_ids(snap.ids[idx], on=not remove,
+                                 label="box unpick" if remove else "box pick")
+        self._show_message("info", f"box: {len(idx):,} vertices "
+                           f"{'unpicked' if remove else 'picked'}")
+
+    # ------------------------------------------------------------------ runs and files
     def _reset_from_panel(self) -> None:
         """Reset: the shape and seed chosen in the panel, or the current run's own surface
-        (a mesh file or upload) when the panel's choice has not changed since it started."""
+        (a mesh file, upload or scene) when the panel's choice has not changed since."""
         g, c = self.gui, self.controller
         seed = None if int(g.seed.value) < 0 else int(g.seed.value)
         shape = str(g.shape.value)
@@ -509,6 +950,37 @@ class App:
         else:
             c.reset(Scene(shape=shape, shape_seed=seed, params=c.params))
         self._panel_start = (shape, seed)
+
+    def _start_scene(self, scene: Scene, label: str, sim: Any = None) -> None:
+        self.controller.reset(scene, sim, label=label, limits=True)
+        self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
+                             else int(self.gui.seed.value))
+        if not self.controller.playing:
+            self.controller.play()
+
+    def _load_library_scene(self, name: str, client: Any) -> None:
+        path = self._library.get(name)
+        try:
+            if path is None:
+                raise ParameterError(f"no shipped scene {name!r}")
+            scene = Scene.load(path)
+        except CabbageError as err:
+            self._show_message("warning", f"scene refused: {err}", client=client)
+            return
+        self._start_scene(scene, path.name)
+
+    def _upload_scene(self, name: str, content: bytes, client: Any) -> None:
+        try:
+            scene = read_uploaded_scene(name, content)
+            sim = scene.build()  # refuse here, visibly, what the engine refuses
+        except CabbageError as err:
+            self._show_message("warning", f"scene upload refused: {err}", client=client)
+            return
+        except Exception as err:  # a mesh that breaks a reader
+            self._show_message("warning", f"scene upload refused: {name!r} cannot be built "
+                               f"({type(err).__name__}: {err})", client=client)
+            return
+        self._start_scene(scene, name, sim)
 
     def _upload(self, name: str, content: bytes, client: Any) -> None:
         try:
@@ -527,7 +999,10 @@ class App:
                              else int(self.gui.seed.value))
 
     def _download(self, kind: str, client: Any) -> None:
-        snap = self._shown.snapshot or self.controller.snapshot
+        tab = self._tab_of(client)
+        snap = (tab.snapshot if tab is not None else None) or self._shown.snapshot \
+            or self.controller.snapshot
+        shown = (tab.shown if tab is not None else None) or self._shown.shown
         stem = f"cabbage_step{snap.step}"
         try:
             if kind == "PLY":
@@ -537,7 +1012,8 @@ class App:
             elif kind == "GLB":
                 name, data = stem + ".glb", glb_bytes(snap, self._colouring)
             elif kind == "TOML":
-                name, data = stem + ".toml", self.scene_toml(snap).encode()
+                branch = shown.branch if shown is not None else None
+                name, data = stem + ".toml", self.scene_toml(snap, branch).encode()
             elif kind == "3DM":
                 name, data = stem + ".3dm", self._cad(snap, client)
             elif kind == "PNG":
@@ -577,27 +1053,35 @@ class App:
             if note is not None:
                 note.remove()
 
-    def scene_toml(self, snap: Snapshot | None = None) -> str:
-        """The scene file that reproduces the current run up to the shown step."""
-        snap = snap or self.controller.snapshot
-        return self.controller.scene_toml(snap.step)
+    def scene_toml(self, snap: Snapshot | None = None, branch: int | None = None) -> str:
+        """The scene file that grows the state shown (or ``snap``'s step of ``branch``) again,
+        with every change made along its branch."""
+        if snap is None:
+            snap = self._shown.snapshot or self.controller.snapshot
+            shown = self._shown.shown
+            branch = shown.branch if shown is not None else None
+        return self.controller.scene_toml(snap.step, branch)
 
     def _set_recording(self, on: bool) -> None:
         if on and self._recorder is None:
-            self._recorder = self.server.get_scene_serializer()
-            self._recorded_bytes = 0
+            self._recorder = _Recorder()
             self.gui.download_recording.disabled = True
+            if self._shown.frame is not None:
+                self._recorder.add(self._shown.frame)
             self._show_message("info", "recording the growth; untick to stop")
         elif not on and self._recorder is not None:
             self.gui.download_recording.disabled = False
             self._show_message("info", "recording stopped; download it as a web page")
 
     def _download_recording(self, client: Any) -> None:
-        rec, self._recorder = self._recorder, None
+        rec = self._recorder
         if rec is None or self.gui.record.value:
             self._show_message("warning", "untick 'record growth' first", client=client)
-            self._recorder = rec
             return
+        self._recorder = None
         self.gui.download_recording.disabled = True
-        html = rec.as_html()
+        try:
+            html = rec.html()
+        finally:
+            rec.close()
         client.send_file_download("cabbage_growth.html", html.encode(), save_immediately=True)

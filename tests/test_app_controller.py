@@ -13,11 +13,12 @@ import pytest
 import trimesh
 from cabbage.app.controller import Controller, status_line
 from cabbage.app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
-from cabbage.app.main import History
+from cabbage.app.main import PlotSeries
 from cabbage.app.view import (
     COLOURINGS,
     apply_colormap,
     build_frame,
+    colour_index,
     colour_values,
     display_mesh,
     encode_glb,
@@ -389,25 +390,84 @@ def test_colour_values_ranges():
         colour_values(V, F, g, boundary, "rainbow")
 
 
+def _read_display_glb(data: bytes) -> dict:
+    """Decode the app's compact GLB independently: dequantised positions, colour index,
+    triangles and boundary lines."""
+    import json
+
+    assert data[:4] == b"glTF" and struct.unpack("<I", data[8:12])[0] == len(data)
+    n_json = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20 : 20 + n_json])
+    assert gltf["extensionsRequired"] == ["KHR_mesh_quantization"]
+    binary = data[20 + n_json + 8 :]
+    types = {5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32}
+
+    def read(i, width):
+        acc = gltf["accessors"][i]
+        view = gltf["bufferViews"][acc["bufferView"]]
+        stride = view.get("byteStride", np.dtype(types[acc["componentType"]]).itemsize * width)
+        start = view["byteOffset"] + acc.get("byteOffset", 0)
+        raw = np.frombuffer(binary[view["byteOffset"] : view["byteOffset"]
+                                   + view["byteLength"]], dtype=np.uint8)
+        rows = raw[start - view["byteOffset"] :][: acc["count"] * stride if width > 1 else None]
+        if width == 1:
+            return np.frombuffer(rows.tobytes()[: acc["count"] * stride],
+                                 dtype=types[acc["componentType"]])
+        rows = np.lib.stride_tricks.as_strided(
+            rows, shape=(acc["count"], stride), strides=(stride, 1))
+        size = np.dtype(types[acc["componentType"]]).itemsize
+        return np.frombuffer(rows[:, : width * size].tobytes(),
+                             dtype=types[acc["componentType"]]).reshape(acc["count"], width)
+
+    node = gltf["nodes"][0]
+    prims = gltf["meshes"][0]["primitives"]
+    q = read(prims[0]["attributes"]["POSITION"], 3).astype(np.float64) / 32767.0
+    out = {
+        "V": np.asarray(node["translation"]) + q * np.asarray(node["scale"]),
+        "index": read(prims[0]["attributes"]["TEXCOORD_0"], 2)[:, 0],
+        "F": read(prims[0]["indices"], 1).reshape(-1, 3),
+        "lines": read(prims[1]["indices"], 1).reshape(-1, 2) if len(prims) > 1 else None,
+        "scale": float(node["scale"][0]),
+    }
+    return out
+
+
 def test_frame_of_a_real_snapshot(paused):
     paused.toggle_pick(int(paused.snapshot.ids[_interior_vertex(paused.snapshot)]))
-    paused.request_step()
-    paused.advance()
+    for _ in range(30):
+        paused.request_step()
+        paused.advance()
     s = paused.snapshot
     fr = build_frame(s)
     assert (fr.n_vertices, fr.n_faces, fr.step) == (s.n_vertices, s.n_faces, s.step)
-    assert fr.boundary.shape == (len(s.boundary_edges), 2, 3)
-    assert len(fr.picked) == 1 and len(fr.sources) == int(s.sources.sum()) - 1
+    assert fr.n_boundary == len(s.boundary_edges) and len(fr.picked) == 1
     assert fr.n_sources == int(s.sources.sum()) and fr.n_picked == 1
-    assert 0.5 < fr.mean_face_quality <= 1.0 and 5.0 < fr.mean_valence < 6.5
     np.testing.assert_allclose(fr.bbox, [s.V.min(axis=0), s.V.max(axis=0)])
-    mesh = trimesh.load(io.BytesIO(fr.glb), file_type="glb", force="mesh", process=False)
-    assert len(mesh.vertices) == s.n_vertices
-    hist = History(max_points=4)
+    g = _read_display_glb(fr.glb)
+    # positions to 16 bits of the largest extent, faces as the engine's triangles re-wound
+    assert np.abs(g["V"] - s.V).max() <= g["scale"] / 32767.0
+    np.testing.assert_array_equal(np.sort(g["F"], axis=1), np.sort(s.F, axis=1))
+    np.testing.assert_array_equal(g["index"], colour_index(s.growth, 0.0, 1.0))
+    np.testing.assert_array_equal(g["lines"], s.boundary_edges)
+    assert len(fr.glb) < 22 * s.n_vertices  # compact: quantised, 8-bit colours, no normals
+    assert _read_display_glb(build_frame(s, boundary=False).glb)["lines"] is None
+    series = PlotSeries(max_points=4)
     for step in range(10):
-        hist.add(fr.__class__(**{**fr.__dict__, "step": step}))
-    x, nv, q, th = hist.arrays()
-    assert len(x) <= 4 and x[0] == 0 and x[-1] == 9 and (nv == s.n_vertices).all()
+        series.add(1, step, 100 + step, 0.9, 0.1)
+    x, nv, q, th = series.arrays()
+    assert len(x) <= 4 and x[0] == 0 and x[-1] == 9 and (nv == 100 + x).all()
+    series = PlotSeries()
+    for step in range(10):
+        series.add(1, step, 100 + step, 0.9, 0.1)
+    series.add(2, 3, 7, 0.8, 0.2)  # a branch from step 2 of branch 1
+    x, nv, _, _ = series.arrays([(2, None), (1, 2)])
+    assert list(x) == [0.0, 1.0, 2.0, 3.0] and nv[-1] == 7
+    assert list(series.arrays([(2, None), (1, 2)], upto=2)[0]) == [0.0, 1.0, 2.0]
+
+
+def test_colour_index_ends_clamping_and_nan():
+    idx = colour_index(np.array([0.0, 1.0, -3.0, 5.0, np.nan, 0.5]), 0.0, 1.0)
+    assert list(idx) == [0, 255, 0, 255, 0, 128]
 
 
 # ---------------------------------------------------------------- downloads
