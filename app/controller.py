@@ -239,7 +239,9 @@ class Controller:
         self._version = 1
         self._snapshot = self.sim.snapshot()
         self._shown = self._shown_now()
+        self._dirty = False
         self._info = self._make_info()
+        self._info_time = time.monotonic()
         self._step_times: deque[tuple[float, int]] = deque(maxlen=64)
         self._closed = False
 
@@ -444,6 +446,7 @@ class Controller:
     def set_max_vertices(self, n: int) -> None:
         """Pause once the mesh reaches ``n`` vertices (4 to 1,000,000)."""
         self._max_vertices = check_max_vertices(n)
+        self._dirty = True
         self._wake()
 
     def toggle_pick(self, vertex_id: int) -> None:
@@ -581,7 +584,9 @@ class Controller:
             view, self._view_request = self._view_request, None
             budget, self._budget_request = self._budget_request, None
         changed = False
-        state = False  # the panel needs a refresh without a new snapshot
+        # the panel needs a refresh without a new snapshot: any command could change the undo
+        # stack, the limits or the history
+        state = bool(reset_to or pending or picks or single or undo or view or budget)
         if reset_to is not None:
             changed |= self._do_reset(*reset_to)
         if budget is not None:
@@ -636,12 +641,18 @@ class Controller:
             self.history.add(self.branch, self.sim.checkpoint())
         if changed:
             self._publish()
-        if changed or state:
+        now = time.monotonic()
+        state |= self._dirty
+        self._dirty = False
+        if state or (changed and now - self._info_time > 0.2) or (
+                changed and not self._playing):
             self._info = self._make_info()
+            self._info_time = now
             self._emit(Event("state"))
         return changed
 
     def _stop(self, text: str) -> None:
+        self._dirty = True
         self._playing = False
         self._emit(Event("playing"))
         self._message("info", text)

@@ -710,8 +710,9 @@ def display_glb(
             view["target"] = 34963
         views.append(view)
         offset += len(blob) + (-len(blob) % 4)
-    qmin = (q.min(axis=0) / _QMAX).tolist() if n else [0.0] * 3
-    qmax = (q.max(axis=0) / _QMAX).tolist() if n else [0.0] * 3
+    # glTF: the bounds of a normalised accessor are the stored integers (viewers scale them)
+    qmin = q.min(axis=0).astype(int).tolist() if n else [0] * 3
+    qmax = q.max(axis=0).astype(int).tolist() if n else [0] * 3
     accessors = [
         {"bufferView": 0, "componentType": icode, "count": int(tri.size), "type": "SCALAR"},
         {"bufferView": 1, "byteOffset": 0, "componentType": 5122, "normalized": True,

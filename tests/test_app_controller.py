@@ -421,7 +421,12 @@ def _read_display_glb(data: bytes) -> dict:
 
     node = gltf["nodes"][0]
     prims = gltf["meshes"][0]["primitives"]
-    q = read(prims[0]["attributes"]["POSITION"], 3).astype(np.float64) / 32767.0
+    raw = read(prims[0]["attributes"]["POSITION"], 3)
+    acc = gltf["accessors"][prims[0]["attributes"]["POSITION"]]
+    # glTF: a normalised accessor's bounds are the stored integers (viewers cull and pick by
+    # them; bounds in the normalised range shrink the box to a point)
+    assert acc["min"] == raw.min(axis=0).tolist() and acc["max"] == raw.max(axis=0).tolist()
+    q = raw.astype(np.float64) / 32767.0
     out = {
         "V": np.asarray(node["translation"]) + q * np.asarray(node["scale"]),
         "index": read(prims[0]["attributes"]["TEXCOORD_0"], 2)[:, 0],
