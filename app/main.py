@@ -63,8 +63,10 @@ __all__ = ["App", "PlotSeries", "Tab", "read_uploaded_mesh", "read_uploaded_scen
 _POLL = 0.25
 #: The display thread builds at most this many frames per second.
 MAX_FPS = 30.0
-#: Quality numbers, plots and the History folder are refreshed at most this often while growing.
+#: Quality numbers and the History folder are refreshed at most this often while growing (s).
 PANEL_PERIOD = 0.25
+#: The plots (arrays of up to 600 points) are sent at most this often while growing (s).
+PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.
 ACK_TIMEOUT = 10.0
 #: Recording: seconds of playback per recorded frame, and a cap on the recorded bytes.
@@ -150,6 +152,10 @@ def read_uploaded_scene(name: str, content: bytes) -> Scene:
             "upload a scene with the mesh inline (the app's TOML download) or start the app "
             "with --scene")
     return scene
+
+
+def _fmt(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 class PlotSeries:
@@ -394,6 +400,7 @@ class App:
         self._message_text = ""
         self._stats: dict[str, float] = {}
         self._stats_time = -np.inf
+        self._plot_time = -np.inf
         self._panel_time = -np.inf
         self._local = threading.local()  # marks panel values set by the app, not a user
         self._library = scene_library()
@@ -546,7 +553,9 @@ class App:
             if shown is not None and shown.live:
                 self.plots.add(shown.branch, frame.step, frame.n_vertices,
                                self._stats["face_quality_mean"], self._stats["dihedral_sq_mean"])
-            self._update_plots(shown)
+            if not growing or now - self._plot_time > PLOT_PERIOD:
+                self._plot_time = now
+                self._update_plots(shown)
             self._update_rates()
             self._sync_panel()
         if self._reframe:
@@ -565,7 +574,7 @@ class App:
         info = self.controller.history_info()
         lineage = info.get("lineage") if info else None
         upto = None if shown is None or shown.live else shown.step
-        x, nv, q, th = self.plots.arrays(lineage, upto)
+        x, nv, q, th = (a.astype(np.float32) for a in self.plots.arrays(lineage, upto))
         self.gui.plot_vertices.data = (x, nv)
         self.gui.plot_quality.data = (x, q, th)
 
@@ -724,11 +733,9 @@ class App:
             text += (f"  \n**showing step {shown.step:,} of branch #{shown.branch}**: Play, "
                      "Step or a pick grows on from it")
             current = self.controller.params
-            diff = [f"{slider_label_of(k)} {getattr(shown.params, k):g} (now "
-                    f"{getattr(current, k):g})" for k in self.gui.params
+            diff = [f"{slider_label_of(k)} {_fmt(getattr(shown.params, k))} (now "
+                    f"{_fmt(getattr(current, k))})" for k in type(current).names()
                     if getattr(shown.params, k) != getattr(current, k)]
-            if shown.params.sources != current.sources:
-                diff.append(f"sources {shown.params.sources} (now {current.sources})")
             if diff:
                 text += "  \ngrown with " + ", ".join(diff)
         return text

@@ -1,145 +1,381 @@
-"""Frame rate, step rate and message sizes of the web app at 3k, 30k and 100k vertices.
+"""Streaming cost of the web app: frames per second that reach real browser tabs, bytes on
+the wire, the engine's step rate against its rate alone, and how far each tab lags.
 
-For each size a refined disk (``make_shape("disk", vertices=N)``) is grown in the real
-:class:`cabbage.app.main.App` (simulation thread + display thread + viser server) for a fixed time,
-optionally with a headless Chromium tab connected so that every frame really crosses a
-websocket and is rendered.  ``k_split`` is raised to its maximum so that the refined input
-does not first split about sevenfold (SPEC section 1, stage 3): the numbers then describe a
-mesh of about N vertices.
+For each size N (default 3k, 30k, 100k vertices) the app grows its default form (the canonical
+disk at the paper's parameters) to 0.8 N with no tab open.  Then 1 (or 3) headless Chromium
+tabs connect through a counting TCP proxy, and the app grows the form on from 0.8 N to 1.25 N
+-- real growth, with splits every step -- again and again: after each pass the History
+rewinds to the 0.8 N state and plays on from it (a new branch each time), until ``--seconds``
+of growth were measured.  The engine alone grows the same steps from the same state (the same
+checkpoint, so the same work bit for bit) before the app runs, in this process.
 
-Printed per size:
+Printed per size and tab count:
 
-* ``steps/s``   -- simulation steps per second while the view is being fed;
-* ``frames/s``  -- frames the display thread built and pushed per second (at most 30);
-* ``build ms``  -- building one frame (colours, orientation, normals, GLB) alone;
-* ``push ms``   -- assigning it to the scene nodes (viser serialisation) alone;
-* ``GLB kB``    -- the mesh message (positions, normals, colours, indices);
-* ``wire kB``   -- the same after the zstd level-1 compression viser applies to it;
-* ``markers kB``-- boundary segments and source points;
-* ``stall ms``  -- worst delay seen by a thread of the server process that wakes every 10 ms:
-  how long something held the interpreter, so how late a panel callback or a frame could start.
-  With ``--engine thread`` the simulation runs in the server process and its long steps (the
-  heat-method factorisation) show up here; with the default child process they do not.
+* ``alone``    -- engine steps/s alone, over the same steps;
+* ``steps/s``  -- engine steps/s while the tabs watch (from the engine's publish times);
+* ``ratio``    -- the two divided (the issue asks >= 0.70 with one tab);
+* ``fps``      -- frames per second each tab took in (acknowledged after its message queue
+  applied them), the slowest tab (the issue asks >= 10 at 30k);
+* ``B/vtx``    -- bytes the server sent the slowest tab per frame and per vertex, counted on
+  the TCP connection by the proxy (everything: mesh, markers, status, panel; the issue asks
+  < 25);
+* ``lag``      -- worst and 95th-percentile age, over the passes, of the state a tab showed:
+  the time since the engine published it, until the tab took in a newer one (the issue asks
+  every tab within 1 s);
+* ``dom lag``  -- the same read independently from each tab's status line (page text polled
+  twice a second);
+* ``build``    -- building one frame (orientation, quantisation, GLB) in the server, ms;
+* ``cpu``      -- cores used during the passes by the engine, the server process, Chromium and
+  everything else on the machine (other users).
 
-Run: ``python benchmarks/bench_app.py [--sizes 3000 30000 100000] [--seconds 20] [--browser]``.
+Run: ``python benchmarks/bench_app.py [--sizes 3000 30000 100000] [--tabs 1 3]
+[--seconds 12]``.  Needs the system's Chromium (``/usr/bin/chromium``).
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import os
+import re
 import shutil
+import socket
 import threading
 import time
+from typing import Any
 
 import numpy as np
-import zstandard
 from cabbage.app.main import App
-from cabbage.app.view import MeshView, build_frame
+from cabbage.app.view import build_frame
 
-from cabbage.mesh.shapes import make_shape
-from cabbage.params import Params
 from cabbage.scene import Scene
+from cabbage.simulation import Simulation
+
+CHROMIUM_ARGS = [
+    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--no-first-run",
+]
+VIEWPORT = {"width": 1000, "height": 700}
+STATUS = re.compile(r"step ([\d,]+) · ([\d,]+) vertices")
+CLK = os.sysconf("SC_CLK_TCK")
 
 
-def _stall_probe(stop: threading.Event, out: list[float]) -> None:
-    worst = 0.0
-    while not stop.is_set():
+# ---------------------------------------------------------------- CPU accounting
+
+
+def _procs() -> dict[int, tuple[int, float, str]]:
+    out = {}
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                st = f.read()
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                cmd = f.read().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        fields = st[st.rindex(")") + 2 :].split()
+        out[int(pid)] = (int(fields[1]), (int(fields[11]) + int(fields[12])) / CLK, cmd)
+    return out
+
+
+def cpu_seconds() -> dict[str, float]:
+    """CPU seconds so far: this process, its engine child, its Chromium, the whole machine."""
+    procs = _procs()
+    kids: dict[int, list[int]] = {}
+    for pid, (ppid, _, _) in procs.items():
+        kids.setdefault(ppid, []).append(pid)
+    me = os.getpid()
+    out = {"server": 0.0, "engine": 0.0, "chromium": 0.0}
+    stack = [me]
+    while stack:
+        pid = stack.pop()
+        stack.extend(kids.get(pid, []))
+        if pid not in procs:
+            continue
+        _, t, cmd = procs[pid]
+        if pid == me:
+            out["server"] += t
+        elif "chrom" in cmd or "headless" in cmd:
+            out["chromium"] += t
+        elif "python" in cmd:
+            out["engine"] += t
+    with open("/proc/stat") as f:
+        v = list(map(int, f.readline().split()[1:]))
+    out["machine"] = (v[0] + v[1] + v[2] + v[5] + v[6]) / CLK
+    return out
+
+
+# ---------------------------------------------------------------- a counting TCP proxy
+
+
+class CountingProxy:
+    """Forwards TCP connections to ``target_port`` and counts the bytes the server sends on
+    each one (what really crosses the wire: viser's framing, zstd, websocket headers)."""
+
+    def __init__(self, target_port: int) -> None:
+        self.target = target_port
+        self.down: dict[int, int] = {}  # connection number -> bytes server -> browser
+        self._n = 0
+        self._lock = threading.Lock()
+        sock = socket.socket()
+        sock.bind(("127.0.0.1", 0))
+        self.port = sock.getsockname()[1]
+        sock.close()
+        self._loop = asyncio.new_event_loop()
+        ready = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(ready,), daemon=True)
+        self._thread.start()
+        ready.wait(10)
+
+    def _run(self, ready: threading.Event) -> None:
+        asyncio.set_event_loop(self._loop)
+
+        async def pipe(reader, writer, key=None):
+            try:
+                while data := await reader.read(1 << 16):
+                    if key is not None:
+                        with self._lock:
+                            self.down[key] += len(data)
+                    writer.write(data)
+                    await writer.drain()
+            except (ConnectionError, asyncio.CancelledError):
+                pass
+            finally:
+                writer.close()
+
+        async def handle(client_r, client_w):
+            server_r, server_w = await asyncio.open_connection("127.0.0.1", self.target)
+            with self._lock:
+                key = self._n
+                self._n += 1
+                self.down[key] = 0
+            await asyncio.gather(pipe(client_r, server_w), pipe(server_r, client_w, key))
+
+        async def main():
+            self._server = await asyncio.start_server(handle, "127.0.0.1", self.port)
+            ready.set()
+            await self._closed.wait()
+            self._server.close()
+            tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+
+        self._closed = asyncio.Event()
+        self._loop.run_until_complete(main())
+        self._loop.close()
+
+    def total(self) -> dict[int, int]:
+        with self._lock:
+            return dict(self.down)
+
+    def stop(self) -> None:
+        self._loop.call_soon_threadsafe(self._closed.set)
+        self._thread.join(10)
+
+
+# ---------------------------------------------------------------- the measurement
+
+
+def grown_checkpoint(n: int):
+    """The default form grown alone to ``n`` vertices, as a checkpoint."""
+    sim = Scene().build()
+    while sim.n_vertices < n:
+        sim.step()
+    return sim.checkpoint()
+
+
+def engine_alone(cp, until: int, seconds: float) -> tuple[float, int]:
+    """Steps/s of the engine alone growing from ``cp`` to ``until`` vertices, repeated."""
+    sim = Simulation.from_checkpoint(cp)
+    steps = 0
+    elapsed = 0.0
+    while elapsed < seconds or steps == 0:
+        sim.restore(cp)
         t0 = time.perf_counter()
-        time.sleep(0.01)
-        worst = max(worst, time.perf_counter() - t0 - 0.01)
-    out.append(worst)
+        while sim.n_vertices < until:
+            sim.step()
+        elapsed += time.perf_counter() - t0
+        steps += sim.step_count - cp.step
+    return steps / elapsed, sim.step_count - cp.step
 
 
-def bench_size(n: int, seconds: float, browser, engine: str) -> dict[str, float]:
-    V, F = make_shape("disk", vertices=n)
-    params = Params(k_split=4.0)
-    scene = Scene(shape=None, mesh_data=(V, F), params=params)
-    app = App(scene, port=0, playing=False, max_vertices=1_000_000, engine=engine)
-    page = None
+def _wait(cond, timeout: float, what: str, poll: float = 0.05):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return
+        time.sleep(poll)
+    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def _dom_step(page) -> int | None:
+    m = STATUS.search(page.evaluate("() => document.body.innerText"))
+    return int(m.group(1).replace(",", "")) if m else None
+
+
+def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str, Any]:
+    c = app.controller
+    lo, hi = int(0.8 * n), int(1.25 * n)
+    # grow to 0.8 N with no tab open, then open the tabs on the paused form
+    c.set_max_vertices(lo)
+    c.play()
+    _wait(lambda: not c.playing and c.snapshot.n_vertices >= lo, 3600, f"growth to {lo}")
+    start_branch, start_step = c.shown.branch, c.shown.step
+    proxy = CountingProxy(app.port)
+    pages = []
     try:
-        snap = app.controller.snapshot
-        # the display pipeline alone, on the initial snapshot
-        build = []
-        for _ in range(5):
-            t0 = time.perf_counter()
-            frame = build_frame(snap)
-            build.append(time.perf_counter() - t0)
-        view: MeshView = app.view
-        push = []
-        for _ in range(5):
-            t0 = time.perf_counter()
-            view.show(frame)
-            push.append(time.perf_counter() - t0)
-        markers = frame.boundary.nbytes + frame.sources.nbytes + frame.picked.nbytes
-        app.start()
-        if browser is not None:
-            page = browser.new_page(viewport={"width": 1000, "height": 700})
-            page.goto(app.url)
-            time.sleep(3.0)
-        stop, stall = threading.Event(), []
-        probe = threading.Thread(target=_stall_probe, args=(stop, stall))
-        frames0, steps0 = app._shown.frames, app.controller.snapshot.step
-        t0 = time.perf_counter()
-        app.controller.play()
-        probe.start()
-        time.sleep(seconds)
-        app.controller.pause()
-        elapsed = time.perf_counter() - t0
-        stop.set()
-        probe.join()
-        return {
-            "vertices": float(frame.n_vertices),
-            "vertices_end": float(app.controller.snapshot.n_vertices),
-            "steps/s": (app.controller.snapshot.step - steps0) / elapsed,
-            "frames/s": (app._shown.frames - frames0) / elapsed,
-            "build ms": 1e3 * float(np.median(build)),
-            "push ms": 1e3 * float(np.median(push)),
-            "GLB kB": len(frame.glb) / 1e3,
-            "wire kB": len(zstandard.ZstdCompressor(level=1).compress(frame.glb)) / 1e3,
-            "markers kB": markers / 1e3,
-            "stall ms": 1e3 * stall[0],
-        }
+        for _ in range(n_tabs):
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(f"http://127.0.0.1:{proxy.port}")
+            pages.append(page)
+        _wait(lambda: len(app.tabs) == n_tabs and all(t.snapshot is not None
+                                                      for t in app.tabs), 120, "tabs")
+        time.sleep(2.0)
+        c.set_max_vertices(hi)
+        tabs = app.tabs
+        bytes0 = proxy.total()
+        cpu0 = cpu_seconds()
+        windows = []  # (t_play, t_end, steps, vertex counts seen)
+        timelines: list[dict[int, float]] = []  # per pass: step -> publish time (monotonic)
+        dom: list[list[tuple[int, float, int]]] = [[] for _ in pages]  # (pass, time, step)
+        grown = 0.0
+        while grown < seconds:
+            # rewind to the 0.8 N state and let every tab show it
+            c.show_state(start_step, start_branch)
+            _wait(lambda: c.shown.step == start_step and not c.playing, 60, "the rewind")
+            _wait(lambda: all(t.shown is not None and t.shown.step == start_step for t in tabs),
+                  60, "the tabs to show the rewound state")
+            t_play = time.monotonic()
+            c.play()
+            sizes = []
+            timeline: dict[int, float] = {}
+            timelines.append(timeline)
+            last_dom = 0.0
+            while c.playing or c.shown.step == start_step:
+                snap, _, shown = c.latest()
+                if shown.live and shown.step > start_step:
+                    timeline.setdefault(shown.step, shown.time)
+                    sizes.append(snap.n_vertices)
+                now = time.monotonic()
+                if now - last_dom > 0.5:
+                    last_dom = now
+                    for i, page in enumerate(pages):
+                        step = _dom_step(page)
+                        if step is not None:
+                            dom[i].append((len(timelines) - 1, time.monotonic(), step))
+                time.sleep(0.01)
+                if now - t_play > 600:
+                    raise RuntimeError("a pass took more than 10 minutes")
+            snap, _, shown = c.latest()
+            timeline.setdefault(shown.step, shown.time)
+            t_end = shown.time
+            windows.append((t_play, t_end, shown.step - start_step, sizes))
+            grown += t_end - t_play
+            time.sleep(0.5)  # the tabs take in the last state
+        cpu1 = cpu_seconds()
+        bytes1 = proxy.total()
     finally:
-        if page is not None:
+        for page in pages:
             page.close()
-        app.stop()
+        _wait(lambda: not app.tabs, 30, "the tabs to disconnect")
+        proxy.stop()
+    duration = sum(t1 - t0 for t0, t1, _, _ in windows)
+    steps = sum(s for _, _, s, _ in windows)
+    sizes = [v for *_, vs in windows for v in vs] or [n]
+    per_tab = []
+    for tab in tabs:
+        acks = [(s, p, a) for s, p, a in tab.acks if any(t0 <= a <= t1 + 0.5
+                                                        for t0, t1, _, _ in windows)]
+        frames = [a for s, p, a in acks if any(t0 <= a <= t1 for t0, t1, _, _ in windows)]
+        # the age of what the tab showed: from the engine's publish of the state it showed
+        # until the tab took in a newer one (while the engine grew)
+        ages = [a1 - p0 for (s0, p0, a0), (s1, p1, a1) in zip(acks, acks[1:], strict=False)
+                if p1 > p0 and any(t0 <= a1 <= t1 + 0.5 for t0, t1, _, _ in windows)]
+        per_tab.append({"fps": len(frames) / duration, "frames": len(frames), "ages": ages})
+    # the tabs' websocket connections are the ones that carried the most bytes
+    sent = sorted((bytes1.get(k, 0) - bytes0.get(k, 0) for k in bytes1), reverse=True)[:n_tabs]
+    dom_ages = []
+    for series in dom:
+        for k, t, step in series:
+            timeline = timelines[k]
+            newer = [timeline[s] for s in timeline if s > step]
+            if step in timeline and newer and min(newer) < t:
+                dom_ages.append(t - timeline[step])
+    slowest = int(np.argmin([p["fps"] for p in per_tab]))
+    all_ages = [a for p in per_tab for a in p["ages"]]
+    cpu = {k: (cpu1[k] - cpu0[k]) / duration for k in cpu0}
+    ours = cpu["server"] + cpu["engine"] + cpu["chromium"]
+    return {
+        "steps/s": steps / duration,
+        "fps": per_tab[slowest]["fps"],
+        "fps_all": [p["fps"] for p in per_tab],
+        "bytes_frame": sum(sent) / max(sum(p["frames"] for p in per_tab), 1),
+        "vertices": float(np.mean(sizes)),
+        "lag_max": max(all_ages) if all_ages else float("nan"),
+        "lag_p95": float(np.percentile(all_ages, 95)) if all_ages else float("nan"),
+        "dom_lag_max": max(dom_ages) if dom_ages else float("nan"),
+        "passes": len(windows),
+        "steps": steps,
+        "cpu": {**{k: cpu[k] for k in ("engine", "server", "chromium")},
+                "others": max(cpu["machine"] - ours, 0.0)},
+    }
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[3000, 30000, 100000])
-    ap.add_argument("--seconds", type=float, default=20.0)
-    ap.add_argument("--browser", action="store_true", help="connect a headless Chromium tab")
-    ap.add_argument("--engine", choices=("process", "thread"), default="process",
-                    help="where the simulation runs (the app's default: a child process)")
+    ap.add_argument("--tabs", type=int, nargs="+", default=[1, 3])
+    ap.add_argument("--seconds", type=float, default=12.0,
+                    help="seconds of growth measured per size and tab count")
     args = ap.parse_args()
-    print(f"cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}, engine {args.engine}, "
-          f"browser {'headless chromium' if args.browser else 'none'}, {args.seconds:.0f} s each")
-    cols = ["vertices", "steps/s", "frames/s", "build ms", "push ms", "GLB kB", "wire kB",
-            "markers kB", "stall ms"]
-    print(" | ".join(f"{c:>12}" for c in cols))
-    pw = browser = None
-    if args.browser:
-        from playwright.sync_api import sync_playwright
+    from playwright.sync_api import sync_playwright
 
-        pw = sync_playwright().start()
-        browser = pw.chromium.launch(
-            executable_path=shutil.which("chromium"),
-            args=["--headless", "--no-sandbox", "--disable-gpu"],
-        )
+    print(f"cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.1f} "
+          f"{os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}; headless Chromium "
+          f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL)")
+    print(f"{'vertices':>9} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
+          f"{'fps':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} {'dom':>5} | "
+          f"{'build':>6} | cpu: engine server chromium others")
     warm = Scene().build()  # compile (or load) every kernel before timing anything
     for _ in range(3):
         warm.step()
     build_frame(warm.snapshot())
-    try:
-        for n in args.sizes:
-            r = bench_size(n, args.seconds, browser, args.engine)
-            print(" | ".join(f"{r[c]:>12,.1f}" for c in cols), flush=True)
-    finally:
-        if browser is not None:
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=shutil.which("chromium"),
+                                     args=CHROMIUM_ARGS)
+        try:
+            for n in args.sizes:
+                cp = grown_checkpoint(int(0.8 * n))
+                snap = cp.snapshot()
+                build = []
+                for _ in range(5):
+                    t0 = time.perf_counter()
+                    build_frame(snap)
+                    build.append(time.perf_counter() - t0)
+                for n_tabs in args.tabs:
+                    alone, _ = engine_alone(cp, int(1.25 * n), args.seconds)
+                    app = App(port=0, playing=False, max_vertices=int(0.8 * n))
+                    app.start()
+                    try:
+                        r = measure(app, browser, n, n_tabs, args.seconds)
+                    finally:
+                        app.stop()
+                    cpu = r["cpu"]
+                    print(f"{r['vertices']:>9,.0f} {n_tabs:>4} | {alone:>6.1f} "
+                          f"{r['steps/s']:>7.1f} {r['steps/s'] / alone:>5.2f} | "
+                          f"{r['fps']:>5.1f} {r['bytes_frame']:>9,.0f} "
+                          f"{r['bytes_frame'] / r['vertices']:>6.1f} | {r['lag_max']:>7.2f} "
+                          f"{r['lag_p95']:>5.2f} {r['dom_lag_max']:>5.2f} | "
+                          f"{1e3 * float(np.median(build)):>6.1f} | {cpu['engine']:.2f} "
+                          f"{cpu['server']:.2f} {cpu['chromium']:.2f} {cpu['others']:.2f}"
+                          f"  ({r['passes']} passes, {r['steps']} steps, fps per tab "
+                          f"{', '.join(f'{f:.1f}' for f in r['fps_all'])})", flush=True)
+        finally:
             browser.close()
-            pw.stop()
+    print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":

@@ -716,3 +716,34 @@ def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
     assert app.gui.quality.value == "preview"
     with pytest.raises(ValueError, match="allowed: standard, preview, final"):
         quality_changes("ultra")
+
+
+def test_history_panel_follows_the_state_on_show(app):
+    c = app.controller
+    for _ in range(12):
+        c.request_step()
+        c.advance()
+    app.gui.params["cutoff"].value = 0.3  # what a browser's slider event does
+    c.advance()
+    c.show_state(5)
+    c.advance()
+    snap, version, shown = c.latest()
+    app._display(snap, version, shown)
+    g = app.gui
+    assert (g.history.min, g.history.max, g.history.value) == (0, 12, 5)
+    assert g.branch.value.startswith("#1 disk") and g.undo.label == "Undo cutoff"
+    text = g.history_info.content
+    assert "showing step 5" in text and "cutoff 0.5 (now 0.3)" in text
+    assert "13 states kept (every step)" in text
+    app.gui.history.value = 9  # the user moves the slider
+    c.advance()
+    assert c.shown.step == 9 and not c.shown.live
+
+
+def test_cli_refuses_a_history_budget_below_10_mb(capsys):
+    from cabbage.cli import main
+
+    assert main(["app", "--history-mb", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --history-mb must be in 10..1000000, got 5"] or (
+        len(err) == 1 and "--history-mb must be in 10..1000000, got 5" in err[0])

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="pause when the mesh reaches this many vertices (default 30000)")
     p.add_argument("--steps-per-frame", type=int, default=1,
                    help="simulation steps between two view updates (default 1)")
+    p.add_argument("--history-mb", type=float, default=1000.0,
+                   help="memory the kept states of the history may take, MB (default 1000; "
+                   "earlier states are thinned out beyond it)")
     p.add_argument("--paused", action="store_true", help="start paused instead of growing")
     p.set_defaults(func=run)
     return p
@@ -70,6 +73,8 @@ def check_args(args: argparse.Namespace) -> None:
         raise ParameterError(f"--steps-per-frame must be in 1..20, got {args.steps_per_frame}")
     if not args.host.strip():
         raise ParameterError("--host must not be empty")
+    if not 10 <= args.history_mb <= 1_000_000:
+        raise ParameterError(f"--history-mb must be in 10..1000000, got {args.history_mb:g}")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,6 +85,7 @@ def run(args: argparse.Namespace) -> int:
     app = App(
         scene, host=args.host, port=args.port, playing=not args.paused,
         steps_per_frame=args.steps_per_frame, max_vertices=args.max_vertices,
+        history_mb=args.history_mb,
     )
     print(f"Cabbage app: open {app.url} in a browser (Ctrl-C stops)", flush=True)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
