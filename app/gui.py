@@ -235,7 +235,7 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
             hint="Memory the kept states may take; beyond it earlier states are thinned out",
         )
     library = scene_library()
-    with gui.add_folder("Initial shape"):
+    with gui.add_folder("Start"):
         scene = gui.add_dropdown(
             "scene", (NO_SCENE, *library), initial_value=NO_SCENE,
             hint="Start one of the shipped scenes (assets/scenes), with its schedule",

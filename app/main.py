@@ -584,8 +584,10 @@ class App:
             line += f" · earlier state (branch #{shown.branch})"
         kb = len(frame.glb) / 1e3
         per_vertex = len(frame.glb) / max(frame.n_vertices, 1)
-        return (f"{line}  \n{tab.fps:.1f} frames/s in this tab · {kb:,.0f} kB/frame "
-                f"({per_vertex:.0f} B/vertex before compression)")
+        fps = tab.fps
+        rate = f"{fps:.1f} frames/s in this tab · " if fps > 0 else ""
+        return (f"{line}  \n{rate}{kb:,.0f} kB/frame ({per_vertex:.0f} B/vertex before "
+                "compression)")
 
     def _update_rates(self) -> None:
         text = f"{self.controller.steps_per_second:.1f} steps/s"

@@ -898,6 +898,8 @@ class MeshView:
             has_p = self.show_picked and len(frame.picked) > 0
             if has_p:
                 self.picked.points = frame.picked
-                self.picked.point_size = 2.5 * frame.marker_size
+                # a few picks stand out as large dots; a picked region as a dense carpet
+                factor = 2.5 if len(frame.picked) <= 20 else 1.2
+                self.picked.point_size = factor * frame.marker_size
             self.picked.visible = has_p
         self.frame = frame
