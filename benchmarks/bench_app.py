@@ -25,6 +25,8 @@ Printed per size and tab count:
 * ``dom lag``  -- the same read independently from each tab's status line (page text polled
   twice a second);
 * ``build``    -- building one frame (orientation, quantisation, GLB) in the server, ms;
+* ``browser``  -- Chromium's CPU time per frame taken in, ms (renderer, GPU process with its
+  software WebGL, browser process);
 * ``cpu``      -- cores used during the passes by the engine, the server process, Chromium and
   everything else on the machine (other users).
 
@@ -233,11 +235,14 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
             pages.append(page)
         _wait(lambda: len(app.tabs) == n_tabs and all(t.snapshot is not None
                                                       for t in app.tabs), 120, "tabs")
+        if n_tabs == 0:
+            time.sleep(0.5)
         time.sleep(2.0)
         c.set_max_vertices(hi)
         tabs = app.tabs
         bytes0 = proxy.total()
         cpu0 = cpu_seconds()
+        t_cpu0 = time.monotonic()
         windows = []  # (t_play, t_end, steps, vertex counts seen)
         timelines: list[dict[int, float]] = []  # per pass: step -> publish time (monotonic)
         dom: list[list[tuple[int, float, int]]] = [[] for _ in pages]  # (pass, time, step)
@@ -248,6 +253,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
             _wait(lambda: c.shown.step == start_step and not c.playing, 60, "the rewind")
             _wait(lambda: all(t.shown is not None and t.shown.step == start_step for t in tabs),
                   60, "the tabs to show the rewound state")
+            time.sleep(0.2)
             t_play = time.monotonic()
             c.play()
             sizes = []
@@ -276,6 +282,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
             grown += t_end - t_play
             time.sleep(0.5)  # the tabs take in the last state
         cpu1 = cpu_seconds()
+        t_cpu1 = time.monotonic()
         bytes1 = proxy.total()
     finally:
         for page in pages:
@@ -294,7 +301,9 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
         # until the tab took in a newer one (while the engine grew)
         ages = [a1 - p0 for (s0, p0, a0), (s1, p1, a1) in zip(acks, acks[1:], strict=False)
                 if p1 > p0 and any(t0 <= a1 <= t1 + 0.5 for t0, t1, _, _ in windows)]
-        per_tab.append({"fps": len(frames) / duration, "frames": len(frames), "ages": ages})
+        taken = sum(1 for _, _, a in tab.acks if t_cpu0 <= a <= t_cpu1)
+        per_tab.append({"fps": len(frames) / duration, "frames": len(frames), "ages": ages,
+                        "taken": taken})
     # the tabs' websocket connections are the ones that carried the most bytes
     sent = sorted((bytes1.get(k, 0) - bytes0.get(k, 0) for k in bytes1), reverse=True)[:n_tabs]
     dom_ages = []
@@ -304,15 +313,19 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
             newer = [timeline[s] for s in timeline if s > step]
             if step in timeline and newer and min(newer) < t:
                 dom_ages.append(t - timeline[step])
-    slowest = int(np.argmin([p["fps"] for p in per_tab]))
+    slowest = int(np.argmin([p["fps"] for p in per_tab])) if per_tab else 0
     all_ages = [a for p in per_tab for a in p["ages"]]
-    cpu = {k: (cpu1[k] - cpu0[k]) / duration for k in cpu0}
+    frames = sum(p["frames"] for p in per_tab)
+    taken = sum(p["taken"] for p in per_tab)
+    wall = t_cpu1 - t_cpu0
+    cpu = {k: (cpu1[k] - cpu0[k]) / wall for k in cpu0}
     ours = cpu["server"] + cpu["engine"] + cpu["chromium"]
     return {
         "steps/s": steps / duration,
-        "fps": per_tab[slowest]["fps"],
+        "fps": per_tab[slowest]["fps"] if per_tab else float("nan"),
+        "browser_ms": 1e3 * cpu["chromium"] * wall / taken if taken else float("nan"),
         "fps_all": [p["fps"] for p in per_tab],
-        "bytes_frame": sum(sent) / max(sum(p["frames"] for p in per_tab), 1),
+        "bytes_frame": sum(sent) / taken if taken else float("nan"),
         "vertices": float(np.mean(sizes)),
         "lag_max": max(all_ages) if all_ages else float("nan"),
         "lag_p95": float(np.percentile(all_ages, 95)) if all_ages else float("nan"),
@@ -327,7 +340,8 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[3000, 30000, 100000])
-    ap.add_argument("--tabs", type=int, nargs="+", default=[1, 3])
+    ap.add_argument("--tabs", type=int, nargs="+", default=[1, 3],
+                    help="tab counts to measure (0: the app with no tab open)")
     ap.add_argument("--seconds", type=float, default=12.0,
                     help="seconds of growth measured per size and tab count")
     args = ap.parse_args()
@@ -338,7 +352,7 @@ def main() -> None:
           f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL)")
     print(f"{'vertices':>9} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
           f"{'fps':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} {'dom':>5} | "
-          f"{'build':>6} | cpu: engine server chromium others")
+          f"{'build':>6} {'browser':>7} | cpu: engine server chromium others")
     warm = Scene().build()  # compile (or load) every kernel before timing anything
     for _ in range(3):
         warm.step()
@@ -369,7 +383,8 @@ def main() -> None:
                           f"{r['fps']:>5.1f} {r['bytes_frame']:>9,.0f} "
                           f"{r['bytes_frame'] / r['vertices']:>6.1f} | {r['lag_max']:>7.2f} "
                           f"{r['lag_p95']:>5.2f} {r['dom_lag_max']:>5.2f} | "
-                          f"{1e3 * float(np.median(build)):>6.1f} | {cpu['engine']:.2f} "
+                          f"{1e3 * float(np.median(build)):>6.1f} {r['browser_ms']:>7.0f} | "
+                          f"{cpu['engine']:.2f} "
                           f"{cpu['server']:.2f} {cpu['chromium']:.2f} {cpu['others']:.2f}"
                           f"  ({r['passes']} passes, {r['steps']} steps, fps per tab "
                           f"{', '.join(f'{f:.1f}' for f in r['fps_all'])})", flush=True)

@@ -747,3 +747,46 @@ def test_cli_refuses_a_history_budget_below_10_mb(capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: --history-mb must be in 10..1000000, got 5"] or (
         len(err) == 1 and "--history-mb must be in 10..1000000, got 5" in err[0])
+
+
+def test_scene_uploads_are_validated_and_library_scenes_start_with_their_limits(app):
+    c = app.controller
+    bad = {
+        "leaf.toml": (b'[scene]\nmesh = "leaf.obj"\n', "names the mesh file 'leaf.obj'"),
+        "broken.toml": (b"[scene]\nshape = \n", "not valid TOML"),
+        "odd.toml": (b"\xff\xfe\x00[", "not a UTF-8 text file"),
+        "notes.txt": (b"[scene]\n", "ends in .toml"),
+        "keys.toml": (b'[scene]\nshape = "disk"\ncolour = 3\n', "unknown key 'colour'"),
+        "param.toml": (b"[params]\ncutoff = 3.0\n", "cutoff"),
+    }
+    for name, (content, why) in bad.items():
+        app._upload_scene(name, content, client=None)
+        text = app.gui.message.content
+        assert "scene upload refused" in text and why in text and "\n" not in text, name
+    assert c.advance() is False  # nothing was started
+    # a scene downloaded from the app (its mesh inline) loads back with its schedule and picks
+    for _ in range(3):
+        c.request_step()
+        c.advance()
+    c.set_param("cutoff", 0.3)
+    c.toggle_pick(int(c.snapshot.ids[_interior_vertex(c.snapshot)]))
+    c.request_step()
+    c.advance()
+    V, F = make_shape("annulus", vertices=300)
+    text = Scene(shape=None, mesh_data=(V, F), params=Params(cutoff=0.4), max_vertices=900,
+                 schedule=[{"step": 2, "set": {"gravity": 0.1}}]).to_toml()
+    app._upload_scene("mine.toml", text.encode(), client=None)
+    c.advance()
+    assert c.label == "mine.toml" and c.max_vertices == 900 and c.playing
+    assert c.sim.params.cutoff == 0.4 and c.sim.schedule[2][0]["set"] == {"gravity": 0.1}
+    # the library: the shipped scenes, each starting at once with its own stop-at count
+    from cabbage.app.gui import scene_library
+
+    library = scene_library()
+    assert {"coral", "default", "kale", "mobius", "petal", "twist"} <= set(library)
+    app._load_library_scene("kale", client=None)
+    c.advance()
+    kale = Scene.load(library["kale"])
+    assert c.label == "kale.toml" and c.max_vertices == kale.max_vertices == 15000
+    assert c.sim.params == kale.params and c.sim.step_count >= 1
+    assert len(c.history.branches) == 3  # the two runs before are still in the History
