@@ -11,9 +11,10 @@ talks to it over a pipe:
   controller before its next step, in the order sent;
 * the child sends up ``("event", Event, state)`` for every controller event and
   ``("snapshot", Snapshot, version, Shown, state)`` for the newest snapshot — at most two
-  unacknowledged at a time, so a busy parent gets the latest snapshot, never a queue of old
-  ones, and the child never waits for it (a sender thread pickles and writes it while the
-  next step runs);
+  unacknowledged at a time, and the parent acknowledges a snapshot only when something reads
+  it (the display thread, at its own frame rate), so a busy parent gets the latest snapshot,
+  never a queue of old ones, no snapshot is pickled that nobody looks at, and the child never
+  waits for it (a sender thread pickles and writes it while the next step runs);
 * ``state`` carries what the panel shows: the engine's parameters, playing, steps per second,
   the label, the history and undo information and the sequence number of the last command
   applied.
@@ -209,6 +210,7 @@ class EngineProcess:
         self._snapshot: Snapshot | None = None
         self._shown: Shown | None = None
         self._version = 0
+        self._unread = 0  # snapshots received and not yet read (their credit not returned)
         self._closed = False
         self.label = scene_label(scene)
         self._state: dict[str, Any] = {"params": scene.params, "playing": playing,
@@ -291,8 +293,8 @@ class EngineProcess:
                 with self._cond:
                     self._update_state(state)
                     self._snapshot, self._shown, self._version = snap, shown, version
+                    self._unread += 1
                     self._cond.notify_all()
-                self._send(("ack",))
             elif kind == "state":
                 with self._cond:
                     self._update_state(msg[1])
@@ -357,10 +359,21 @@ class EngineProcess:
         """The vertex count at which playing pauses."""
         return self._max_vertices
 
+    def _read(self) -> None:
+        """Return the credits of the snapshots received so far: the child may send more."""
+        with self._cond:
+            n, self._unread = self._unread, 0
+        for _ in range(n):
+            try:
+                self._send(("ack",))
+            except (BrokenPipeError, OSError):
+                return
+
     @property
     def snapshot(self) -> Snapshot:
         """The newest snapshot received."""
         assert self._snapshot is not None
+        self._read()
         return self._snapshot
 
     @property
@@ -376,6 +389,7 @@ class EngineProcess:
 
     def latest(self) -> tuple[Snapshot, int, Shown]:
         """The newest snapshot, its version and which state it is, read together."""
+        self._read()
         with self._cond:
             assert self._snapshot is not None and self._shown is not None
             return self._snapshot, self._version, self._shown
@@ -492,7 +506,9 @@ class EngineProcess:
                 self._cond.wait(timeout)
             if self._version <= newer_than or self._snapshot is None:
                 return None
-            return self._snapshot, self._version
+            got = self._snapshot, self._version
+        self._read()
+        return got
 
     def close(self, timeout: float = 10.0) -> None:
         """Stop the child process (waits up to ``timeout`` seconds for its current step)."""

@@ -471,6 +471,7 @@ class App:
         tab = Tab(self, client)
         with self._tabs_lock:
             self._tabs[client.client_id] = tab
+        self._redraw.set()  # a frame for the new tab, even while nothing grows
         self._frames.wake()
 
     def _on_disconnect(self, client: Any) -> None:
@@ -519,6 +520,14 @@ class App:
                 self._update_rates()
                 if time.monotonic() - self._panel_time > 1.0:
                     self._sync_panel()
+                continue
+            if not self.tabs and self._recorder is None:
+                # nobody watches: keep what is shown current for the panel, build no frames
+                snap, version, shown = c.latest()
+                s = self._shown
+                s.snapshot, s.shown, s.version = snap, shown, version
+                self._sync_panel()
+                time.sleep(PANEL_PERIOD)
                 continue
             self._wait_for_a_free_tab(2.0)
             self._redraw.clear()
