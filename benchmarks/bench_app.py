@@ -9,7 +9,14 @@ rewinds to the 0.8 N state and plays on from it (a new branch each time), until 
 of growth were measured.  The engine alone grows the same steps from the same state (the same
 checkpoint, so the same work bit for bit) before the app runs, in this process.
 
-Printed per size and tab count:
+Each configuration runs with real Chromium tabs and again with "protocol" tabs: a websocket
+client in this process that speaks viser's protocol (it decompresses and decodes every message
+and answers the app's frame acknowledgements) but draws nothing.  Headless Chromium draws with
+software WebGL on the same two cores -- on this machine a single render of the 30k form costs
+it about a second of CPU time -- so the Chromium rows show what a browser without a GPU on the
+same machine gets, and the protocol rows what the app itself streams.
+
+Printed per size, client and tab count:
 
 * ``alone``    -- engine steps/s alone, over the same steps;
 * ``steps/s``  -- engine steps/s while the tabs watch (from the engine's publish times);
@@ -178,6 +185,81 @@ class CountingProxy:
         self._thread.join(10)
 
 
+# ---------------------------------------------------------------- a tab that draws nothing
+
+
+class ProtocolTab:
+    """A viser client without a renderer: receives and decodes every message (zstd + msgpack,
+    as the browser's worker does) and answers the app's ``localStorage`` reads, which is how
+    the app learns that a tab took a frame in."""
+
+    def __init__(self, port: int) -> None:
+        import viser
+        from websockets.sync.client import connect
+
+        self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"],
+                          max_size=None, compression=None)
+        self.messages = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _send(self, message: dict[str, Any]) -> None:
+        import msgspec
+
+        self.ws.send(msgspec.msgpack.encode(message))
+
+    def _run(self) -> None:
+        import msgspec
+        import zstandard
+
+        dctx = zstandard.ZstdDecompressor()
+        self._send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0],
+                    "position": [0.0, 0.0, -10.0], "fov": 1.3, "near": 0.01, "far": 1000.0,
+                    "image_height": VIEWPORT["height"], "image_width": VIEWPORT["width"],
+                    "look_at": [0.0, 0.0, 0.0], "up_direction": [0.0, -1.0, 0.0]})
+        try:
+            while not self._stop.is_set():
+                raw = self.ws.recv()
+                n_inner = int.from_bytes(raw[:8], "little")
+                n_comp = int.from_bytes(raw[8:16], "little")
+                inner = dctx.decompress(raw[16 : 16 + n_comp], max_output_size=n_inner)
+                batch = msgspec.msgpack.decode(inner)
+                for m in batch["messages"]:
+                    self.messages += 1
+                    if m.get("type") == "LocalStorageGetItemRequestMessage":
+                        self._send({"type": "LocalStorageGetItemResponseMessage", "value": None,
+                                    "error": None, "request_uuid": m["request_uuid"]})
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self.ws.close()
+
+
+class _ProtocolBrowser:
+    """Stands in for playwright's browser: ``new_page`` opens a :class:`ProtocolTab`."""
+
+    def new_page(self, viewport=None):
+        return _ProtocolPage()
+
+
+class _ProtocolPage:
+    def __init__(self) -> None:
+        self.tab: ProtocolTab | None = None
+
+    def goto(self, url: str) -> None:
+        self.tab = ProtocolTab(int(url.rsplit(":", 1)[1]))
+
+    def evaluate(self, script: str) -> str:
+        return ""  # no page text: the status line is read from the real browser only
+
+    def close(self) -> None:
+        if self.tab is not None:
+            self.tab.close()
+
+
 # ---------------------------------------------------------------- the measurement
 
 
@@ -300,7 +382,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
         # the age of what the tab showed: from the engine's publish of the state it showed
         # until the tab took in a newer one (while the engine grew)
         ages = [a1 - p0 for (s0, p0, a0), (s1, p1, a1) in zip(acks, acks[1:], strict=False)
-                if p1 > p0 and any(t0 <= a1 <= t1 + 0.5 for t0, t1, _, _ in windows)]
+                if p1 > p0 and any(t0 <= p0 and a1 <= t1 + 0.5 for t0, t1, _, _ in windows)]
         taken = sum(1 for _, _, a in tab.acks if t_cpu0 <= a <= t_cpu1)
         per_tab.append({"fps": len(frames) / duration, "frames": len(frames), "ages": ages,
                         "taken": taken})
@@ -342,6 +424,9 @@ def main() -> None:
     ap.add_argument("--sizes", type=int, nargs="+", default=[3000, 30000, 100000])
     ap.add_argument("--tabs", type=int, nargs="+", default=[1, 3],
                     help="tab counts to measure (0: the app with no tab open)")
+    ap.add_argument("--clients", nargs="+", default=["chromium", "protocol"],
+                    choices=["chromium", "protocol"],
+                    help="real headless Chromium tabs, and/or protocol tabs that draw nothing")
     ap.add_argument("--seconds", type=float, default=12.0,
                     help="seconds of growth measured per size and tab count")
     args = ap.parse_args()
@@ -350,7 +435,7 @@ def main() -> None:
     print(f"cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.1f} "
           f"{os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}; headless Chromium "
           f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL)")
-    print(f"{'vertices':>9} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
+    print(f"{'vertices':>9} {'client':>8} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
           f"{'fps':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} {'dom':>5} | "
           f"{'build':>6} {'browser':>7} | cpu: engine server chromium others")
     warm = Scene().build()  # compile (or load) every kernel before timing anything
@@ -369,16 +454,20 @@ def main() -> None:
                     t0 = time.perf_counter()
                     build_frame(snap)
                     build.append(time.perf_counter() - t0)
-                for n_tabs in args.tabs:
+                configs = [(client, t) for client in args.clients for t in args.tabs
+                           if t > 0 or client == args.clients[0]]
+                for client, n_tabs in configs:
                     alone, _ = engine_alone(cp, int(1.25 * n), args.seconds)
                     app = App(port=0, playing=False, max_vertices=int(0.8 * n))
                     app.start()
                     try:
-                        r = measure(app, browser, n, n_tabs, args.seconds)
+                        r = measure(app, browser if client == "chromium" else _ProtocolBrowser(),
+                                    n, n_tabs, args.seconds)
                     finally:
                         app.stop()
                     cpu = r["cpu"]
-                    print(f"{r['vertices']:>9,.0f} {n_tabs:>4} | {alone:>6.1f} "
+                    label = client if n_tabs else "none"
+                    print(f"{r['vertices']:>9,.0f} {label:>8} {n_tabs:>4} | {alone:>6.1f} "
                           f"{r['steps/s']:>7.1f} {r['steps/s'] / alone:>5.2f} | "
                           f"{r['fps']:>5.1f} {r['bytes_frame']:>9,.0f} "
                           f"{r['bytes_frame'] / r['vertices']:>6.1f} | {r['lag_max']:>7.2f} "
