@@ -278,6 +278,11 @@ class History:
                                     b.id, b.steps[i]))
 
     def _thin(self) -> None:
+        if len(self._heap) > 4 * self.n_states + 1000:  # mostly stale entries: rebuild
+            self._heap = []
+            for b in self.branches.values():
+                for i in range(1, len(b.steps) - 1):
+                    self._push(b, i)
         while self._bytes > self._budget and self._heap:
             gap, _, _, bid, step = heapq.heappop(self._heap)
             b = self.branches.get(bid)
