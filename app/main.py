@@ -7,11 +7,11 @@
   :class:`~cabbage.app.view.Frame` from it (only when some tab is ready for one) and updates
   the server-wide panel: colour bar, quality numbers, plots, the History folder.
 * Every **browser tab** has its own scene nodes and status line and a feeder thread
-  (:class:`Tab`): it sends the newest frame, then waits until the tab has taken it in -- a
+  (:class:`Tab`): it sends the newest frame and learns when the tab has taken it in -- a
   round trip through the tab's message queue (a ``localStorage`` read, answered only after the
-  frame's messages before it were applied) -- before it sends the next.  A slow tab therefore
-  gets fewer frames, never a backlog: every tab shows a state at most one frame behind the
-  engine, however many are open and however slow each renders.
+  frame's messages before it were applied).  Only a few frames, for at most a second, may be
+  on their way to a tab, so a slow tab never builds a backlog: it takes in what arrived since
+  it last drew and draws the newest, however many tabs are open and however slow each draws.
 * Panel callbacks (viser's thread pool) only talk to the controller, which never blocks them on
   a step.
 
@@ -69,6 +69,10 @@ PANEL_PERIOD = 0.25
 PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.
 ACK_TIMEOUT = 10.0
+#: Frames a tab may have been sent and not yet taken in ...
+FRAMES_IN_FLIGHT = 8
+#: ... and no new one once the oldest of them has waited this long (seconds).
+IN_FLIGHT_SECONDS = 1.0
 #: Recording: seconds of playback per recorded frame, and a cap on the recorded bytes.
 RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
@@ -235,14 +239,19 @@ class _FrameBox:
 
 
 class Tab:
-    """One browser tab: its own mesh nodes and status line, fed one frame at a time.
+    """One browser tab: its own mesh nodes and status line, fed at its own pace.
 
-    The feeder thread sends the newest frame, then reads a ``localStorage`` key of the tab:
-    the tab answers only after it has applied the messages queued before the request, so the
-    answer means the frame is in.  Only then does the next frame go out.
+    The feeder thread sends the newest frame and, right after it, a read of a ``localStorage``
+    key of the tab: the tab answers only after it has applied the messages queued before the
+    request, so the answer means the frame is in.  At most :data:`FRAMES_IN_FLIGHT` frames
+    may be on their way, and none once the oldest of them has waited
+    :data:`IN_FLIGHT_SECONDS`: a tab that draws slowly takes in several frames at once and draws
+    the newest, a tab that stops reading stops getting frames, and nothing piles up.
     """
 
     def __init__(self, app: App, client: Any) -> None:
+        import concurrent.futures
+
         self.app = app
         self.client = client
         self.view = MeshView(client)
@@ -253,16 +262,31 @@ class Tab:
         self.shown: Shown | None = None
         self.frame: Frame | None = None
         self.sent_version = 0
-        self.busy = False
+        self._taken_version = 0
         self.box: str | None = None  # an armed box selection: "pick" or "unpick"
         self.ack_times: collections.deque[float] = collections.deque(maxlen=120)
         #: (step shown, when the engine published it, when the tab took it in)
         self.acks: collections.deque[tuple[int, float, float]] = collections.deque(maxlen=4000)
+        self._cond = threading.Condition()
+        self._in_flight: collections.deque[float] = collections.deque()  # send times
         self._stop = threading.Event()
+        self._acks = concurrent.futures.ThreadPoolExecutor(
+            max_workers=FRAMES_IN_FLIGHT, thread_name_prefix=f"cabbage-ack-{client.client_id}")
         self.view.mesh.on_click(app._on_mesh_click)
         self._thread = threading.Thread(target=self._run, name=f"cabbage-tab-{client.client_id}",
                                         daemon=True)
         self._thread.start()
+
+    @property
+    def busy(self) -> bool:
+        """Whether the tab cannot take another frame now."""
+        with self._cond:
+            return self._full()
+
+    def _full(self) -> bool:
+        f = self._in_flight
+        return len(f) >= FRAMES_IN_FLIGHT or (
+            bool(f) and time.monotonic() - f[0] > IN_FLIGHT_SECONDS)
 
     @property
     def fps(self) -> float:
@@ -274,33 +298,56 @@ class Tab:
     def close(self) -> None:
         """Stop feeding (the tab went away)."""
         self._stop.set()
+        with self._cond:
+            self._cond.notify_all()
         self.app._frames.wake()
+        self._acks.shutdown(wait=False, cancel_futures=True)
 
     def _run(self) -> None:
         app = self.app
         while not self._stop.is_set() and not app._stop.is_set():
+            with self._cond:
+                if self._full():
+                    self._cond.wait(0.05)
+                    continue
             item = app._frames.wait(self.sent_version, _POLL)
             if item is None:
                 continue
             version, frame, snap, shown = item
-            self.busy = True
             try:
                 self.view.show(frame)
                 self.status.content = app._tab_status(self, frame, snap, shown)
-                self.sent_version = version
-                self.client.local_storage.get_item("cabbage-frame", timeout=ACK_TIMEOUT)
-            except TimeoutError:
-                pass  # a very slow tab: it gets the next frame anyway
             except Exception:
                 break  # the tab disconnected
-            finally:
-                self.busy = False
-                app._tab_ready()
-            now = time.monotonic()
-            self.snapshot, self.shown, self.frame = snap, shown, frame
+            self.sent_version = version
+            with self._cond:
+                self._in_flight.append(time.monotonic())
+            try:
+                self._acks.submit(self._await_ack, item)
+            except RuntimeError:
+                break  # closing
+
+    def _await_ack(self, item: tuple[int, Frame, Snapshot, Shown | None]) -> None:
+        version, frame, snap, shown = item
+        try:
+            self.client.local_storage.get_item("cabbage-frame", timeout=ACK_TIMEOUT)
+        except TimeoutError:
+            pass  # a very slow tab: count the frame as arrived, it gets newer ones anyway
+        except Exception:
+            self.close()  # the tab disconnected
+            return
+        now = time.monotonic()
+        with self._cond:
+            if self._in_flight:
+                self._in_flight.popleft()
+            if version > self._taken_version:
+                self._taken_version = version
+                self.snapshot, self.shown, self.frame = snap, shown, frame
             self.ack_times.append(now)
             if shown is not None:
                 self.acks.append((shown.step, shown.time, now))
+            self._cond.notify_all()
+        self.app._tab_ready()
 
 
 class _Recorder:
