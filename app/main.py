@@ -51,7 +51,14 @@ from cabbage.app.gui import (
     slider_label_of,
 )
 from cabbage.app.picking import Camera, box_select, brush_vertices
-from cabbage.app.view import Frame, MeshView, build_frame, configure_scene, mesh_stats
+from cabbage.app.view import (
+    Frame,
+    MeshView,
+    build_frame,
+    configure_scene,
+    mesh_stats,
+    winding_needs_fix,
+)
 
 from cabbage.errors import CabbageError, MeshError, ParameterError
 from cabbage.scene import Scene
@@ -70,9 +77,13 @@ PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.
 ACK_TIMEOUT = 10.0
 #: Frames a tab may have been sent and not yet taken in ...
-FRAMES_IN_FLIGHT = 8
+FRAMES_IN_FLIGHT = 16
 #: ... and no new one once the oldest of them has waited this long (seconds).
 IN_FLIGHT_SECONDS = 1.0
+#: The display thread spends at most this share of a core building frames.
+DISPLAY_SHARE = 0.25
+#: How often the display checks whether the engine's face winding needs re-winding (s).
+WINDING_CHECK_PERIOD = 2.0
 #: Recording: seconds of playback per recorded frame, and a cap on the recorded bytes.
 RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
@@ -448,6 +459,8 @@ class App:
         self._stats: dict[str, float] = {}
         self._stats_time = -np.inf
         self._plot_time = -np.inf
+        self._winding_time = -np.inf
+        self._orient = True
         self._panel_time = -np.inf
         self._local = threading.local()  # marks panel values set by the app, not a user
         self._library = scene_library()
@@ -584,15 +597,20 @@ class App:
                 self._display(snap, version, shown)
             except Exception as err:
                 self._show_message("error", f"display failed: {type(err).__name__}: {err}")
-            spare = 1.0 / MAX_FPS - (time.perf_counter() - t0)
+            took = time.perf_counter() - t0
+            spare = max(1.0 / MAX_FPS, took / DISPLAY_SHARE) - took
             if spare > 0:
                 time.sleep(spare)
 
     def _display(self, snap: Snapshot, version: int, shown: Shown | None = None) -> None:
         shown = shown or getattr(self.controller, "shown", None)
         mode = shown.params.sources if shown is not None else None
+        now = time.perf_counter()
+        if now - self._winding_time > WINDING_CHECK_PERIOD:
+            self._winding_time = now
+            self._orient = winding_needs_fix(snap.F, snap.n_vertices)
         frame = build_frame(snap, self._colouring, boundary=self.show_boundary,
-                            sources_mode=mode)
+                            sources_mode=mode, orient=self._orient)
         self._frames.put(version, frame, snap, shown)
         s = self._shown
         s.snapshot, s.frame, s.shown, s.version = snap, frame, shown, version
@@ -712,6 +730,7 @@ class App:
             self._sync_params()
         elif ev.kind == "reset":
             self._reframe = True
+            self._winding_time = -np.inf  # a new start: check its winding at once
             self._sync_params()
         elif ev.kind == "state":
             self._sync_panel()

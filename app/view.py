@@ -16,9 +16,12 @@ positions, normals and RGBA colours.  Growth sources always are boundary vertice
 ``boundary`` and ``both``) or picked ones, so the boundary's colour and the red dots show them
 all.
 
-The engine keeps no consistent face orientation (the Möbius band has none), but the browser
-shades by winding, so :func:`orient_faces` re-winds the faces of every orientable component
-consistently for display only.
+The browser shades by winding.  The engine keeps the winding of its input through splits,
+flips and collapses, so a consistently wound start stays consistent and the faces go out as
+they are; :func:`winding_needs_fix` tells (the app asks every two seconds) when they are
+inconsistent yet orientable -- an uploaded mesh wound at random -- and then
+:func:`orient_faces` re-winds every component consistently, for display only.  A Möbius band
+has no consistent winding; its seam stays where the engine has it.
 
 Building a :class:`Frame` (:func:`build_frame`) is pure and testable; :class:`MeshView` only
 assigns the frame's buffers to the scene handles.
@@ -53,10 +56,12 @@ __all__ = [
     "encode_glb",
     "gaussian_curvature",
     "half_edge_twins",
+    "inconsistent_edges",
     "legend_html",
     "mesh_stats",
     "orient_faces",
     "srgb_to_linear",
+    "winding_needs_fix",
 ]
 
 # Colormap anchors (RGB 0..255, evenly spaced), interpolated linearly.
@@ -431,6 +436,42 @@ def orient_faces(F: np.ndarray, n_vertices: int) -> np.ndarray:
     return _orient_faces(F, half_edge_twins(F, n_vertices))
 
 
+@njit(cache=True)
+def _inconsistent_edges(F, twin):  # pragma: no cover - compiled
+    # Interior edges whose two faces traverse them in the same direction.
+    bad = 0
+    for h in range(twin.shape[0]):
+        t = twin[h]
+        if t < h:
+            continue  # boundary (-1) or counted from the other side
+        f = h // 3
+        k = h - 3 * f
+        g = t // 3
+        j = t - 3 * g
+        if F[f, k] == F[g, j]:  # both half-edges start at the same vertex
+            bad += 1
+    return bad
+
+
+def inconsistent_edges(F: np.ndarray, n_vertices: int) -> int:
+    """Interior edges that both their faces traverse in the same direction (0: the faces are
+    consistently wound)."""
+    F = np.ascontiguousarray(F, dtype=np.int64)
+    return int(_inconsistent_edges(F, half_edge_twins(F, n_vertices))) if len(F) else 0
+
+
+def winding_needs_fix(F: np.ndarray, n_vertices: int) -> bool:
+    """Whether :func:`orient_faces` would improve the faces' winding for display.
+
+    False when the winding is consistent already (the engine keeps the winding of its input,
+    so a consistently wound start stays so) and when no winding is consistent (a Möbius band:
+    its seam stays where the engine has it rather than moving between frames).
+    """
+    if inconsistent_edges(F, n_vertices) == 0:
+        return False
+    return inconsistent_edges(orient_faces(F, n_vertices), n_vertices) == 0
+
+
 def mesh_stats(V: np.ndarray, F: np.ndarray, twin: np.ndarray | None = None) -> dict[str, float]:
     """Quality numbers for the plots in one pass (tested against :mod:`cabbage.metrics`).
 
@@ -789,7 +830,7 @@ _PICKED_RGB = (230, 20, 60)
 
 
 def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = True,
-                sources_mode: str | None = None) -> Frame:
+                sources_mode: str | None = None, orient: bool = True) -> Frame:
     """Build the display data of a simulation snapshot.
 
     Parameters
@@ -804,6 +845,9 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
     sources_mode : str, optional
         The growth-source mode, to colour the boundary (grey when it is not a source);
         default: read from ``snapshot.sources``.
+    orient : bool
+        Re-wind the faces consistently (:func:`orient_faces`); skip it when the engine's own
+        winding is known to be consistent (:func:`winding_needs_fix`), as it keeps it.
 
     Returns
     -------
@@ -816,8 +860,8 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
     on_boundary = np.zeros(n, dtype=bool)
     on_boundary[BE.ravel()] = True
     values, lo, hi = colour_values(V, F, snapshot.growth, on_boundary, colouring)
-    twin = half_edge_twins(F, n)
-    Fo = _orient_faces(F, twin) if len(F) else F
+    twin = half_edge_twins(F, n) if orient and len(F) else None
+    Fo = _orient_faces(F, twin) if twin is not None else F
     if sources_mode is None:
         growing = bool(len(BE)) and bool(np.asarray(snapshot.sources)[BE[0, 0]])
     else:
@@ -845,7 +889,7 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
         legend=legend_html(colouring, lo, hi),
         colouring=colouring,
         bbox=np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3)),
-        twin=twin,
+        twin=twin if orient else None,
     )
 
 

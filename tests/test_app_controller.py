@@ -320,6 +320,27 @@ def test_half_edge_twins_leave_a_third_face_unpaired():
     assert (twin >= 0).sum() == 2 and twin[0] == 3 and twin[3] == 0
 
 
+def test_winding_check_against_brute_force_and_the_engine_keeps_its_winding():
+    from cabbage.app.view import inconsistent_edges, winding_needs_fix
+
+    for kind in ("disk", "annulus", "mobius", "punctured-torus"):
+        V, F = make_shape(kind)
+        rng = np.random.default_rng(3)
+        flip = rng.random(len(F)) < 0.3
+        scrambled = F.copy()
+        scrambled[flip] = scrambled[flip][:, [0, 2, 1]]
+        for faces in (F, scrambled):
+            assert inconsistent_edges(faces, len(V)) == _inconsistent_edges(faces, len(V))
+        # an orientable shape wound at random needs fixing; the Möbius band's seam stays
+        assert winding_needs_fix(scrambled, len(V)) == (kind != "mobius"), kind
+        assert not winding_needs_fix(F, len(V))
+    # the engine keeps a consistent winding through splits, flips and collapses
+    sim = Scene(shape="annulus").build()
+    sim.run(max_vertices=4000)
+    s = sim.snapshot()
+    assert inconsistent_edges(s.F, s.n_vertices) == 0
+
+
 def _inconsistent_edges(F, n):
     """Interior edges that both faces traverse in the same direction (brute force)."""
     seen = {}
