@@ -299,6 +299,18 @@ class Tab:
         return len(f) >= FRAMES_IN_FLIGHT or (
             bool(f) and time.monotonic() - f[0] > IN_FLIGHT_SECONDS)
 
+    def settle(self, timeout: float) -> None:
+        """Wait (at most ``timeout`` s) until every frame sent has been taken in: a click or a
+        download that the tab sent after showing a frame then acts on that frame, not on the
+        one before whose acknowledgement is still being processed."""
+        end = time.monotonic() + timeout
+        with self._cond:
+            while self._in_flight and not self._stop.is_set():
+                left = end - time.monotonic()
+                if left <= 0:
+                    return
+                self._cond.wait(left)
+
     @property
     def fps(self) -> float:
         """Frames this tab took in per second over the last three seconds."""
@@ -944,6 +956,8 @@ class App:
 
     def _on_mesh_click(self, ev: Any) -> None:
         tab = self._tab_of(ev.client)
+        if tab is not None:
+            tab.settle(0.2)
         snap = (tab.snapshot if tab is not None else None) or self._shown.snapshot
         if snap is None:
             return
@@ -1005,6 +1019,7 @@ class App:
         if tab is None:
             return
         self._disarm_box(tab)
+        tab.settle(0.2)
         snap = tab.snapshot or self._shown.snapshot
         if snap is None:
             return
@@ -1084,6 +1099,8 @@ class App:
 
     def _download(self, kind: str, client: Any) -> None:
         tab = self._tab_of(client)
+        if tab is not None:
+            tab.settle(0.5)
         snap = (tab.snapshot if tab is not None else None) or self._shown.snapshot \
             or self.controller.snapshot
         shown = (tab.shown if tab is not None else None) or self._shown.shown
