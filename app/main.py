@@ -71,7 +71,7 @@ _POLL = 0.25
 #: The display thread builds at most this many frames per second.
 MAX_FPS = 30.0
 #: Quality numbers and the History folder are refreshed at most this often while growing (s).
-PANEL_PERIOD = 0.25
+PANEL_PERIOD = 0.5
 #: The plots (arrays of up to 600 points) are sent at most this often while growing (s).
 PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.

@@ -18,7 +18,8 @@ same machine gets, and the protocol rows what the app itself streams.
 
 Printed per size, client and tab count:
 
-* ``alone``    -- engine steps/s alone, over the same steps;
+* ``alone``    -- engine steps/s alone, over the same steps (the mean of a run just before
+  and one just after the app's, as other users' load on the machine drifts);
 * ``steps/s``  -- engine steps/s while the tabs watch (from the engine's publish times);
 * ``ratio``    -- the two divided (the issue asks >= 0.70 with one tab);
 * ``fps``      -- frames per second each tab took in (acknowledged after its message queue
@@ -457,7 +458,7 @@ def main() -> None:
                 configs = [(client, t) for client in args.clients for t in args.tabs
                            if t > 0 or client == args.clients[0]]
                 for client, n_tabs in configs:
-                    alone, _ = engine_alone(cp, int(1.25 * n), args.seconds)
+                    before, _ = engine_alone(cp, int(1.25 * n), 0.5 * args.seconds)
                     app = App(port=0, playing=False, max_vertices=int(0.8 * n))
                     app.start()
                     try:
@@ -465,6 +466,8 @@ def main() -> None:
                                     n, n_tabs, args.seconds)
                     finally:
                         app.stop()
+                    after, _ = engine_alone(cp, int(1.25 * n), 0.5 * args.seconds)
+                    alone = 0.5 * (before + after)  # the machine's load drifts: both sides
                     cpu = r["cpu"]
                     label = client if n_tabs else "none"
                     print(f"{r['vertices']:>9,.0f} {label:>8} {n_tabs:>4} | {alone:>6.1f} "
