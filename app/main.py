@@ -72,6 +72,9 @@ _POLL = 0.25
 MAX_FPS = 30.0
 #: Quality numbers and the History folder are refreshed at most this often while growing (s).
 PANEL_PERIOD = 0.5
+#: The quality numbers (a half-edge table, 5 ms at 30k vertices) are computed at most this
+#: often while growing (s), and a point added to the plots.
+STATS_PERIOD = 1.0
 #: The plots (arrays of up to 600 points) are sent at most this often while growing (s).
 PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.
@@ -633,17 +636,18 @@ class App:
         if self.gui.legend.content != frame.legend:
             self.gui.legend.content = frame.legend
         growing = self.controller.playing
-        if not growing or now - self._stats_time > PANEL_PERIOD:
+        if not growing or now - self._stats_time > STATS_PERIOD:
             self._stats_time = now
             self._stats = mesh_stats(snap.V, snap.F, frame.twin)
             if shown is not None and shown.live:
                 self.plots.add(shown.branch, frame.step, frame.n_vertices,
                                self._stats["face_quality_mean"], self._stats["dihedral_sq_mean"])
-            if not growing or now - self._plot_time > PLOT_PERIOD:
-                self._plot_time = now
-                self._update_plots(shown)
+        if not growing or now - self._plot_time > PLOT_PERIOD:
+            self._plot_time = now
+            self._update_plots(shown)
+        if not growing or time.monotonic() - self._panel_time > PANEL_PERIOD:
             self._update_rates()
-            self._sync_panel()
+            self._sync_panel()  # stamps _panel_time (monotonic clock)
         if self._reframe:
             self._reframe = False
             self.frame_camera(frame)

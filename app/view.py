@@ -673,8 +673,11 @@ def colormap_png(colouring: str) -> bytes:
 _QMAX = 32767
 
 
-def quantise_positions(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def quantise_positions(V: np.ndarray, bbox: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, float]:
     """Positions as int16 about the bounding-box centre, one scale for all axes.
+
+    ``bbox`` (2, 3), the min and max corner, if already known.
 
     Returns
     -------
@@ -686,7 +689,7 @@ def quantise_positions(V: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     V = np.asarray(V, dtype=np.float64)
     if len(V) == 0:
         return np.zeros((0, 3), np.int16), np.zeros(3), 1.0
-    lo, hi = V.min(axis=0), V.max(axis=0)
+    lo, hi = (V.min(axis=0), V.max(axis=0)) if bbox is None else bbox
     centre = 0.5 * (lo + hi)
     scale = max(0.5 * float((hi - lo).max()), 1e-30)
     q = np.rint((V - centre) * (_QMAX / scale))
@@ -701,6 +704,7 @@ def _linear_rgb(rgb: tuple[int, int, int]) -> list[float]:
 def display_glb(
     V: np.ndarray, F: np.ndarray, index: np.ndarray, colouring: str,
     lines: np.ndarray | None = None, line_rgb: tuple[int, int, int] = (255, 120, 30),
+    bbox: np.ndarray | None = None,
 ) -> bytes:
     """The compact GLB the browser shows: quantised positions, colormap index, optional lines.
 
@@ -716,6 +720,8 @@ def display_glb(
         A key of :data:`COLOURINGS`: the 256 x 1 texture embedded (:func:`colormap_png`).
     lines : (b, 2) int array, optional
         Edges drawn as a line primitive over the same vertices, in ``line_rgb``.
+    bbox : (2, 3) array, optional
+        The positions' min and max corner, if already known.
 
     Returns
     -------
@@ -724,7 +730,7 @@ def display_glb(
         buffer (int16 x, y, z normalised, then uint8 u, v normalised; 8 bytes a vertex), the
         node's translation and uniform scale undoing the quantisation.
     """
-    q, centre, scale = quantise_positions(V)
+    q, centre, scale = quantise_positions(V, bbox)
     n = len(q)
     index = np.asarray(index, dtype=np.uint8)
     if index.shape != (n,):
@@ -862,13 +868,15 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
     values, lo, hi = colour_values(V, F, snapshot.growth, on_boundary, colouring)
     twin = half_edge_twins(F, n) if orient and len(F) else None
     Fo = _orient_faces(F, twin) if twin is not None else F
+    bbox = np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3))
     if sources_mode is None:
         growing = bool(len(BE)) and bool(np.asarray(snapshot.sources)[BE[0, 0]])
     else:
         growing = sources_mode != "picked"
     glb = display_glb(V, Fo, colour_index(values, lo, hi), colouring,
                       lines=BE if boundary else None,
-                      line_rgb=_BOUNDARY_RGB if growing else _BOUNDARY_IDLE_RGB)
+                      line_rgb=_BOUNDARY_RGB if growing else _BOUNDARY_IDLE_RGB,
+                      bbox=bbox if n else None)
     if len(BE):
         mean_edge = float(np.linalg.norm(V[BE[:, 0]] - V[BE[:, 1]], axis=1).mean())
     elif len(F):
@@ -888,7 +896,7 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
         marker_size=0.5 * mean_edge,
         legend=legend_html(colouring, lo, hi),
         colouring=colouring,
-        bbox=np.stack([V.min(axis=0), V.max(axis=0)]) if n else np.zeros((2, 3)),
+        bbox=bbox,
         twin=twin if orient else None,
     )
 
