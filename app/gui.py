@@ -152,6 +152,7 @@ class GuiHandles:
     show_picked: Any  # checkbox
     legend: Any  # html colour bar
     follow: Any  # checkbox: zoom out as the mesh grows
+    view_fps: Any  # slider: most frames per second sent to each tab
     frame_camera: Any  # button
     plot_vertices: Any  # uplot
     plot_quality: Any  # uplot
@@ -293,6 +294,12 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
                                   hint="Zoom out as the mesh grows (keeps your view direction)")
         frame_camera = gui.add_button("Frame mesh", icon="focus-2",
                                       hint="Point every tab's camera at the whole mesh")
+        view_fps = gui.add_slider(
+            "view frames/s", min=1, max=30, step=1, initial_value=30,
+            hint="Most frames per second sent to each tab. On a machine without a GPU the "
+            "browser's drawing competes with the simulation for the processor: fewer frames "
+            "leave it more",
+        )
     with gui.add_folder("Plots", expand_by_default=False):
         plot_vertices = gui.add_uplot(
             empty_plot_data(1),
@@ -324,7 +331,8 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
         shape=shape_h,
         seed=seed_h, upload=upload, sources=sources_h, clear_picks=clear_picks, params=sliders,
         colouring=colouring, show_boundary=show_boundary, show_picked=show_picked,
-        legend=legend, follow=follow, frame_camera=frame_camera, plot_vertices=plot_vertices,
+        legend=legend, follow=follow, view_fps=view_fps, frame_camera=frame_camera,
+        plot_vertices=plot_vertices,
         plot_quality=plot_quality, downloads=downloads, cad_thickness=cad_thickness,
         record=record,
         download_recording=download_recording,

@@ -283,6 +283,7 @@ class Tab:
         self.acks: collections.deque[tuple[int, float, float]] = collections.deque(maxlen=4000)
         self._cond = threading.Condition()
         self._in_flight: collections.deque[float] = collections.deque()  # send times
+        self._last_sent = -np.inf
         self._stop = threading.Event()
         self._acks = concurrent.futures.ThreadPoolExecutor(
             max_workers=FRAMES_IN_FLIGHT, thread_name_prefix=f"cabbage-ack-{client.client_id}")
@@ -299,8 +300,9 @@ class Tab:
 
     def _full(self) -> bool:
         f = self._in_flight
-        return len(f) >= FRAMES_IN_FLIGHT or (
-            bool(f) and time.monotonic() - f[0] > IN_FLIGHT_SECONDS)
+        now = time.monotonic()
+        return len(f) >= FRAMES_IN_FLIGHT or (bool(f) and now - f[0] > IN_FLIGHT_SECONDS) or (
+            now - self._last_sent < 1.0 / self.app.view_fps)
 
     def settle(self, timeout: float) -> None:
         """Wait (at most ``timeout`` s) until every frame sent has been taken in: a click or a
@@ -347,7 +349,8 @@ class Tab:
                 break  # the tab disconnected
             self.sent_version = version
             with self._cond:
-                self._in_flight.append(time.monotonic())
+                self._last_sent = time.monotonic()
+                self._in_flight.append(self._last_sent)
             try:
                 self._acks.submit(self._await_ack, item)
             except RuntimeError:
@@ -463,6 +466,7 @@ class App:
         self._colouring = "growth factor"
         self.show_boundary = True
         self.show_picked = True
+        self.view_fps = 30.0  # most frames per second sent to each tab
         self._redraw = threading.Event()
         self._reframe = True
         self._framed_radius = np.inf
@@ -894,6 +898,10 @@ class App:
         def _(_ev) -> None:
             self._colouring = g.colouring.value
             self._redraw.set()
+
+        @g.view_fps.on_update
+        def _(_ev) -> None:
+            self.view_fps = float(min(max(g.view_fps.value, 1), MAX_FPS))
 
         @g.show_boundary.on_update
         def _(_ev) -> None:

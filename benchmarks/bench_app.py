@@ -428,6 +428,8 @@ def main() -> None:
     ap.add_argument("--clients", nargs="+", default=["chromium", "protocol"],
                     choices=["chromium", "protocol"],
                     help="real headless Chromium tabs, and/or protocol tabs that draw nothing")
+    ap.add_argument("--view-fps", type=float, default=30.0,
+                    help="the app's 'view frames/s' setting (most frames per second per tab)")
     ap.add_argument("--seconds", type=float, default=12.0,
                     help="seconds of growth measured per size and tab count")
     args = ap.parse_args()
@@ -435,7 +437,8 @@ def main() -> None:
 
     print(f"cpus {os.cpu_count()}, load average {os.getloadavg()[0]:.1f} "
           f"{os.getloadavg()[1]:.1f} {os.getloadavg()[2]:.1f}; headless Chromium "
-          f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL)")
+          f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL); view frames/s "
+          f"{args.view_fps:g}")
     print(f"{'vertices':>9} {'client':>8} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
           f"{'fps':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} {'dom':>5} | "
           f"{'build':>6} {'browser':>7} | cpu: engine server chromium others")
@@ -460,6 +463,7 @@ def main() -> None:
                 for client, n_tabs in configs:
                     before, _ = engine_alone(cp, int(1.25 * n), 0.5 * args.seconds)
                     app = App(port=0, playing=False, max_vertices=int(0.8 * n))
+                    app.view_fps = args.view_fps
                     app.start()
                     try:
                         r = measure(app, browser if client == "chromium" else _ProtocolBrowser(),
