@@ -611,13 +611,14 @@ class App:
             self._wait_for_a_free_tab(2.0)
             self._redraw.clear()
             snap, version, shown = c.latest()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             try:
                 self._display(snap, version, shown)
             except Exception as err:
                 self._show_message("error", f"display failed: {type(err).__name__}: {err}")
             took = time.perf_counter() - t0
-            spare = max(1.0 / MAX_FPS, took / DISPLAY_SHARE) - took
+            cpu = time.thread_time() - c0  # the CPU it used, not the time others took
+            spare = max(1.0 / MAX_FPS, cpu / DISPLAY_SHARE) - took
             if spare > 0:
                 time.sleep(spare)
 
