@@ -13,11 +13,12 @@ import pytest
 import trimesh
 from cabbage.app.controller import Controller, status_line
 from cabbage.app.export import glb_bytes, obj_bytes, ply_bytes, png_bytes
-from cabbage.app.main import History
+from cabbage.app.main import PlotSeries
 from cabbage.app.view import (
     COLOURINGS,
     apply_colormap,
     build_frame,
+    colour_index,
     colour_values,
     display_mesh,
     encode_glb,
@@ -320,6 +321,27 @@ def test_half_edge_twins_leave_a_third_face_unpaired():
     assert (twin >= 0).sum() == 2 and twin[0] == 3 and twin[3] == 0
 
 
+def test_winding_check_against_brute_force_and_the_engine_keeps_its_winding():
+    from cabbage.app.view import inconsistent_edges, winding_needs_fix
+
+    for kind in ("disk", "annulus", "mobius", "punctured-torus"):
+        V, F = make_shape(kind)
+        rng = np.random.default_rng(3)
+        flip = rng.random(len(F)) < 0.3
+        scrambled = F.copy()
+        scrambled[flip] = scrambled[flip][:, [0, 2, 1]]
+        for faces in (F, scrambled):
+            assert inconsistent_edges(faces, len(V)) == _inconsistent_edges(faces, len(V))
+        # an orientable shape wound at random needs fixing; the Möbius band's seam stays
+        assert winding_needs_fix(scrambled, len(V)) == (kind != "mobius"), kind
+        assert not winding_needs_fix(F, len(V))
+    # the engine keeps a consistent winding through splits, flips and collapses
+    sim = Scene(shape="annulus").build()
+    sim.run(max_vertices=4000)
+    s = sim.snapshot()
+    assert inconsistent_edges(s.F, s.n_vertices) == 0
+
+
 def _inconsistent_edges(F, n):
     """Interior edges that both faces traverse in the same direction (brute force)."""
     seen = {}
@@ -390,25 +412,89 @@ def test_colour_values_ranges():
         colour_values(V, F, g, boundary, "rainbow")
 
 
+def _read_display_glb(data: bytes) -> dict:
+    """Decode the app's compact GLB independently: dequantised positions, colour index,
+    triangles and boundary lines."""
+    import json
+
+    assert data[:4] == b"glTF" and struct.unpack("<I", data[8:12])[0] == len(data)
+    n_json = struct.unpack("<I", data[12:16])[0]
+    gltf = json.loads(data[20 : 20 + n_json])
+    assert gltf["extensionsRequired"] == ["KHR_mesh_quantization"]
+    binary = data[20 + n_json + 8 :]
+    types = {5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32}
+
+    def read(i, width):
+        acc = gltf["accessors"][i]
+        view = gltf["bufferViews"][acc["bufferView"]]
+        stride = view.get("byteStride", np.dtype(types[acc["componentType"]]).itemsize * width)
+        start = view["byteOffset"] + acc.get("byteOffset", 0)
+        raw = np.frombuffer(binary[view["byteOffset"] : view["byteOffset"]
+                                   + view["byteLength"]], dtype=np.uint8)
+        rows = raw[start - view["byteOffset"] :][: acc["count"] * stride if width > 1 else None]
+        if width == 1:
+            return np.frombuffer(rows.tobytes()[: acc["count"] * stride],
+                                 dtype=types[acc["componentType"]])
+        rows = np.lib.stride_tricks.as_strided(
+            rows, shape=(acc["count"], stride), strides=(stride, 1))
+        size = np.dtype(types[acc["componentType"]]).itemsize
+        return np.frombuffer(rows[:, : width * size].tobytes(),
+                             dtype=types[acc["componentType"]]).reshape(acc["count"], width)
+
+    node = gltf["nodes"][0]
+    prims = gltf["meshes"][0]["primitives"]
+    raw = read(prims[0]["attributes"]["POSITION"], 3)
+    acc = gltf["accessors"][prims[0]["attributes"]["POSITION"]]
+    # glTF: a normalised accessor's bounds are the stored integers (viewers cull and pick by
+    # them; bounds in the normalised range shrink the box to a point)
+    assert acc["min"] == raw.min(axis=0).tolist() and acc["max"] == raw.max(axis=0).tolist()
+    q = raw.astype(np.float64) / 32767.0
+    out = {
+        "V": np.asarray(node["translation"]) + q * np.asarray(node["scale"]),
+        "index": read(prims[0]["attributes"]["TEXCOORD_0"], 2)[:, 0],
+        "F": read(prims[0]["indices"], 1).reshape(-1, 3),
+        "lines": read(prims[1]["indices"], 1).reshape(-1, 2) if len(prims) > 1 else None,
+        "scale": float(node["scale"][0]),
+    }
+    return out
+
+
 def test_frame_of_a_real_snapshot(paused):
     paused.toggle_pick(int(paused.snapshot.ids[_interior_vertex(paused.snapshot)]))
-    paused.request_step()
-    paused.advance()
+    for _ in range(30):
+        paused.request_step()
+        paused.advance()
     s = paused.snapshot
     fr = build_frame(s)
     assert (fr.n_vertices, fr.n_faces, fr.step) == (s.n_vertices, s.n_faces, s.step)
-    assert fr.boundary.shape == (len(s.boundary_edges), 2, 3)
-    assert len(fr.picked) == 1 and len(fr.sources) == int(s.sources.sum()) - 1
+    assert fr.n_boundary == len(s.boundary_edges) and len(fr.picked) == 1
     assert fr.n_sources == int(s.sources.sum()) and fr.n_picked == 1
-    assert 0.5 < fr.mean_face_quality <= 1.0 and 5.0 < fr.mean_valence < 6.5
     np.testing.assert_allclose(fr.bbox, [s.V.min(axis=0), s.V.max(axis=0)])
-    mesh = trimesh.load(io.BytesIO(fr.glb), file_type="glb", force="mesh", process=False)
-    assert len(mesh.vertices) == s.n_vertices
-    hist = History(max_points=4)
+    g = _read_display_glb(fr.glb)
+    # positions to 16 bits of the largest extent, faces as the engine's triangles re-wound
+    assert np.abs(g["V"] - s.V).max() <= g["scale"] / 32767.0
+    np.testing.assert_array_equal(np.sort(g["F"], axis=1), np.sort(s.F, axis=1))
+    np.testing.assert_array_equal(g["index"], colour_index(s.growth, 0.0, 1.0))
+    np.testing.assert_array_equal(g["lines"], s.boundary_edges)
+    assert len(fr.glb) < 22 * s.n_vertices  # compact: quantised, 8-bit colours, no normals
+    assert _read_display_glb(build_frame(s, boundary=False).glb)["lines"] is None
+    series = PlotSeries(max_points=4)
     for step in range(10):
-        hist.add(fr.__class__(**{**fr.__dict__, "step": step}))
-    x, nv, q, th = hist.arrays()
-    assert len(x) <= 4 and x[0] == 0 and x[-1] == 9 and (nv == s.n_vertices).all()
+        series.add(1, step, 100 + step, 0.9, 0.1)
+    x, nv, q, th = series.arrays()
+    assert len(x) <= 4 and x[0] == 0 and x[-1] == 9 and (nv == 100 + x).all()
+    series = PlotSeries()
+    for step in range(10):
+        series.add(1, step, 100 + step, 0.9, 0.1)
+    series.add(2, 3, 7, 0.8, 0.2)  # a branch from step 2 of branch 1
+    x, nv, _, _ = series.arrays([(2, None), (1, 2)])
+    assert list(x) == [0.0, 1.0, 2.0, 3.0] and nv[-1] == 7
+    assert list(series.arrays([(2, None), (1, 2)], upto=2)[0]) == [0.0, 1.0, 2.0]
+
+
+def test_colour_index_ends_clamping_and_nan():
+    idx = colour_index(np.array([0.0, 1.0, -3.0, 5.0, np.nan, 0.5]), 0.0, 1.0)
+    assert list(idx) == [0, 255, 0, 255, 0, 128]
 
 
 # ---------------------------------------------------------------- downloads
@@ -668,3 +754,77 @@ def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
     assert app.gui.quality.value == "preview"
     with pytest.raises(ValueError, match="allowed: standard, preview, final"):
         quality_changes("ultra")
+
+
+def test_history_panel_follows_the_state_on_show(app):
+    c = app.controller
+    for _ in range(12):
+        c.request_step()
+        c.advance()
+    app.gui.params["cutoff"].value = 0.3  # what a browser's slider event does
+    c.advance()
+    c.show_state(5)
+    c.advance()
+    snap, version, shown = c.latest()
+    app._display(snap, version, shown)
+    g = app.gui
+    assert (g.history.min, g.history.max, g.history.value) == (0, 12, 5)
+    assert g.branch.value.startswith("#1 disk") and g.undo.label == "Undo cutoff"
+    text = g.history_info.content
+    assert "showing step 5" in text and "cutoff 0.5 (now 0.3)" in text
+    assert "13 states kept (every step)" in text
+    app.gui.history.value = 9  # the user moves the slider
+    c.advance()
+    assert c.shown.step == 9 and not c.shown.live
+
+
+def test_cli_refuses_a_history_budget_below_10_mb(capsys):
+    from cabbage.cli import main
+
+    assert main(["app", "--history-mb", "5"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: --history-mb must be in 10..1000000, got 5"] or (
+        len(err) == 1 and "--history-mb must be in 10..1000000, got 5" in err[0])
+
+
+def test_scene_uploads_are_validated_and_library_scenes_start_with_their_limits(app):
+    c = app.controller
+    bad = {
+        "leaf.toml": (b'[scene]\nmesh = "leaf.obj"\n', "names the mesh file 'leaf.obj'"),
+        "broken.toml": (b"[scene]\nshape = \n", "not valid TOML"),
+        "odd.toml": (b"\xff\xfe\x00[", "not a UTF-8 text file"),
+        "notes.txt": (b"[scene]\n", "ends in .toml"),
+        "keys.toml": (b'[scene]\nshape = "disk"\ncolour = 3\n', "unknown key 'colour'"),
+        "param.toml": (b"[params]\ncutoff = 3.0\n", "cutoff"),
+    }
+    for name, (content, why) in bad.items():
+        app._upload_scene(name, content, client=None)
+        text = app.gui.message.content
+        assert "scene upload refused" in text and why in text and "\n" not in text, name
+    assert c.advance() is False  # nothing was started
+    # a scene downloaded from the app (its mesh inline) loads back with its schedule and picks
+    for _ in range(3):
+        c.request_step()
+        c.advance()
+    c.set_param("cutoff", 0.3)
+    c.toggle_pick(int(c.snapshot.ids[_interior_vertex(c.snapshot)]))
+    c.request_step()
+    c.advance()
+    V, F = make_shape("annulus", vertices=300)
+    text = Scene(shape=None, mesh_data=(V, F), params=Params(cutoff=0.4), max_vertices=900,
+                 schedule=[{"step": 2, "set": {"gravity": 0.1}}]).to_toml()
+    app._upload_scene("mine.toml", text.encode(), client=None)
+    c.advance()
+    assert c.label == "mine.toml" and c.max_vertices == 900 and c.playing
+    assert c.sim.params.cutoff == 0.4 and c.sim.schedule[2][0]["set"] == {"gravity": 0.1}
+    # the library: the shipped scenes, each starting at once with its own stop-at count
+    from cabbage.app.gui import scene_library
+
+    library = scene_library()
+    assert {"coral", "default", "kale", "mobius", "petal", "twist"} <= set(library)
+    app._load_library_scene("kale", client=None)
+    c.advance()
+    kale = Scene.load(library["kale"])
+    assert c.label == "kale.toml" and c.max_vertices == kale.max_vertices == 15000
+    assert c.sim.params == kale.params and c.sim.step_count >= 1
+    assert len(c.history.branches) == 3  # the two runs before are still in the History
