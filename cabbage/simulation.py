@@ -201,6 +201,8 @@ class Checkpoint:
     initial_picked: tuple[int, ...]
     has_boundary: bool
     origin: Any
+    stuck_steps: int = 0  # consecutive steps the crossing guard froze every vertex
+    nv_ordered: int = 0  # vertex count at the last memory reorder
 
     @property
     def n_vertices(self) -> int:
@@ -644,6 +646,8 @@ class Simulation:
                 initial_picked=tuple(self._initial_picked),
                 has_boundary=self.has_boundary,
                 origin=self.origin,
+                stuck_steps=int(self._stuck_steps),
+                nv_ordered=int(self._nv_ordered),
             )
 
     def restore(self, checkpoint: Checkpoint) -> None:
@@ -682,6 +686,8 @@ class Simulation:
             self._initial_picked = list(cp.initial_picked)
             self.has_boundary = cp.has_boundary
             self.origin = cp.origin
+            self._stuck_steps = cp.stuck_steps
+            self._nv_ordered = cp.nv_ordered
             self._snapshot = self._make_snapshot()
 
     @classmethod

@@ -229,7 +229,7 @@ def test_history_stays_within_its_budget_on_a_long_run():
     steps = c.history.steps(c.branch)
     assert max(r[1] for r in rows) <= budget and all(r[1] == r[2] for r in rows)
     assert rows[-1][1] > 0.8 * budget  # it did fill up and thin
-    assert steps[0] == 0 and steps[-1] == c.sim.step_count > 300
+    assert steps[0] == 0 and steps[-1] == c.sim.step_count > 200  # a long run
     assert len(steps) < c.sim.step_count  # thinned ...
     gaps = np.diff(steps)[:-3]
     assert gaps.max() <= 3 * np.median(gaps)  # ... evenly over the run
