@@ -25,16 +25,19 @@ from cabbage.app.view import (
 __all__ = ["cad_3dm_bytes", "default_thickness", "glb_bytes", "obj_bytes", "ply_bytes",
            "png_bytes"]
 
-#: Default CAD thickness as a fraction of the mean edge length of the mesh.
-THICKNESS_PER_EDGE = 0.3
+#: Default CAD thickness as a fraction of the mean edge length of the mesh (grown forms take
+#: 0.1-0.2 of it: docs/cad.md).
+THICKNESS_PER_EDGE = 0.1
 
 
-def ply_bytes(snapshot) -> bytes:
+def ply_bytes(snapshot, shell_thickness: float | None = None) -> bytes:
     """A binary PLY of the snapshot with its growth factors, sources, picks and vertex ids.
 
     Parameters
     ----------
     snapshot : cabbage.simulation.Snapshot
+    shell_thickness : float, optional
+        Recorded as a ``comment shell_thickness T`` line (``cabbage cad`` reads it).
 
     Returns
     -------
@@ -62,7 +65,8 @@ def ply_bytes(snapshot) -> bytes:
     header = (
         "ply\nformat binary_little_endian 1.0\n"
         f"comment cabbage differential growth, step {int(snapshot.step)}\n"
-        f"element vertex {n}\n"
+        + (f"comment shell_thickness {float(shell_thickness)!r}\n" if shell_thickness else "")
+        + f"element vertex {n}\n"
         "property double x\nproperty double y\nproperty double z\n"
         "property float growth\nproperty uchar source\nproperty uchar picked\nproperty int id\n"
         f"element face {m}\nproperty list uchar int vertex_indices\nend_header\n"
@@ -106,7 +110,9 @@ def default_thickness(snapshot) -> float:
     return THICKNESS_PER_EDGE * float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
 
 
-def cad_3dm_bytes(V: np.ndarray, F: np.ndarray, thickness: float) -> bytes:
+def cad_3dm_bytes(
+    V: np.ndarray, F: np.ndarray, thickness: float, shell_thickness: float | None = None
+) -> bytes:
     """The closed NURBS solid of a grown surface as a Rhino ``.3dm`` file.
 
     Parameters
@@ -115,6 +121,8 @@ def cad_3dm_bytes(V: np.ndarray, F: np.ndarray, thickness: float) -> bytes:
         The grown open surface.
     thickness : float
         Solid thickness, in the unit of ``V``.
+    shell_thickness : float, optional
+        The growth's ``Params.shell_thickness``, recorded in the file with the thickness.
 
     Returns
     -------
@@ -135,6 +143,6 @@ def cad_3dm_bytes(V: np.ndarray, F: np.ndarray, thickness: float) -> bytes:
                      float(thickness))
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "solid.3dm")
-        write_outputs(result, out_3dm=path)
+        write_outputs(result, out_3dm=path, shell_thickness=shell_thickness)
         with open(path, "rb") as fh:
             return fh.read()

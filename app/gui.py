@@ -124,7 +124,7 @@ class GuiHandles:
     plot_vertices: Any  # uplot
     plot_quality: Any  # uplot
     downloads: Any  # button group
-    cad_thickness: Any  # number, 0 = automatic
+    cad_thickness: Any  # number: Params.shell_thickness, 0 = off
     record: Any  # checkbox
     download_recording: Any  # button
 
@@ -232,8 +232,9 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
     with gui.add_folder("Download"):
         downloads = gui.add_button_group("download", DOWNLOADS)
         cad_thickness = gui.add_number(
-            "CAD thickness", initial_value=0.0, min=0.0, step=0.001,
-            hint="Thickness of the 3DM solid in the mesh's unit; 0: 0.3 of the mean edge length",
+            "shell thickness", initial_value=0.0, min=0.0, step=0.001,
+            hint="Thickness of the printed shell in the mesh's unit: the growth keeps the sheets "
+            "this far apart and the 3DM is this thick; 0: off (3DM 0.1 of the mean edge)",
         )
         record = gui.add_checkbox("record growth", initial_value=False,
                                   hint="Record the scene as it grows, for playback in a browser")

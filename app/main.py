@@ -408,6 +408,8 @@ class App:
         mode = quality_of(p)
         if mode is not None and self.gui.quality.value != mode:
             self.gui.quality.value = mode
+        if float(self.gui.cad_thickness.value) != (p.shell_thickness or 0.0):
+            self.gui.cad_thickness.value = p.shell_thickness or 0.0
 
     # ------------------------------------------------------------------ callbacks
     def _wire(self) -> None:
@@ -466,6 +468,14 @@ class App:
         @g.downloads.on_click
         def _(ev) -> None:
             self._download(str(g.downloads.value), ev.client)
+
+        @g.cad_thickness.on_update
+        def _(ev) -> None:
+            value = float(g.cad_thickness.value) or None
+            if c.params.shell_thickness != value:
+                # a value too thick for the mesh is refused by the engine with a warning
+                if not self._guarded(lambda: c.set_params(shell_thickness=value), ev):
+                    g.cad_thickness.value = c.params.shell_thickness or 0.0
 
         @g.record.on_update
         def _(_ev) -> None:
@@ -531,7 +541,7 @@ class App:
         stem = f"cabbage_step{snap.step}"
         try:
             if kind == "PLY":
-                name, data = stem + ".ply", ply_bytes(snap)
+                name, data = stem + ".ply", ply_bytes(snap, self.controller.params.shell_thickness)
             elif kind == "OBJ":
                 name, data = stem + ".obj", obj_bytes(snap)
             elif kind == "GLB":
@@ -571,7 +581,8 @@ class App:
             if self._cad_pool is None:
                 self._cad_pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness).result(
+            return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness,
+                                         self.controller.params.shell_thickness).result(
                 timeout=1800)
         finally:
             if note is not None:

@@ -94,6 +94,12 @@ class Params:
                           (0.1, 0.5))
     rt_factor: float = _f(0.9, 0.3, 1.5, "", "tangent radius / median incident edge length",
                           (0.5, 1.5))
+    shell_thickness: float | None = _f(None, None, None, "mesh units", "thickness of the "
+                                       "shell the form is grown for, in the output mesh's "
+                                       "length unit (not L0); the collision's normal radius "
+                                       "grows to keep the sheets that far apart (at least "
+                                       "2 x thickness / L0) and cabbage cad uses it as its "
+                                       "thickness; unset = off")
     rim_spheres: bool = _f(True, None, None, "", "boundary vertices collide as spheres of "
                            "radius max(rn, rt) instead of thin ellipsoids, so rim flaps that "
                            "meet edge-on are held apart (false: rn on every vertex)")
@@ -186,6 +192,10 @@ class Params:
                     f"{name} = {value} is outside the allowed range "
                     f"[{spec.low}, {spec.high}]{unit}"
                 )
+        if self.shell_thickness is not None and not self.shell_thickness > 0.0:
+            raise ParameterError(
+                f"shell_thickness must be a positive length (or unset), got {self.shell_thickness}"
+            )
         # coupled limits: explicit Euler stability of the stretch springs (SPEC pitfalls)
         if self.stretch_stiffness * self.dt > 0.1:
             raise ParameterError(

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.corrective import corrective_collision
+from cabbage.collision.corrective import corrective_collision, shell_normal_radius
 from cabbage.errors import MeshError, ParameterError, SimulationError
 from cabbage.forces.bending import _edge_theta, add_bending_forces, hinge_vectors
 from cabbage.forces.external import add_gravity, add_torque
@@ -180,6 +180,7 @@ class Simulation:
         if not (math.isfinite(L0) and L0 > 0.0):
             raise MeshError("the mesh has no edge of positive length")
         self.L0 = L0
+        shell_normal_radius(self._params.rn_factor, self._params.shell_thickness, L0)  # in range
         m.V[: m.nv] /= L0
         if self._params.jitter > 0:
             # break the symmetry of a flat sheet: a seeded displacement along the normals
@@ -239,6 +240,7 @@ class Simulation:
         Takes effect from the next step and is recorded in :attr:`events`.
         """
         new = self._params.replace(**changes)
+        shell_normal_radius(new.rn_factor, new.shell_thickness, self.L0)  # in range for L0
         with self.lock:
             self._install(new)
             self.events.append({"step": self.step_count, "set": dict(changes)})
@@ -579,7 +581,8 @@ class Simulation:
         if p.collision:
             ptr, idx = t.ring
             res = corrective_collision(
-                V, t.F, t.E, ptr, idx, fptr, fidx, p.rn_factor, p.rt_factor,
+                V, t.F, t.E, ptr, idx, fptr, fidx,
+                shell_normal_radius(p.rn_factor, p.shell_thickness, self.L0), p.rt_factor,
                 p.collision_stiffness, rim_spheres=p.rim_spheres,
             )
             V[:] = res.V_new

@@ -628,6 +628,35 @@ def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
     assert report.n_breps == 1 and report.valid and report.solid and report.volume > 0
 
 
+def test_shell_thickness_field_sets_the_growth_and_the_3dm(app, tmp_path):
+    import rhino3dm
+
+    from cabbage.mesh.io import read_mesh
+
+    c = app.controller
+    app.gui.cad_thickness.value = 0.01  # what a browser's number field does
+    assert c.params.shell_thickness == 0.01
+    c.request_step()
+    c.advance()
+    snap = c.snapshot
+    app._display(snap, c.version)
+    client = _FakeClient()
+    app._download("3DM", client)
+    app._download("PLY", client)
+    stem = f"cabbage_step{snap.step}"
+    path = tmp_path / "solid.3dm"
+    path.write_bytes(client.files[stem + ".3dm"])
+    model = rhino3dm.File3dm.Read(str(path))
+    (solid,) = [o for o in model.Objects if isinstance(o.Geometry, rhino3dm.Brep)]
+    assert solid.Geometry.IsValid and solid.Geometry.IsSolid
+    assert float(solid.Attributes.GetUserString("cabbage.thickness")) == 0.01
+    assert float(solid.Attributes.GetUserString("cabbage.shell_thickness")) == 0.01
+    (tmp_path / "grown.ply").write_bytes(client.files[stem + ".ply"])
+    assert read_mesh(tmp_path / "grown.ply").shell_thickness == 0.01
+    app.gui.cad_thickness.value = 0.0  # off again
+    assert c.params.shell_thickness is None
+
+
 def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
     from cabbage.app.gui import QUALITY_MODES, quality_changes, quality_of
 

@@ -7,16 +7,27 @@ from collections import deque
 import numpy as np
 import pytest
 
-from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
+from cabbage.cad.bezier import (
+    back_flags,
+    bezier_eval,
+    bezier_solid_mesh,
+    bilinear_nets,
+    coons_nets,
+    solid_nets,
+)
 from cabbage.cad.checks import self_intersecting_faces, triangulate_quads
-from cabbage.cad.nurbs import bezier_flux, quads_to_brep, read_3dm, smooth_brep, write_3dm
+from cabbage.cad.nurbs import bezier_flux, quads_to_brep, read_3dm
 from cabbage.cad.offset import (
-    safe_thicken,
+    offset_normals,
     sheet_area,
     sheet_normals,
     signed_volume,
-    solid_defects,
     thicken,
+)
+from cabbage.cad.pairing import (
+    blossom_augment,
+    pair_triangles,
+    split_with_chords,
 )
 from cabbage.cad.pipeline import check_input, convert, write_outputs
 from cabbage.cad.project import (
@@ -24,15 +35,10 @@ from cabbage.cad.project import (
     closest_points_on_mesh,
     closest_points_on_segments,
 )
-from cabbage.cad.quads import (
-    _split_quads,
-    _untangle,
-    boundary_deviation,
-    euler_characteristic,
-    folded_corners,
-    quad_remesh,
-)
+from cabbage.cad.quads import boundary_deviation, euler_characteristic, quad_remesh
+from cabbage.cad.relief import angle_defects, crumpled_vertices, relieve
 from cabbage.cad.samples import curled_strip, mobius_band, ruffled_disk
+from cabbage.cad.shell import ShellFamily
 from cabbage.cad.step import read_step_volume, write_step
 from cabbage.cad.subdivide import loop_subdivide
 from cabbage.cad.topology import (
@@ -122,7 +128,7 @@ def disk():
 @pytest.fixture(scope="module")
 def disk_quads(disk):
     V, F = disk
-    return quad_remesh(V, F, fraction=0.3)
+    return quad_remesh(V, F)
 
 
 # ----------------------------------------------------------------------------- topology
@@ -231,54 +237,218 @@ def test_loop_subdivision_keeps_rim_and_counts():
         loop_subdivide(V, F, 5)
 
 
-# ----------------------------------------------------------------------------- quads
+# ----------------------------------------------------------------------------- pairing
 
 
-def test_quad_remesh_properties(disk, disk_quads):
-    V, F = disk
-    qm = disk_quads
-    ratio = qm.V.shape[0] / V.shape[0]
-    assert 0.2 <= ratio <= 0.5
-    assert qm.Q.shape[1] == 4 and qm.orientable
-    edges = polygon_edges(qm.Q, qm.V.shape[0])
+def _max_matching_brute(n: int, edges: list[tuple[int, int]]) -> int:
+    """Size of a maximum matching by exhaustive search (small graphs only)."""
+    best = 0
+
+    def rec(i: int, used: int, size: int) -> None:
+        nonlocal best
+        best = max(best, size)
+        if size + (len(edges) - i) <= best:
+            return
+        for k in range(i, len(edges)):
+            a, b = edges[k]
+            if not (used >> a) & 1 and not (used >> b) & 1:
+                rec(k + 1, used | (1 << a) | (1 << b), size + 1)
+
+    rec(0, 0, 0)
+    return best
+
+
+def _csr(n: int, edges) -> tuple[np.ndarray, np.ndarray]:
+    E = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    src, dst = np.r_[E[:, 0], E[:, 1]], np.r_[E[:, 1], E[:, 0]]
+    order = np.argsort(src, kind="stable")
+    ptr = np.zeros(n + 1, dtype=np.int64)
+    np.add.at(ptr, src + 1, 1)
+    return np.cumsum(ptr), dst[order].astype(np.int64)
+
+
+def _check_matching(match: np.ndarray, edges) -> int:
+    es = {tuple(sorted(e)) for e in edges}
+    for v, w in enumerate(match):
+        if w >= 0:
+            assert match[w] == v and tuple(sorted((v, w))) in es
+    return int(np.count_nonzero(match >= 0) // 2)
+
+
+def test_blossom_augmentation_finds_maximum_matchings():
+    rng = np.random.default_rng(7)
+    odd_cycles = 0
+    for trial in range(120):
+        n = int(rng.integers(4, 11))
+        edges = [(a, b) for a in range(n) for b in range(a + 1, n) if rng.random() < 0.35]
+        if not edges:
+            continue
+        ptr, nbr = _csr(n, edges)
+        match = np.full(n, -1, dtype=np.int64)
+        if trial % 2:  # start from a random maximal matching, as the pairing does
+            for a, b in rng.permutation(edges):
+                if match[a] < 0 and match[b] < 0:
+                    match[a], match[b] = b, a
+        blossom_augment(ptr, nbr, match)
+        assert _check_matching(match, edges) == _max_matching_brute(n, edges)
+        odd_cycles += any((a + b) % 2 == 0 for a, b in edges)
+    assert odd_cycles > 50  # the cases that need blossoms were there
+
+
+def test_blossom_augmentation_agrees_with_bipartite_matching():
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import maximum_bipartite_matching
+
+    rng = np.random.default_rng(8)
+    for _ in range(10):
+        k = 60
+        A = rng.random((k, k)) < 0.05
+        edges = [(i, k + j) for i, j in zip(*np.nonzero(A), strict=True)]
+        ptr, nbr = _csr(2 * k, edges)
+        match = np.full(2 * k, -1, dtype=np.int64)
+        blossom_augment(ptr, nbr, match)
+        theirs = maximum_bipartite_matching(csr_matrix(A.astype(np.int8)), perm_type="column")
+        assert _check_matching(match, edges) == int(np.count_nonzero(theirs >= 0))
+
+
+@pytest.mark.parametrize("make", [lambda: ruffled_disk(h=0.06), lambda: mobius_band(h=0.06)])
+def test_paired_quads_are_the_input_triangles(make):
+    V, F = make()
+    p = pair_triangles(V, F)
+    n = V.shape[0]
+    faces = {tuple(sorted(f)): i for i, f in enumerate(F.tolist())}
+    used = np.zeros(F.shape[0], dtype=int)
+    pair = p.diagonal[:, 0] >= 0
+    for q, d in zip(p.Q[pair].tolist(), p.diagonal[pair].tolist(), strict=True):
+        assert sorted((q[0], q[2])) == sorted(d)  # split along its diagonal ...
+        for tri in ((q[0], q[1], q[2]), (q[0], q[2], q[3])):
+            used[faces[tuple(sorted(tri))]] += 1  # ... it is two triangles of the input
+    rim = ~pair & (p.Q >= n).any(axis=1)
+    assert rim.sum() == p.rim_splits
+    for q in p.Q[rim].tolist():  # (a, m, b, c): the triangle (a, b, c), m beside ab's midpoint
+        a, m, b, c = q
+        used[faces[tuple(sorted((a, b, c)))]] += 1
+        mid = 0.5 * (p.V[a] + p.V[b])
+        assert np.linalg.norm(p.V[m] - mid) <= 0.081 * np.linalg.norm(p.V[b] - p.V[a])
+    assert p.fallback_triangles == 0 and np.all(used == 1)  # every triangle exactly once
+    Qo, _ = orient_polygons(p.Q, p.V.shape[0])
+    assert euler_characteristic(Qo, p.V.shape[0]) == euler_characteristic(F, n)
+    assert len(boundary_loops(Qo, p.V.shape[0])) == len(boundary_loops(F, n))
+
+
+def test_paired_quads_are_convex_seen_along_the_normal():
+    V, F = ruffled_disk(h=0.05, amplitude=0.4, waves=7)
+    N, _, _ = offset_normals(V, F)
+    p = pair_triangles(V, F)
+    pair = p.diagonal[:, 0] >= 0
+    Q = p.Q[pair]
+    # the corners' turns about the vertex normals (oriented by the quad's first triangle)
+    n0 = np.cross(V[Q[:, 2]] - V[Q[:, 0]], V[Q[:, 3]] - V[Q[:, 0]])
+    for c in range(4):
+        v, nxt, prv = Q[:, c], Q[:, (c + 1) % 4], Q[:, (c - 1) % 4]
+        Nv = N[v] * np.sign(np.einsum("ij,ij->i", N[v], n0))[:, None]
+        turn = np.einsum("ij,ij->i", np.cross(V[nxt] - V[v], V[prv] - V[v]), Nv)
+        assert np.all(turn > 0)
+
+
+def test_split_with_chords_gives_a_conforming_quad_mesh():
+    V, F = ruffled_disk(h=0.15, amplitude=0.0)  # flat: the areas must add up exactly
+    p = pair_triangles(V, F)
+    pair = np.flatnonzero(p.diagonal[:, 0] >= 0)
+    undo = pair[[3, len(pair) // 2]]  # turn two quads back into their four triangles
+    keep = np.setdiff1d(np.arange(p.Q.shape[0]), undo)
+    T = np.concatenate([p.Q[undo][:, [0, 1, 2]], p.Q[undo][:, [0, 2, 3]]])
+    Vq, Q, diag, N = split_with_chords(p.V, p.Q[keep], p.diagonal[keep], T, p.normals)
+    assert N.shape == Vq.shape and np.allclose(np.linalg.norm(N, axis=1), 1.0)
+    edges = polygon_edges(Q, Vq.shape[0])
     assert edges.max_faces_per_edge == 2
-    assert euler_characteristic(qm.Q, qm.V.shape[0]) == 1  # still a disk
-    assert len(boundary_loops(qm.Q, qm.V.shape[0])) == 1
-    # the rim follows the input rim within one quad edge length, measured both ways
-    dev = boundary_deviation(qm.V, qm.Q, V, F)
-    assert dev < qm.mean_edge
-    # the input rim is the unit circle: every quad rim vertex is on it, to the polygon's sag
-    rim = np.unique(boundary_halfedges(qm.Q, qm.V.shape[0]))
-    assert np.all(np.abs(np.hypot(qm.V[rim, 0], qm.V[rim, 1]) - 1.0) < 0.01)
-    assert not self_intersecting_faces(qm.V, triangulate_quads(qm.Q, qm.V)).any()
+    assert euler_characteristic(Q, Vq.shape[0]) == 1
+    Qo, ok = orient_polygons(Q, Vq.shape[0])
+    assert ok and len(boundary_loops(Qo, Vq.shape[0])) == 1
+    # flat: the split quads tile exactly what the quads and triangles covered
+    assert sheet_area(Vq, Qo) == pytest.approx(sheet_area(p.V, p.Q), rel=1e-12)
+    assert Q.shape[0] > p.Q.shape[0]  # the chords split quads on their way to the rim
 
 
-def test_folded_umbrella_found_and_untangled():
-    nu = nv = 7
-    x, y = np.meshgrid(np.linspace(0, 1, nu), np.linspace(0, 1, nv), indexing="ij")
-    V = np.c_[x.ravel(), y.ravel(), np.zeros(nu * nv)]
-    Q = grid_quads(nu, nv)
-    assert not folded_corners(V, Q).any()
-    X = V.copy()
-    v = 3 * nv + 3  # an interior vertex pushed past its right-hand neighbours
-    X[v, 0] += 2.5 / (nu - 1)
-    fc = folded_corners(X, Q)
-    assert fc.any() and v in Q[fc]
-    # the flat surface itself, as triangles, is what the vertices are put back onto
-    T = triangulate_quads(Q, V)
-    rim = np.zeros(nu * nv, dtype=bool)
-    rim[np.unique(boundary_halfedges(Q, nu * nv))] = True
-    Y = _untangle(X, Q, V, T, rim)
-    assert not folded_corners(Y, Q).any()
-    assert np.allclose(Y[:, 2], 0.0) and np.array_equal(Y[rim], X[rim])
+# ----------------------------------------------------------------------------- relief
 
 
-def test_quad_fraction_out_of_range(disk):
-    with pytest.raises(ParameterError, match="fraction"):
-        quad_remesh(*disk, fraction=0.9)
+def _crown(amplitude: float = 0.9):
+    """A flat disk whose centre vertex has its ring pushed up and down alternately."""
+    V, F = ruffled_disk(h=0.1, amplitude=0.0)
+    centre = int(np.argmin(np.linalg.norm(V, axis=1)))
+    ring = np.unique(F[np.any(F == centre, axis=1)])
+    ring = ring[ring != centre]
+    ang = np.arctan2(V[ring, 1], V[ring, 0])
+    ring = ring[np.argsort(ang)]
+    edge = np.linalg.norm(V[ring] - V[centre], axis=1).mean()
+    V = V.copy()
+    V[ring, 2] = amplitude * edge * np.where(np.arange(ring.size) % 2 == 0, 1.0, -1.0)
+    return V, F, centre, ring
+
+
+def test_angle_defects_of_a_cone_and_a_flat_sheet():
+    V, F = ruffled_disk(h=0.1, amplitude=0.0)
+    rim = np.zeros(V.shape[0], dtype=bool)
+    rim[np.unique(boundary_halfedges(F, V.shape[0]))] = True
+    d = angle_defects(V, F, rim)
+    assert np.allclose(d[~rim], 0.0, atol=1e-9)
+    # a cone of k triangles, apex height h over a unit regular k-gon
+    k, h = 7, 0.6
+    t = 2 * np.pi * np.arange(k) / k
+    Vc = np.vstack([[0.0, 0.0, h], np.c_[np.cos(t), np.sin(t), np.zeros(k)]])
+    Fc = np.array([(0, 1 + i, 1 + (i + 1) % k) for i in range(k)])
+    rim_c = np.r_[False, np.ones(k, dtype=bool)]
+    half = np.sin(np.pi / k)
+    apex = 2 * np.arcsin(half / np.hypot(1.0, h))  # apex angle of one isosceles triangle
+    assert angle_defects(Vc, Fc, rim_c)[0] == pytest.approx(2 * np.pi - k * apex, rel=1e-12)
+
+
+def test_relief_smooths_a_crumpled_point_and_nothing_else():
+    V, F, centre, ring = _crown()
+    assert centre in crumpled_vertices(V, F)
+    r = relieve(V, F)
+    assert r.flagged >= 1 and r.V.shape[0] > V.shape[0]
+    assert crumpled_vertices(r.V, r.F).size == 0
+    n = V.shape[0]
+    outside = ~r.region[:n]
+    assert outside.sum() > 0.8 * n
+    assert np.array_equal(r.V[:n][outside], V[outside])  # the rest of the sheet is untouched
+    edge = np.linalg.norm(V[ring] - V[centre], axis=1).mean()
+    assert np.linalg.norm(r.V[:n] - V, axis=1).max() <= 0.5 * edge * 1.01
+    assert not self_intersecting_faces(r.V, r.F).any()
+    assert euler_characteristic(r.F, r.V.shape[0]) == 1
+    assert boundary_deviation(r.V, r.F, V, F) == 0.0  # the rim is kept
+    qm = quad_remesh(r.V, r.F, relief=False)
+    assert ShellFamily(qm, "both").check(0.1 * edge).ok
 
 
 # ----------------------------------------------------------------------------- offset
+
+
+def test_offset_normals_are_the_minimax_direction():
+    V, F, centre, ring = _crown(amplitude=0.9)
+    V[ring, 2] += np.random.default_rng(3).uniform(-0.1, 0.1, ring.size)  # not symmetric
+    V[ring[0], 2] += 0.2
+    N_area, S = sheet_normals(V, F)
+    N, S2, worst = offset_normals(V, F)
+    # corner normals at the centre, signed by the umbrella
+    rows = np.flatnonzero(np.any(F == centre, axis=1))
+    C = []
+    for f in rows:
+        c = int(np.flatnonzero(F[f] == centre)[0])
+        a, b = V[F[f, (c + 1) % 3]], V[F[f, (c + 2) % 3]]
+        x = np.cross(a - V[centre], b - V[centre])
+        C.append(S2[f, c] * x / np.linalg.norm(x))
+    C = np.array(C)
+    # brute force over a fine grid of directions
+    g = np.linspace(0, np.pi, 181)
+    th, ph = np.meshgrid(g, 2 * g, indexing="ij")
+    D = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
+    best = (D @ C.T).min(axis=1).max()
+    assert worst[centre] == pytest.approx((C @ N[centre]).min())
+    assert worst[centre] >= best - 2e-3
+    assert worst[centre] > (C @ N_area[centre]).min() + 0.01  # better than area-weighted
 
 
 @pytest.mark.parametrize("side", ["outer", "inner", "both"])
@@ -300,14 +470,13 @@ def test_flat_plate_volume_exact(side):
 @pytest.mark.parametrize("side", ["outer", "inner", "both"])
 def test_ruffled_solid_closed_and_volume(disk_quads, side):
     qm = disk_quads
-    t = 0.04
-    s = safe_thicken(qm.V, qm.Q, t, side)
+    fam = ShellFamily(qm, side)
+    assert fam.fit(0.04).ok
+    s = fam.solid(0.04)
     assert directed_edges_closed(s.Q)
     vol = signed_volume(s.V, s.triangles())
     assert vol > 0  # outward
-    assert vol == pytest.approx(sheet_area(qm.V, qm.Q) * t, rel=0.02)
-    inv, hit = solid_defects(s, qm.V)
-    assert inv == 0 and hit == 0
+    assert vol == pytest.approx(sheet_area(qm.V, qm.Q) * 0.04, rel=0.02)
 
 
 def test_mobius_both_closes_into_one_solid():
@@ -322,44 +491,19 @@ def test_mobius_both_closes_into_one_solid():
         thicken(V, orient, 0.05, "outer", orientable=False)
 
 
-def test_split_quads_cover_the_triangles():
-    V, F = ruffled_disk(h=0.2, amplitude=0.0)
-    Vq, Q = _split_quads(V, F)
-    assert Q.shape[0] == 3 * F.shape[0]
-    assert Vq.shape[0] == V.shape[0] + polygon_edges(F, V.shape[0]).E.shape[0] + F.shape[0]
-    assert euler_characteristic(Q, Vq.shape[0]) == euler_characteristic(F, V.shape[0])
-    # planar input: the quads tile the triangles exactly, all convex and wound like them
-    tri_area = 0.5 * np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])[:, 2]
-    T = triangulate_quads(Q)
-    quad_tri = 0.5 * np.cross(Vq[T[:, 1]] - Vq[T[:, 0]], Vq[T[:, 2]] - Vq[T[:, 0]])[:, 2]
-    assert np.sign(quad_tri).min() == np.sign(tri_area).min() == np.sign(tri_area).max()
-    assert quad_tri.sum() == pytest.approx(tri_area.sum(), rel=1e-12)
-
-
-def test_mobius_sheet_to_smooth_closed_brep(tmp_path):
-    V, F = mobius_band(h=0.06)
-    qm = quad_remesh(V, F, fraction=0.3)  # non-orientable: the split path
-    assert not qm.orientable and 0.2 <= qm.V.shape[0] / V.shape[0] <= 0.5
-    assert qm.boundary_deviation < qm.mean_edge
-    s = safe_thicken(qm.V, qm.Q, 0.03, "both", orientable=False)
-    brep = smooth_brep(s.V, s.Q, bezier_nets(s))
-    write_3dm(tmp_path / "band.3dm", brep)
-    report = read_3dm(tmp_path / "band.3dm")
-    assert report.valid and report.solid and report.degree == 3
-    assert report.volume == pytest.approx(sheet_area(qm.V, qm.Q) * 0.03, rel=0.03)
-
-
-def test_tight_curl_refused_with_safe_thickness():
-    pitch = 0.12
-    V, F = curled_strip(pitch=pitch, r0=0.3, h=0.05)
-    qm = quad_remesh(V, F, fraction=0.3)
-    with pytest.raises(MeshError, match="largest safe thickness is about") as info:
-        safe_thicken(qm.V, qm.Q, 2.5 * pitch, "outer")
-    safe = float(str(info.value).rsplit("about", 1)[1].strip())
-    assert 0.5 * pitch < safe < 1.1 * pitch  # the gap between turns, less the sag of the quads
-    s = thicken(qm.V, qm.Q, safe, "outer")
-    assert solid_defects(s, qm.V) == (0, 0)
-    assert safe_thicken(qm.V, qm.Q, 0.5 * safe, "outer").thickness == 0.5 * safe
+def test_thin_shell_of_twisted_quads_does_not_cross():
+    # strongly non-planar quads: the two faces of a thin shell must be split alike
+    nu = nv = 10
+    x, y = np.meshgrid(np.linspace(0, 3, nu), np.linspace(0, 3, nv), indexing="ij")
+    V = np.c_[x.ravel(), y.ravel(), 0.5 * np.sin(2.2 * x.ravel()) * np.cos(2.4 * y.ravel())]
+    Q = grid_quads(nu, nv)
+    for t in (1e-4, 1e-3):
+        s = thicken(V, Q, t, "both")
+        assert not self_intersecting_faces(s.V, s.triangles()).any()
+        for B in (solid_nets(s), bilinear_nets(s.V, s.Q)):
+            assert not self_intersecting_faces(*bezier_solid_mesh(B, 2, back_flags(s))).any()
+            # the same grid split on both faces (the back ones run the other way) crosses
+            assert self_intersecting_faces(*bezier_solid_mesh(B, 2, None)).any()
 
 
 def test_thicken_parameters_refused(disk_quads):
@@ -367,6 +511,113 @@ def test_thicken_parameters_refused(disk_quads):
         thicken(disk_quads.V, disk_quads.Q, -1.0)
     with pytest.raises(ParameterError, match="side"):
         thicken(disk_quads.V, disk_quads.Q, 0.1, "up")
+
+
+# ----------------------------------------------------------------------------- patches
+
+
+def test_coons_nets_keep_their_boundaries_and_reproduce_bilinear_patches():
+    rng = np.random.default_rng(11)
+    corners = rng.normal(size=(5, 4, 3))  # non-planar quads q0 q1 q2 q3
+    s = np.arange(4)[None, :, None] / 3.0
+
+    def line(a, b):
+        return (1 - s) * a[:, None] + s * b[:, None]
+
+    rows = np.stack([line(corners[:, 0], corners[:, 1]), line(corners[:, 1], corners[:, 2]),
+                     line(corners[:, 3], corners[:, 2]), line(corners[:, 0], corners[:, 3])], 1)
+    B = coons_nets(rows)
+    assert np.array_equal(B[:, :, 0], rows[:, 0]) and np.array_equal(B[:, 3, :], rows[:, 1])
+    assert np.array_equal(B[:, :, 3], rows[:, 2]) and np.array_equal(B[:, 0, :], rows[:, 3])
+    u, v = rng.random(20), rng.random(20)
+    P = bezier_eval(B, u, v)
+    c = corners[:, None]
+    bil = ((1 - u)[None, :, None] * (1 - v)[None, :, None] * c[:, :, 0]
+           + u[None, :, None] * (1 - v)[None, :, None] * c[:, :, 1]
+           + u[None, :, None] * v[None, :, None] * c[:, :, 2]
+           + (1 - u)[None, :, None] * v[None, :, None] * c[:, :, 3])
+    assert np.allclose(P, bil, atol=1e-12)
+    # curved boundaries: still exactly the boundaries, and the bilinear patch of the corners
+    # is what a Coons patch of four straight edges is
+    rows2 = rows + rng.normal(scale=0.1, size=rows.shape) * np.array([0, 1, 1, 0])[None, None, :,
+                                                                                None]
+    B2 = coons_nets(rows2)
+    assert np.array_equal(B2[:, :, 0], rows2[:, 0]) and np.array_equal(B2[:, 0, :], rows2[:, 3])
+
+
+def test_sheet_patches_pass_through_the_vertices_tangent_to_their_planes(disk_quads):
+    qm = disk_quads
+    fam = ShellFamily(qm, "both")
+    m = qm.Q.shape[0]
+    B0 = fam.nets0[:m]  # the front patches at thickness 0: the sheet's own patches
+    N = fam._unit.normals
+    Q = qm.Q
+    for c, (i, j), (di, dj), (ei, ej) in (
+        (0, (0, 0), (1, 0), (0, 1)), (1, (3, 0), (2, 0), (3, 1)),
+        (2, (3, 3), (2, 3), (3, 2)), (3, (0, 3), (1, 3), (0, 2)),
+    ):
+        assert np.array_equal(B0[:, i, j], qm.V[Q[:, c]])
+        for a, b in ((di, dj), (ei, ej)):
+            t = B0[:, a, b] - B0[:, i, j]
+            assert np.abs(np.einsum("ij,ij->i", t, N[Q[:, c]])).max() < 1e-12 * np.abs(t).max()
+
+
+def test_nets_are_affine_in_the_thickness(disk_quads):
+    fam = ShellFamily(disk_quads, "outer")
+    for t in (0.01, 0.05):
+        direct = solid_nets(thicken(disk_quads.V, disk_quads.Q, t, "outer",
+                                    normals=disk_quads.normals))
+        assert np.allclose(fam.nets(t), direct, atol=1e-12)
+
+
+def test_bezier_patches_close_the_solid(disk_quads):
+    import trimesh
+
+    fam = ShellFamily(disk_quads, "both")
+    B = fam.nets(0.03)
+    Vs, Ts = bezier_solid_mesh(B, res=3, flip=back_flags(fam.solid(0.03)))
+    m = trimesh.Trimesh(Vs, Ts, process=False)
+    assert m.is_watertight and m.is_winding_consistent and m.volume > 0
+
+
+def test_quad_sheet_of_a_ruffled_disk(disk, disk_quads):
+    V, F = disk
+    qm = disk_quads
+    assert qm.Q.shape[1] == 4 and qm.orientable
+    assert 0.45 * F.shape[0] <= qm.Q.shape[0] <= 0.6 * F.shape[0]  # about a quad per 2 faces
+    edges = polygon_edges(qm.Q, qm.V.shape[0])
+    assert edges.max_faces_per_edge == 2
+    assert euler_characteristic(qm.Q, qm.V.shape[0]) == 1  # still a disk
+    assert len(boundary_loops(qm.Q, qm.V.shape[0])) == 1
+    # the rim is the input rim: every rim vertex on the unit circle (a rim quad's just outside)
+    rim = np.unique(boundary_halfedges(qm.Q, qm.V.shape[0]))
+    r = np.hypot(qm.V[rim, 0], qm.V[rim, 1])
+    B = boundary_halfedges(F, V.shape[0])
+    longest = np.linalg.norm(V[B[:, 0]] - V[B[:, 1]], axis=1).max()
+    assert np.all(r <= 1.0 + 0.081 * longest) and np.all(r >= 1.0 - 1e-12)
+    assert boundary_deviation(qm.V, qm.Q, V, F) <= 0.081 * longest
+    assert not self_intersecting_faces(qm.V, triangulate_quads(qm.Q, qm.V)).any()
+
+
+# ----------------------------------------------------------------------------- thickness
+
+
+def test_tight_curl_refused_with_a_thickness_that_works():
+    pitch = 0.12
+    V, F = curled_strip(pitch=pitch, r0=0.3, h=0.05)
+    with pytest.raises(MeshError, match="largest thickness that works is") as info:
+        convert(V, F, 2.5 * pitch, side="outer")
+    safe = float(str(info.value).rsplit(" ", 1)[1])
+    assert 0.5 * pitch < safe < 1.1 * pitch  # the gap between turns
+    assert convert(V, F, safe, side="outer").thickness == safe
+    qm = quad_remesh(*check_input(V, F)[:2])
+    fam = ShellFamily(qm, "outer")
+    ladder = np.linspace(0.1, 2.0, 12) * pitch
+    passed = [fam.fit(t).ok for t in ladder]
+    assert passed[0] and not passed[-1]
+    assert passed == sorted(passed, reverse=True)  # monotone: once refused, refused above
+    # sheets too close are never made thinner: nothing here is crumpled
+    assert not fam.fit(2.0 * pitch).ok and fam.thinned == (0, 1.0)
 
 
 # ----------------------------------------------------------------------------- NURBS
@@ -377,18 +628,16 @@ def test_bilinear_flux_unit_cube():
                   (0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)], dtype=float)
     Q = np.array([(0, 3, 2, 1), (4, 5, 6, 7), (0, 1, 5, 4),
                   (1, 2, 6, 5), (2, 3, 7, 6), (3, 0, 4, 7)])
-    # patch corners (i, j) = q0, q1, q3, q2 in the bilinear layout
     nets = [P[[[a, d], [b, c]]] for a, b, c, d in Q]
     assert sum(bezier_flux(n) for n in nets) == pytest.approx(1.0, rel=1e-12)
-    # the same faces degree-elevated to bicubic (control points at thirds) enclose the same cube
     t = np.linspace(0, 1, 4)[:, None, None]
     s_ = t.transpose(1, 0, 2)
     cubic = [(1 - t) * (1 - s_) * n[0, 0] + t * (1 - s_) * n[1, 0] + (1 - t) * s_ * n[0, 1]
              + t * s_ * n[1, 1] for n in nets]
-    assert cubic[0].shape == (4, 4, 3)
     assert sum(bezier_flux(c) for c in cubic) == pytest.approx(1.0, rel=1e-12)
     brep = quads_to_brep(P, Q)
     assert brep.IsValid and brep.IsSolid and len(brep.Faces) == 6
+    assert np.allclose(bilinear_nets(P, Q)[0], P[[[0, 1], [3, 2]]])
 
 
 def test_open_quad_mesh_is_not_a_solid():
@@ -415,8 +664,9 @@ def test_3dm_reads_back_as_valid_closed_solid(converted):
     report = read_3dm(paths["3dm"])
     assert report.n_breps == 1 and report.valid and report.solid
     assert report.n_faces == result.solid.Q.shape[0] and report.degree == 3
-    # the patches' exact volume against area x thickness (the smooth rim is a little inside)
-    assert report.volume == pytest.approx(result.area * 0.05, rel=0.03)
+    # the patches' exact volume against the sampled one and against area x thickness
+    assert report.volume == pytest.approx(result.volume, rel=0.01)
+    assert report.volume == pytest.approx(result.area * 0.05, rel=0.02)
 
 
 def test_3dm_patches_close_the_solid(converted):
@@ -441,7 +691,6 @@ def test_3dm_patches_close_the_solid(converted):
     V, T = _weld_grids(samples)
     m = trimesh.Trimesh(V, T, process=False)
     assert m.is_watertight and m.is_winding_consistent
-    # every edge curve runs along the welded patch boundaries
     mids = np.array([[*_pt(e.PointAt(0.5 * (e.Domain.T0 + e.Domain.T1)))] for e in brep.Edges])
     from scipy.spatial import cKDTree
 
@@ -474,33 +723,6 @@ def _weld_grids(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return V, label[T]
 
 
-def test_bezier_nets_c1_at_regular_vertices():
-    nu, nv = 10, 9
-    x, y = np.meshgrid(np.linspace(0, 3, nu), np.linspace(0, 2.5, nv), indexing="ij")
-    V = np.c_[x.ravel(), y.ravel(), 0.3 * np.sin(x.ravel()) * np.cos(1.3 * y.ravel())]
-    Q = grid_quads(nu, nv)
-    s = thicken(V, Q, 0.05, "outer")
-    B = bezier_nets(s)
-    assert np.array_equal(s.Q[: Q.shape[0]], Q)  # front quads are the grid as given
-    checked = 0
-    for i in range(1, nu - 2):
-        for j in range(1, nv - 2):
-            f, g = i * (nv - 1) + j, (i + 1) * (nv - 1) + j  # neighbours across a constant-i edge
-            assert np.array_equal(B[f, 3, :], B[g, 0, :])  # C0: the same boundary curve
-            assert np.allclose(B[f, 3, :], 0.5 * (B[f, 2, :] + B[g, 1, :]), atol=1e-12)  # C1
-            h = i * (nv - 1) + j + 1  # across a constant-j edge
-            assert np.array_equal(B[f, :, 3], B[h, :, 0])
-            assert np.allclose(B[f, :, 3], 0.5 * (B[f, :, 2] + B[h, :, 1]), atol=1e-12)
-            checked += 1
-    assert checked > 30
-    # and the smooth solid closes: its welded samples are watertight, wound outward
-    import trimesh
-
-    Vs, Ts = bezier_solid_mesh(B, res=3)
-    m = trimesh.Trimesh(Vs, Ts, process=False)
-    assert m.is_watertight and m.is_winding_consistent and m.volume > 0
-
-
 def test_stl_is_watertight_and_clean(converted):
     import trimesh
 
@@ -511,15 +733,25 @@ def test_stl_is_watertight_and_clean(converted):
     assert not self_intersecting_faces(np.asarray(m.vertices), np.asarray(m.faces)).any()
 
 
-def test_quad_obj_rim_within_one_edge(converted, disk):
+def test_quad_obj_rim_follows_the_input(converted, disk):
     import trimesh
 
     V, F = disk
     result, paths = converted
     q = trimesh.load(paths["quads"], process=False, maintain_order=True)
-    qV = np.asarray(q.vertices)
-    assert np.allclose(qV, result.sheet.V, atol=1e-6)
-    assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) < result.sheet.mean_edge
+    assert np.allclose(np.asarray(q.vertices), result.sheet.V, atol=1e-6)
+    assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) < 0.15 * result.sheet.mean_edge
+
+
+def test_flat_patches_follow_the_quads(disk, tmp_path):
+    V, F = disk
+    result = convert(V, F, 0.04, smooth=False)
+    write_outputs(result, out_3dm=tmp_path / "flat.3dm")
+    report = read_3dm(tmp_path / "flat.3dm")
+    assert report.valid and report.solid and report.degree == 1
+    exact = sum(bezier_flux(b) for b in bilinear_nets(result.solid.V, result.solid.Q))
+    assert report.volume == pytest.approx(exact, rel=1e-7)  # the file holds these patches
+    assert report.volume == pytest.approx(result.area * 0.04, rel=0.02)
 
 
 def _step_entities(path) -> dict[int, str]:
@@ -537,9 +769,8 @@ def _step_entities(path) -> dict[int, str]:
 @pytest.fixture(scope="module")
 def small_solid():
     V, F = ruffled_disk(h=0.12)
-    qm = quad_remesh(V, F, fraction=0.3)
-    s = thicken(qm.V, qm.Q, 0.05, "both")
-    return s, bezier_nets(s)
+    fam = ShellFamily(quad_remesh(V, F), "both")
+    return fam.solid(0.05), fam.nets(0.05)
 
 
 def test_step_file_is_a_closed_shell(small_solid, tmp_path):
@@ -552,7 +783,6 @@ def test_step_file_is_a_closed_shell(small_solid, tmp_path):
     kinds = [body.split("(", 1)[0] for body in ent.values()]
     assert kinds.count("ADVANCED_FACE") == s.Q.shape[0]
     assert kinds.count("CLOSED_SHELL") == 1 and kinds.count("MANIFOLD_SOLID_BREP") == 1
-    # every edge curve is used by exactly two oriented edges, once in each sense
     uses: dict[int, list[str]] = {}
     for body in ent.values():
         if body.startswith("ORIENTED_EDGE"):
@@ -560,7 +790,6 @@ def test_step_file_is_a_closed_shell(small_solid, tmp_path):
             uses.setdefault(int(m.group(1)), []).append(m.group(2))
     assert len(uses) == kinds.count("EDGE_CURVE")
     assert all(sorted(v) == ["F", "T"] for v in uses.values())
-    # Euler characteristic of the shell: V - E + F = 2 for a sphere-like (disk) solid
     assert kinds.count("VERTEX_POINT") - len(uses) + s.Q.shape[0] == 2
 
 
@@ -579,6 +808,18 @@ def test_step_reads_back_in_opencascade(small_solid, tmp_path, smooth):
 # ----------------------------------------------------------------------------- refusals
 
 
+def _self_crossing_strip():
+    """A band wound 1.2 times round with its overlap tilted the other way: it crosses itself."""
+    nu, nv = 90, 6
+    th = np.linspace(0.0, 2.4 * np.pi, nu)
+    z = np.linspace(0.0, 1.0, nv)
+    T, Z = np.repeat(th, nv), np.tile(z, nu)
+    r = 1.0 + 0.3 * (Z - 0.5) * (T / np.pi - 1.2)
+    V = np.c_[r * np.cos(T), r * np.sin(T), Z]
+    Q = grid_quads(nu, nv)
+    return V, np.concatenate([Q[:, [0, 1, 2]], Q[:, [0, 2, 3]]])
+
+
 def test_bad_inputs_refused():
     import trimesh
 
@@ -588,7 +829,6 @@ def test_bad_inputs_refused():
     V, F = ruffled_disk(h=0.1)
     with pytest.raises(MeshError, match="too coarse"):
         check_input(V[:20], F[np.all(F < 20, axis=1)])
-    # a fin: a third triangle on an interior edge makes that edge non-manifold
     e = polygon_edges(F, V.shape[0])
     a, b = e.E[np.flatnonzero(e.EH[:, 1] >= 0)[0]]
     V2 = np.vstack([V, [[0, 0, 1.0]]])
@@ -600,6 +840,12 @@ def test_bad_inputs_refused():
     Vm, Fm = mobius_band()
     with pytest.raises(MeshError, match="non-orientable"):
         convert(Vm, Fm, 0.05, side="outer")
+    Vc, Fc = _self_crossing_strip()
+    with pytest.raises(MeshError, match="cross other faces"):
+        convert(Vc, Fc, 0.01)
+    for bad in (0.0, -1.0, float("nan"), True):
+        with pytest.raises(ParameterError, match="thickness"):
+            convert(V, F, bad)
 
 
 def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
@@ -621,6 +867,12 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
     V, F = ruffled_disk(h=0.08)
     sheet = tmp_path / "leaf.obj"
     trimesh.Trimesh(V, F, process=False).export(sheet)
+    status = main(["cad", str(sheet), "--out", str(tmp_path / "leaf.3dm")])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and "--thickness" in err and len(err.splitlines()) == 1
+    status = main(["cad", str(sheet), "--thickness", "0.01", "--out",
+                   str(tmp_path / "no" / "leaf.3dm")])
+    assert status == 2 and "does not exist" in capsys.readouterr().err
     out = tmp_path / "leaf.3dm"
     step = tmp_path / "leaf.step"
     status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet",
@@ -629,3 +881,65 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
     assert status == 0 and report.solid and report.valid and report.degree == 1
     kinds = [b.split("(", 1)[0] for b in _step_entities(step).values()]
     assert kinds.count("ADVANCED_FACE") == report.n_faces
+
+
+def test_cli_takes_the_thickness_a_ply_records(tmp_path, capsys, monkeypatch):
+    import cabbage.cli
+    from cabbage.cli import main
+    from cabbage.mesh.io import read_mesh, write_mesh
+
+    monkeypatch.setattr(cabbage.cli, "COMMANDS", ("cad",))
+    V, F = ruffled_disk(h=0.08)
+    ply = tmp_path / "leaf.ply"
+    write_mesh(ply, V, F, shell_thickness=0.03)
+    assert read_mesh(ply).shell_thickness == 0.03
+    write_mesh(tmp_path / "plain.ply", V, F)
+    assert read_mesh(tmp_path / "plain.ply").shell_thickness is None
+    out = tmp_path / "leaf.3dm"
+    assert main(["cad", str(ply), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "thickness 0.03 (both)" in text and "per 1,000 input vertices" in text
+    report = read_3dm(out)
+    assert report.valid and report.solid
+    # --thickness wins over the recorded value
+    assert main(["cad", str(ply), "--thickness", "0.02", "--out", str(out), "--quiet"]) == 0
+    assert read_3dm(out).volume == pytest.approx(report.volume * 2 / 3, rel=0.02)
+
+
+# ----------------------------------------------------------------------------- shell_thickness
+
+
+def test_shell_thickness_parameter_and_collision_radius():
+    from cabbage.collision.corrective import SHELL_MAX, shell_normal_radius
+    from cabbage.params import Params
+    from cabbage.scene import Scene
+
+    assert Params().shell_thickness is None
+    assert Params(shell_thickness=0.02).shell_thickness == 0.02
+    for bad in (0.0, -0.01):
+        with pytest.raises(ParameterError, match="shell_thickness"):
+            Params(shell_thickness=bad)
+    assert Params().replace(shell_thickness="0.03").shell_thickness == 0.03
+    assert Params(shell_thickness=0.03).replace(shell_thickness="none").shell_thickness is None
+    # the collider's normal radius follows the thickness, in L0
+    assert shell_normal_radius(0.25, None, 0.2) == 0.25
+    assert shell_normal_radius(0.25, 0.01, 0.2) == 0.25  # thin: the default is enough
+    assert shell_normal_radius(0.25, 0.04, 0.2) == pytest.approx(0.4)
+    with pytest.raises(ParameterError, match="too thick"):
+        shell_normal_radius(0.25, 1.01 * SHELL_MAX * 0.2, 0.2)
+    text = Scene(params=Params(shell_thickness=0.02)).to_toml()
+    assert "shell_thickness = 0.02" in text
+    assert Scene.from_dict(__import__("tomllib").loads(text)).params.shell_thickness == 0.02
+
+
+def test_shell_thickness_keeps_sheets_apart_in_the_growth():
+    from cabbage.mesh.shapes import make_shape
+    from cabbage.params import Params
+    from cabbage.simulation import Simulation
+
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(shell_thickness=0.2 * 0.184 * 0.99))
+    with pytest.raises(ParameterError, match="too thick"):
+        sim.set_params(shell_thickness=1.0)
+    with pytest.raises(ParameterError, match="too thick"):
+        Simulation.from_arrays(V, F, params=Params(shell_thickness=1.0))

@@ -42,15 +42,21 @@ def self_intersecting_faces(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.asarray(ms.current_mesh().face_selection_array(), dtype=bool)
 
 
-def triangulate_quads(Q: np.ndarray, V: np.ndarray | None = None) -> np.ndarray:
+def triangulate_quads(
+    Q: np.ndarray, V: np.ndarray | None = None, use02: np.ndarray | None = None
+) -> np.ndarray:
     """Split quads ``Q`` (m, 4) int64 into triangles (2 m, 3) int64, keeping their winding.
 
-    With ``V`` given, each quad is split along its shorter diagonal; otherwise along 0-2.
-    Triangles ``2 i`` and ``2 i + 1`` come from quad ``i``.
+    ``use02`` (m,) bool chooses the diagonal 0-2 (else 1-3) per quad; without it, with ``V``
+    given, each quad is split along its shorter diagonal; otherwise along 0-2.  Triangles
+    ``2 i`` and ``2 i + 1`` come from quad ``i``.
     """
     Q = np.asarray(Q, dtype=np.int64)
-    use02 = np.ones(Q.shape[0], dtype=bool)
-    if V is not None:
+    if use02 is not None:
+        use02 = np.asarray(use02, dtype=bool)
+    elif V is None:
+        use02 = np.ones(Q.shape[0], dtype=bool)
+    else:
         d02 = np.linalg.norm(V[Q[:, 0]] - V[Q[:, 2]], axis=1)
         d13 = np.linalg.norm(V[Q[:, 1]] - V[Q[:, 3]], axis=1)
         use02 = d02 <= d13

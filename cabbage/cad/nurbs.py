@@ -102,8 +102,13 @@ def _decoded_solid(enc: dict, kind: str):
     return brep
 
 
-def write_3dm(path: str, brep, sheet=None, name: str = "cabbage solid") -> None:
+def write_3dm(
+    path: str, brep, sheet=None, name: str = "cabbage solid",
+    user_text: dict[str, str] | None = None,
+) -> None:
     """Write ``brep`` (and optionally the quad sheet as a mesh) to a Rhino 7 ``.3dm`` file.
+
+    The file is written next to ``path`` and moved over it when complete.
 
     Parameters
     ----------
@@ -115,7 +120,13 @@ def write_3dm(path: str, brep, sheet=None, name: str = "cabbage solid") -> None:
         The quad sheet, added as a mesh on a hidden layer "quad mesh".
     name : str
         Object name of the solid.
+    user_text : dict of str to str, optional
+        Attribute user text of the solid (Rhino: Properties > Attribute User Text), e.g.
+        ``{"cabbage.thickness": "0.02"}``.
     """
+    import os
+    import tempfile
+
     import rhino3dm
 
     model = rhino3dm.File3dm()
@@ -126,6 +137,8 @@ def write_3dm(path: str, brep, sheet=None, name: str = "cabbage solid") -> None:
     attr = rhino3dm.ObjectAttributes()
     attr.LayerIndex = solid_layer
     attr.Name = name
+    for key, value in (user_text or {}).items():
+        attr.SetUserString(str(key), str(value))
     model.Objects.AddBrep(brep, attr)
     if sheet is not None:
         Vs, Qs = sheet
@@ -141,8 +154,18 @@ def write_3dm(path: str, brep, sheet=None, name: str = "cabbage solid") -> None:
         mattr.LayerIndex = model.Layers.Add(layer)
         mattr.Name = "quad sheet"
         model.Objects.AddMesh(mesh, mattr)
-    if not model.Write(str(path), 7):
-        raise OSError(f"could not write {path}")
+    folder = os.path.dirname(os.path.abspath(str(path)))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(str(path)) + ".",
+                               suffix=".tmp")
+    os.close(fd)
+    try:
+        if not model.Write(tmp, 7):
+            raise OSError(f"could not write {path}")
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, str(path))
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
 
 
 @dataclass(frozen=True)

@@ -21,8 +21,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
-from cabbage.cad.checks import self_intersecting_faces, triangulate_quads
+from cabbage.cad.checks import triangulate_quads
 from cabbage.cad.topology import polygon_edges, umbrella_signs
 from cabbage.errors import MeshError, ParameterError
 
@@ -45,6 +46,13 @@ class Solid:
         Number of wall quads (one per boundary edge of the sheet).
     thickness : float
         The thickness it was built with (input length units).
+    base : (n, 3) float64
+        The sheet's vertices: solid vertex ``v`` and ``v + n`` are ``base[v]`` moved along
+        ``normals[v]``.
+    normals : (n, 3) float64
+        Unit vertex normals of the sheet (``sheet_normals``).
+    displacement : (2 n, 3) float64
+        ``V - [base; base]``: each solid vertex's offset from its sheet vertex.
     """
 
     V: np.ndarray
@@ -52,10 +60,25 @@ class Solid:
     n_front: int
     n_wall: int
     thickness: float
+    base: np.ndarray
+    normals: np.ndarray
+    displacement: np.ndarray
 
     def triangles(self) -> np.ndarray:
-        """(2 m', 3) int64 triangles of the solid, each quad split along its shorter diagonal."""
-        return triangulate_quads(self.Q, self.V)
+        """(2 m', 3) int64 triangles of the solid, each quad split in two.
+
+        A front quad and its back quad are split along the same diagonal of their sheet quad
+        (the shorter one on the sheet), so that for any thickness the two triangulated faces
+        are offsets of one triangulated sheet and cannot cross for want of agreement.
+        """
+        m = self.n_front
+        sheet = self.Q[:m] % (self.V.shape[0] // 2)
+        d02 = np.linalg.norm(self.base[sheet[:, 0]] - self.base[sheet[:, 2]], axis=1)
+        d13 = np.linalg.norm(self.base[sheet[:, 1]] - self.base[sheet[:, 3]], axis=1)
+        use02 = np.ones(self.Q.shape[0], dtype=bool)
+        use02[:m] = d02 <= d13
+        use02[m : 2 * m] = ~use02[:m]  # the back quad runs q3 q2 q1 q0: q0-q2 is its 1-3
+        return triangulate_quads(self.Q, use02=use02)
 
 
 def _vertex_face_csr(P: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -111,8 +134,120 @@ def sheet_normals(V: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return N, S
 
 
+@njit(cache=True)
+def _corner_normals(V, P, S, fptr, fidx, v, out):  # pragma: no cover - compiled
+    # unit normals of the corner triangles (prev, v, next) of the faces around v, signed by
+    # their umbrella signs, into out[:k]; returns k
+    k = 0
+    deg = P.shape[1]
+    for t in range(fptr[v], fptr[v + 1]):
+        f = fidx[t]
+        c = 0
+        for i in range(deg):
+            if P[f, i] == v:
+                c = i
+        a = P[f, (c + 1) % deg]
+        b = P[f, (c + deg - 1) % deg]
+        x = np.cross(V[a] - V[v], V[b] - V[v])
+        norm = np.sqrt(x @ x)
+        if norm > 0.0:
+            out[k] = x * (S[f, c] / norm)
+            k += 1
+    return k
+
+
+@njit(cache=True)
+def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no cover - compiled
+    # where the smallest dot of N[v] with its corner normals is below `good`, replace N[v] by
+    # the centre of the smallest spherical cap holding the corner normals (Badoiu-Clarkson
+    # iteration), if that is better.  Returns the smallest dot per vertex.
+    n = V.shape[0]
+    worst = np.ones(n)
+    buf = np.empty((64, 3))
+    for v in range(n):
+        cnt = fptr[v + 1] - fptr[v]
+        if cnt == 0:
+            continue
+        if cnt > buf.shape[0]:
+            buf = np.empty((2 * cnt, 3))
+        k = _corner_normals(V, P, S, fptr, fidx, v, buf)
+        if k == 0:
+            continue
+        nv = N[v]
+        d0 = 2.0
+        for t in range(k):
+            d0 = min(d0, buf[t] @ nv)
+        if d0 >= good:
+            worst[v] = d0
+            continue
+        c = nv.copy()
+        for it in range(iterations):
+            j = 0
+            dm = 2.0
+            for t in range(k):
+                d = buf[t] @ c
+                if d < dm:
+                    dm = d
+                    j = t
+            c = c + (buf[j] - c) / (it + 2.0)
+            c /= np.sqrt(c @ c)
+        d1 = 2.0
+        for t in range(k):
+            d1 = min(d1, buf[t] @ c)
+        if d1 > d0:
+            N[v] = c
+            d0 = d1
+        worst[v] = d0
+    return worst
+
+
+def offset_normals(
+    V: np.ndarray, P: np.ndarray, good: float = 0.5, start: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex normals for offsetting a polygon sheet, and how well they fit its corners.
+
+    The area-weighted normals of ``sheet_normals``, except at vertices where one of them makes
+    an angle of more than ``arccos(good)`` with the normal of a corner triangle
+    ``(prev, v, next)`` of a face around it (a sharp crease or cone): there the normal is the
+    centre of the smallest spherical cap that holds all the corner normals (the direction
+    farthest from the worst of them).  A corner whose normal turns against the vertex normal
+    folds over in the offset at any thickness.  ``start`` (n, 3) gives the normals to begin
+    with instead of the area-weighted ones (any sign: each is turned to the side of its
+    area-weighted one), e.g. the grown surface's normals at the vertices of its quad sheet.
+
+    Returns
+    -------
+    N : (n, 3) float64
+        Unit normals.
+    S : (m, k) int8
+        Umbrella signs of each corner.
+    worst : (n,) float64
+        Smallest dot product of ``N[v]`` with a corner normal at ``v`` (at most 1; not above
+        0 where no direction has every corner of the umbrella on its positive side).
+    """
+    N, S = sheet_normals(V, P)
+    if start is not None:
+        start = np.asarray(start, dtype=np.float64)
+        flip = np.einsum("ij,ij->i", start, N) < 0
+        N = np.where(flip[:, None], -start, start)
+        N = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    n = V.shape[0]
+    P = np.ascontiguousarray(P, dtype=np.int64)
+    fptr, fidx = _vertex_face_csr(P, n)
+    worst = _minimax_normals(
+        np.ascontiguousarray(V, dtype=np.float64), P, S.astype(np.float64), N, fptr, fidx,
+        float(good), 200,
+    )
+    return N, S, worst
+
+
 def thicken(
-    V: np.ndarray, Q: np.ndarray, thickness: float, side: str = "both", orientable: bool = True
+    V: np.ndarray,
+    Q: np.ndarray,
+    thickness: float,
+    side: str = "both",
+    orientable: bool = True,
+    normals: np.ndarray | None = None,
 ) -> Solid:
     """Offset the quad sheet ``(V, Q)`` into a closed solid.
 
@@ -128,6 +263,8 @@ def thicken(
         Where the material goes relative to the sheet's winding normal.
     orientable : bool
         Whether ``Q`` is consistently wound; one-sided offsets need it.
+    normals : (n, 3) float64, optional
+        Normals to start ``offset_normals`` from (any sign), e.g. ``QuadMesh.normals``.
 
     Returns
     -------
@@ -152,13 +289,14 @@ def thicken(
     V = np.ascontiguousarray(V, dtype=np.float64)
     Q = np.ascontiguousarray(Q, dtype=np.int64)
     n, m = V.shape[0], Q.shape[0]
-    N, S = sheet_normals(V, Q)
+    N, S, _ = offset_normals(V, Q, start=normals)
     d_plus, d_minus = {
         "outer": (thickness, 0.0),
         "inner": (0.0, -thickness),
         "both": (0.5 * thickness, -0.5 * thickness),
     }[side]
-    X = np.concatenate([V + d_plus * N, V + d_minus * N])
+    D = np.concatenate([d_plus * N, d_minus * N])
+    X = np.concatenate([V, V]) + D
     front = Q + n * (S < 0)
     back = (Q + n * (S > 0))[:, ::-1]
     edges = polygon_edges(Q, n)
@@ -175,7 +313,8 @@ def thicken(
     bm = b + n * (sb > 0)
     walls = np.stack([bp, ap, am, bm], axis=1)
     QS = np.ascontiguousarray(np.concatenate([front, back, walls]), dtype=np.int64)
-    return Solid(V=X, Q=QS, n_front=m, n_wall=int(walls.shape[0]), thickness=float(thickness))
+    return Solid(V=X, Q=QS, n_front=m, n_wall=int(walls.shape[0]), thickness=float(thickness),
+                 base=V, normals=N, displacement=D)
 
 
 def signed_volume(V: np.ndarray, T: np.ndarray) -> float:
@@ -190,79 +329,3 @@ def sheet_area(V: np.ndarray, Q: np.ndarray) -> float:
     return float(0.5 * np.linalg.norm(
         np.cross(V[T[:, 1]] - V[T[:, 0]], V[T[:, 2]] - V[T[:, 0]]), axis=1
     ).sum())
-
-
-def solid_defects(solid: Solid, sheet_V: np.ndarray) -> tuple[int, int]:
-    """Count the faults that make a solid unusable.
-
-    Parameters
-    ----------
-    solid : Solid
-    sheet_V : (n, 3) float64
-        The sheet it was offset from.
-
-    Returns
-    -------
-    inverted : int
-        Front/back triangles whose normal turned against the sheet's (the offset folded over
-        where the thickness exceeds the local radius of curvature).
-    intersecting : int
-        Triangles that cross another triangle of the solid.
-    """
-    T = solid.triangles()
-    nsheet = 2 * (2 * solid.n_front)
-    Ts = T[:nsheet]
-    base = np.concatenate([sheet_V, sheet_V])
-    def tri_n(X, U):
-        return np.cross(X[U[:, 1]] - X[U[:, 0]], X[U[:, 2]] - X[U[:, 0]])
-    nb = tri_n(base, Ts)
-    no = tri_n(solid.V, Ts)
-    # a sheet side with zero displacement is the sheet itself: only inversions count
-    inverted = int(np.count_nonzero(np.einsum("ij,ij->i", nb, no) <= 0.0))
-    intersecting = int(np.count_nonzero(self_intersecting_faces(solid.V, T)))
-    return inverted, intersecting
-
-
-def safe_thicken(
-    V: np.ndarray,
-    Q: np.ndarray,
-    thickness: float,
-    side: str = "both",
-    orientable: bool = True,
-    steps: int = 8,
-) -> Solid:
-    """``thicken``, refusing a thickness at which the solid folds or intersects itself.
-
-    On refusal, bisects for the largest thickness in ``(0, thickness)`` that gives a clean solid
-    (to ``thickness / 2**steps``) and names it in the message.
-
-    Raises
-    ------
-    MeshError
-        If the solid at ``thickness`` has inverted or self-intersecting faces.
-    """
-    solid = thicken(V, Q, thickness, side, orientable)
-    inv, hit = solid_defects(solid, V)
-    if inv == 0 and hit == 0:
-        return solid
-    lo, hi = 0.0, float(thickness)
-    for _ in range(steps):
-        mid = 0.5 * (lo + hi)
-        a, b = solid_defects(thicken(V, Q, mid, side, orientable), V)
-        if a == 0 and b == 0:
-            lo = mid
-        else:
-            hi = mid
-    what = []
-    if hit:
-        what.append(f"{hit} self-intersecting faces")
-    if inv:
-        what.append(f"{inv} folded faces")
-    safe = f"the largest safe thickness is about {lo:.4g}" if lo > 0 else (
-        f"even {thickness / 2**steps:.3g} is not safe: the sheet has folds too sharp to offset "
-        "to this side (try --side both, --subdivide 1 or a larger --fraction)"
-    )
-    raise MeshError(
-        f"thickness {thickness:g} ({side}) makes the shell intersect itself "
-        f"({' and '.join(what)}) in tight curls; {safe}"
-    )

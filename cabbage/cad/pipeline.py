@@ -1,19 +1,20 @@
 """The CAD stage end to end: grown triangle mesh -> quad sheet -> closed solid -> files.
 
-``convert`` runs the geometry (input checks, optional Loop subdivision, boundary-constrained
-quad remeshing, offset with the safe-thickness check, NURBS polysurface) and ``write_outputs``
-writes whichever files were asked for.
+``convert`` runs the geometry (input checks, optional Loop subdivision, the quad sheet of paired
+triangles, the shell with its check on the final patches, the NURBS polysurface) and
+``write_outputs`` writes whichever files were asked for.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from cabbage.cad.offset import SIDES, Solid, safe_thicken, sheet_area, signed_volume
+from cabbage.cad.offset import SIDES, Solid, sheet_area, signed_volume
 from cabbage.cad.quads import QuadMesh, quad_remesh
 from cabbage.cad.subdivide import loop_subdivide
 from cabbage.cad.topology import boundary_loops, orient_polygons, polygon_edges
@@ -30,7 +31,7 @@ class CadResult:
     Attributes
     ----------
     sheet : QuadMesh
-        The quad sheet on the (subdivided) input surface.
+        The quad sheet on the (subdivided, relieved) input surface.
     solid : Solid
         The closed quad solid.
     brep : rhino3dm.Brep
@@ -38,14 +39,22 @@ class CadResult:
         else bilinear).
     smooth : bool
         Whether the patches are the bicubic ones of ``cabbage.cad.bezier``.
-    nets : (m, 4, 4, 3) float64 or None
-        The bicubic control nets per quad of ``solid`` (None when not ``smooth``).
+    nets : (m, p+1, p+1, 3) float64
+        The control nets per quad of ``solid`` (4 x 4 bicubic, or 2 x 2 bilinear).
     input_vertices : int
-        Vertices of the triangle mesh that was quad-remeshed (after subdivision).
+        Vertices of the triangle mesh that was converted (after subdivision).
     area : float
         Area of the quad sheet.
     volume : float
-        Volume of the triangulated quad solid.
+        Volume enclosed by the sampled patches (the STL).
+    tessellation : tuple of (k, 3) float64 and (t, 3) int64
+        The patches sampled and welded: the watertight, checked mesh written as STL.
+    thinned : int
+        Sheet vertices at crumpled points where the shell had to be thinner (0 mostly).
+    thinnest : float
+        The smallest fraction of the thickness left there (1 when nothing was thinned).
+    side : str
+        Where the material is (``"outer"``, ``"inner"``, ``"both"``).
     timings : dict of str to float
         Seconds per stage.
     """
@@ -54,14 +63,25 @@ class CadResult:
     solid: Solid
     brep: object
     smooth: bool
-    nets: np.ndarray | None
+    nets: np.ndarray
     input_vertices: int
     area: float
     volume: float
+    tessellation: tuple[np.ndarray, np.ndarray]
+    thinned: int = 0
+    thinnest: float = 1.0
+    side: str = "both"
     timings: dict[str, float] = field(default_factory=dict)
 
+    @property
+    def thickness(self) -> float:
+        """The solid's thickness."""
+        return self.solid.thickness
 
-def check_input(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+
+def check_input(
+    V: np.ndarray, F: np.ndarray, crossings: bool = True
+) -> tuple[np.ndarray, np.ndarray, bool]:
     """Validate a triangle mesh for the CAD stage and wind it consistently.
 
     Returns
@@ -76,7 +96,8 @@ def check_input(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, b
     MeshError
         For what ``cabbage.mesh.check.check_mesh`` refuses (wrong shapes, non-finite positions,
         out-of-range indices, degenerate faces, non-manifold edges or vertices, several
-        pieces), a closed surface, or fewer than ``MIN_VERTICES`` vertices.
+        pieces), a closed surface, fewer than ``MIN_VERTICES`` vertices, or (``crossings``)
+        faces that cross each other.
     """
     from cabbage.mesh.check import check_mesh
 
@@ -98,8 +119,21 @@ def check_input(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, b
     if polygon_edges(F, n).max_faces_per_edge > 2:
         raise MeshError("mesh is non-manifold: an edge is shared by more than two faces")
     boundary_loops(F, n)  # raises at a non-manifold boundary vertex
+    if crossings:
+        from cabbage.cad.checks import self_intersecting_faces
+
+        hit = int(np.count_nonzero(self_intersecting_faces(V, F)))
+        if hit:
+            raise MeshError(
+                f"mesh has {hit} faces that cross other faces (its sheets pass through each "
+                "other); the CAD stage needs a surface free of crossings"
+            )
     F, orientable = orient_polygons(F, n)
     return V, F, orientable
+
+
+#: Names of the stages ``convert`` reports to its ``progress`` callback, in order.
+STAGES = ("check", "subdivide", "quads", "shell", "nurbs")
 
 
 def convert(
@@ -108,8 +142,8 @@ def convert(
     thickness: float,
     side: str = "both",
     subdivide: int = 0,
-    fraction: float = 0.3,
     smooth: bool = True,
+    progress: Callable[[str], None] | None = None,
 ) -> CadResult:
     """Convert a grown open triangle mesh into a closed NURBS solid.
 
@@ -118,19 +152,20 @@ def convert(
     V : (n, 3) float64
         Triangle mesh vertices (the result's length unit is the input's).
     F : (m, 3) int64
-        Triangles of a manifold, open surface (orientable, or non-orientable with
-        ``side="both"``).
+        Triangles of a manifold, open surface free of crossings (orientable, or
+        non-orientable with ``side="both"``).
     thickness : float
         Solid thickness, > 0, in the input's length unit.
     side : {"outer", "inner", "both"}
         Material on the side the input's face winding points to, the other side, or centred.
     subdivide : int
         Rounds of Loop subdivision before quad remeshing (0 to 3).
-    fraction : float
-        Quad vertex count as a fraction of the (subdivided) triangle mesh's, in [0.2, 0.5].
     smooth : bool
-        Bicubic patches, C1 across edges between regular vertices and creased at the rim
-        (default); False gives bilinear patches that follow the quad mesh exactly.
+        Bicubic patches through the quad sheet's vertices, smooth at the vertices and creased
+        at the rim (default); False gives bilinear patches that follow the quad mesh exactly.
+    progress : callable, optional
+        Called with each stage's name (``STAGES``) as it starts, and with
+        ``"bisect i/n"`` during the search for the largest safe thickness.
 
     Returns
     -------
@@ -139,21 +174,28 @@ def convert(
     Raises
     ------
     MeshError
-        For a mesh it cannot convert, or a thickness at which the shell self-intersects (the
-        message gives the largest safe thickness).
+        For a mesh it cannot convert, or a thickness at which the shell crosses itself (the
+        message gives the largest thickness that works, which was checked).
     ParameterError
         For parameters out of range.
     """
-    from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
-    from cabbage.cad.checks import self_intersecting_faces
     from cabbage.cad.nurbs import quads_to_brep, smooth_brep
+    from cabbage.cad.shell import ShellFamily, refusal
 
     if side not in SIDES:
         raise ParameterError(f"side must be one of {', '.join(SIDES)}, got {side!r}")
-    if not thickness > 0.0 or not np.isfinite(thickness):
+    if isinstance(thickness, bool) or not isinstance(thickness, (int, float)) or not (
+        np.isfinite(thickness) and thickness > 0.0
+    ):
         raise ParameterError(f"thickness must be a positive number, got {thickness}")
+
+    def stage(name: str) -> None:
+        if progress is not None:
+            progress(name)
+
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+    stage("check")
     V, F, orientable = check_input(V, F)
     if not orientable and side != "both":
         raise MeshError(
@@ -162,28 +204,30 @@ def convert(
         )
     timings["check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    stage("subdivide")
     V, F = loop_subdivide(V, F, subdivide)
     timings["subdivide"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sheet = quad_remesh(V, F, fraction=fraction)
+    stage("quads")
+    sheet = quad_remesh(V, F)
     timings["quads"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    solid = safe_thicken(sheet.V, sheet.Q, thickness, side, sheet.orientable)
-    timings["offset"] = time.perf_counter() - t0
+    stage("shell")
+    family = ShellFamily(sheet, side, smooth)
+    result = family.fit(float(thickness))
+    if not result.ok:
+        def bisect(i: int, n: int) -> None:
+            stage(f"bisect {i}/{n}")
+
+        raise refusal(result, side, family.largest_safe(float(thickness), progress=bisect))
+    timings["shell"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    nets = None
-    if smooth:
-        nets = bezier_nets(solid)
-        Vs, Ts = bezier_solid_mesh(nets, res=2)
-        if self_intersecting_faces(Vs, Ts).any():
-            raise MeshError(
-                f"the smooth patches of the {thickness:g} thick shell intersect each other; "
-                "use a smaller thickness or flat patches (--flat)"
-            )
-        brep = smooth_brep(solid.V, solid.Q, nets)
-    else:
-        brep = quads_to_brep(solid.V, solid.Q)
+    stage("nurbs")
+    solid = family.solid(float(thickness))
+    nets = family.nets(float(thickness))
+    brep = smooth_brep(solid.V, solid.Q, nets) if smooth else quads_to_brep(solid.V, solid.Q)
     timings["nurbs"] = time.perf_counter() - t0
+    Vt, Tt = family.tessellation(float(thickness))
     return CadResult(
         sheet=sheet,
         solid=solid,
@@ -192,24 +236,50 @@ def convert(
         nets=nets,
         input_vertices=int(V.shape[0]),
         area=sheet_area(sheet.V, sheet.Q),
-        volume=signed_volume(solid.V, solid.triangles()),
+        volume=signed_volume(Vt, Tt),
+        tessellation=(Vt, Tt),
+        thinned=family.thinned[0],
+        thinnest=family.thinned[1],
+        side=side,
         timings=timings,
     )
 
 
+def _atomic(path: str | Path, write: Callable[[str], None]) -> None:
+    """Run ``write`` on a temporary file beside ``path``, then move it over ``path``."""
+    import os
+    import tempfile
+
+    path = str(path)
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)),
+                               prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def write_obj(path: str | Path, V: np.ndarray, P: np.ndarray) -> None:
     """Write a polygon mesh ``(V (n,3), P (m,k))`` as Wavefront OBJ (1-based indices)."""
-    with open(path, "w", encoding="ascii") as fh:
-        fh.write("# written by cabbage cad\n")
-        np.savetxt(fh, V, fmt="v %.9g %.9g %.9g")
-        np.savetxt(fh, np.asarray(P, dtype=np.int64) + 1, fmt="f" + " %d" * P.shape[1])
+    def write(target: str) -> None:
+        with open(target, "w", encoding="ascii") as fh:
+            fh.write("# written by cabbage cad\n")
+            np.savetxt(fh, V, fmt="v %.9g %.9g %.9g")
+            np.savetxt(fh, np.asarray(P, dtype=np.int64) + 1, fmt="f" + " %d" * P.shape[1])
+
+    _atomic(path, write)
 
 
 def write_stl(path: str | Path, V: np.ndarray, T: np.ndarray) -> None:
     """Write triangles ``(V (n,3), T (m,3))`` as binary STL."""
     import trimesh
 
-    trimesh.Trimesh(V, T, process=False).export(str(path), file_type="stl")
+    mesh = trimesh.Trimesh(V, T, process=False)
+    _atomic(path, lambda target: mesh.export(target, file_type="stl"))
 
 
 def write_outputs(
@@ -219,12 +289,15 @@ def write_outputs(
     solid_obj: str | Path | None = None,
     stl: str | Path | None = None,
     step: str | Path | None = None,
+    shell_thickness: float | None = None,
 ) -> dict[str, float]:
-    """Write the requested files; returns seconds spent per file kind.
+    """Write the requested files (each atomically); returns seconds spent per file kind.
 
-    ``out_3dm``: the closed NURBS polysurface (plus the quad sheet on a hidden layer);
-    ``quads_obj``: the quad sheet; ``solid_obj``: the thickened quad mesh; ``stl``: the
-    watertight triangulated solid for 3D printing; ``step``: the solid as STEP (the same
+    ``out_3dm``: the closed NURBS polysurface (plus the quad sheet on a hidden layer), with the
+    thickness, side and (if given) the growth's ``shell_thickness`` as attribute user text
+    (``cabbage.thickness`` ...); ``quads_obj``: the quad sheet; ``solid_obj``: the thickened
+    quad mesh; ``stl``: the patches sampled and welded (``CadResult.tessellation``: watertight
+    and checked to be free of crossings) for 3D printing; ``step``: the solid as STEP (the same
     patches as the ``.3dm``).
     """
     from cabbage.cad.nurbs import write_3dm
@@ -232,7 +305,10 @@ def write_outputs(
     timings: dict[str, float] = {}
     if out_3dm is not None:
         t0 = time.perf_counter()
-        write_3dm(str(out_3dm), result.brep, (result.sheet.V, result.sheet.Q))
+        text = {"cabbage.thickness": f"{result.thickness!r}", "cabbage.side": result.side}
+        if shell_thickness is not None:
+            text["cabbage.shell_thickness"] = f"{float(shell_thickness)!r}"
+        write_3dm(str(out_3dm), result.brep, (result.sheet.V, result.sheet.Q), user_text=text)
         timings["3dm"] = time.perf_counter() - t0
     if quads_obj is not None:
         write_obj(quads_obj, result.sheet.V, result.sheet.Q)
@@ -240,12 +316,13 @@ def write_outputs(
         write_obj(solid_obj, result.solid.V, result.solid.Q)
     if stl is not None:
         t0 = time.perf_counter()
-        write_stl(stl, result.solid.V, result.solid.triangles())
+        write_stl(stl, *result.tessellation)
         timings["stl"] = time.perf_counter() - t0
     if step is not None:
         from cabbage.cad.step import write_step
 
         t0 = time.perf_counter()
-        write_step(str(step), result.solid.V, result.solid.Q, result.nets)
+        nets = result.nets if result.smooth else None
+        _atomic(step, lambda target: write_step(target, result.solid.V, result.solid.Q, nets))
         timings["step"] = time.perf_counter() - t0
     return timings

@@ -10,6 +10,9 @@ in ``read_step_volume``, which the tests use as an independent check.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import time
 
 import numpy as np
@@ -172,11 +175,29 @@ def write_step(
     return len(faces)
 
 
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C/C++ output on file descriptor 1 (OpenCASCADE logs its progress there)."""
+    sys.stdout.flush()
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        fd = 1
+    saved = os.dup(fd)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, fd)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, fd)
+        os.close(saved)
+        os.close(devnull)
+
+
 def read_step_volume(path: str) -> tuple[int, float]:
     """Read a STEP file with gmsh (OpenCASCADE): (number of volumes, total volume)."""
     import gmsh
-
-    from cabbage.cad.quads import _quiet_stdout
 
     gmsh.initialize(["-noenv"], readConfigFiles=False)
     try:

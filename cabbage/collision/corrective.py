@@ -74,13 +74,53 @@ from cabbage.errors import MeshError, ParameterError
 from cabbage.mesh.adjacency import vertex_normals
 
 __all__ = [
+    "SHELL_MAX",
+    "SHELL_RN_PER_THICKNESS",
     "CollisionForces",
     "CollisionResult",
     "collision_forces",
     "corrective_collision",
     "rim_normal_radii",
+    "shell_normal_radius",
     "tangent_radii",
 ]
+
+#: With ``Params.shell_thickness`` set to T, the normal radius is at least
+#: ``SHELL_RN_PER_THICKNESS * T / L0`` (SPEC section 4): sheets held that far apart leave room
+#: for a centred shell of thickness T, for the sag of the patches between the vertices, and for
+#: folds wide enough (radius about half the normal radius) to take the thickness.
+SHELL_RN_PER_THICKNESS = 2.0
+#: The thickest shell the growth can make room for, in L0 (grown disks, annuli and Möbius
+#: bands converted at their shell_thickness up to this; beyond it tight rim curls win).
+SHELL_MAX = 0.2
+
+
+def shell_normal_radius(rn_factor: float, shell_thickness: float | None, L0: float) -> float:
+    """The normal radius factor the collision uses: ``rn_factor``, raised for a shell.
+
+    Parameters
+    ----------
+    rn_factor : float
+        ``Params.rn_factor`` (units of L0).
+    shell_thickness : float or None
+        ``Params.shell_thickness`` in the mesh's own length unit (None: off).
+    L0 : float
+        The rest edge length in that unit (``Simulation.L0``).
+
+    Raises
+    ------
+    ParameterError
+        If the shell is thicker than ``SHELL_MAX`` L0.
+    """
+    if shell_thickness is None:
+        return float(rn_factor)
+    if float(shell_thickness) > SHELL_MAX * float(L0) * (1.0 + 1e-12):
+        raise ParameterError(
+            f"shell_thickness {shell_thickness:g} is too thick for this mesh: at most "
+            f"{SHELL_MAX * L0:.4g} ({SHELL_MAX:g} of its initial mean edge length {L0:.4g}); "
+            "start from a larger or finer mesh"
+        )
+    return max(float(rn_factor), SHELL_RN_PER_THICKNESS * float(shell_thickness) / float(L0))
 
 
 #: Hash cell side over the largest interaction radius.  A query box of half-width ``reach``

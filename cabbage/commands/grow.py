@@ -120,7 +120,8 @@ def write_result(sim, out: Path) -> None:
     from cabbage.mesh.io import write_mesh
 
     snap = sim.snapshot()
-    write_mesh(out, snap.V, snap.F, growth=snap.growth, sources=snap.sources | snap.picked)
+    write_mesh(out, snap.V, snap.F, growth=snap.growth, sources=snap.sources | snap.picked,
+               shell_thickness=sim.params.shell_thickness)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -19,6 +19,7 @@ is untouched and the temporary file removed.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -49,6 +50,9 @@ class MeshData:
         Per-vertex growth factor, when the file carries one (our PLY files do).
     sources : (n,) bool or None
         Per-vertex growth-source flag, when the file carries one.
+    shell_thickness : float or None
+        The ``shell_thickness`` the mesh was grown for (a ``comment shell_thickness T`` line
+        of our PLY files), in the mesh's length unit.
 
     ``V, F = read_mesh(path)`` unpacks the geometry alone.
     """
@@ -57,6 +61,7 @@ class MeshData:
     F: np.ndarray
     growth: np.ndarray | None = None
     sources: np.ndarray | None = None
+    shell_thickness: float | None = None
 
     def __iter__(self) -> Iterator[np.ndarray]:
         yield self.V
@@ -155,7 +160,25 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
                     f"cannot read {name!r}: {values.shape[0]} '{what}' values for "
                     f"{V.shape[0]} vertices"
                 )
-    return MeshData(V, F, growth, sources)
+    shell = _ply_shell_thickness(path) if ext == ".ply" else None
+    return MeshData(V, F, growth, sources, shell)
+
+
+def _ply_shell_thickness(path: str) -> float | None:
+    """The value of a ``comment shell_thickness T`` line in a PLY header, if any."""
+    import math
+
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    for line in head.split(b"end_header", 1)[0].splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == b"comment" and parts[1] == b"shell_thickness":
+            try:
+                value = float(parts[2])
+            except ValueError:
+                return None
+            return value if math.isfinite(value) and value > 0 else None
+    return None
 
 
 def _flatten_scene(scene) -> tuple[np.ndarray, np.ndarray]:
@@ -207,12 +230,16 @@ def _write_off(fh: BinaryIO, V, F, growth, sources) -> None:
     fh.write("\n".join(f"3 {a} {b} {c}" for a, b, c in F.tolist()).encode() + b"\n")
 
 
-def _write_ply(fh: BinaryIO, V, F, growth, sources) -> None:
+def _write_ply(fh: BinaryIO, V, F, growth, sources, shell_thickness=None) -> None:
     fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
     header = [
         "ply",
         "format binary_little_endian 1.0",
         "comment written by cabbage",
+    ]
+    if shell_thickness is not None:
+        header.append(f"comment shell_thickness {float(shell_thickness)!r}")
+    header += [
         f"element vertex {V.shape[0]}",
         "property double x",
         "property double y",
@@ -283,6 +310,7 @@ def write_mesh(
     F: np.ndarray,
     growth: np.ndarray | None = None,
     sources: np.ndarray | None = None,
+    shell_thickness: float | None = None,
 ) -> None:
     """Write a triangle mesh atomically; the format follows the extension.
 
@@ -300,6 +328,10 @@ def write_mesh(
     sources : (n,) bool or None
         Growth-source flag per vertex: a ``uchar source`` vertex property in PLY; ignored by
         the other formats.
+    shell_thickness : float or None
+        The shell thickness the mesh was grown for: a ``comment shell_thickness T`` header
+        line in PLY (``cabbage cad`` uses it when no ``--thickness`` is given); ignored by the
+        other formats.
 
     Raises
     ------
@@ -335,6 +367,8 @@ def write_mesh(
     if not os.path.isdir(directory):
         raise MeshError(f"cannot write {name!r}: directory {directory!r} does not exist")
     writer = _WRITERS[ext]
+    if ext == ".ply" and shell_thickness is not None:
+        writer = functools.partial(_write_ply, shell_thickness=shell_thickness)
     try:
         _atomic_write(path, lambda fh: writer(fh, V, F, growth, sources))
     except OSError as exc:

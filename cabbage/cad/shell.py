@@ -1,0 +1,288 @@
+"""The shell of a quad sheet at any thickness, and the largest thickness it can take.
+
+A ``ShellFamily`` holds everything about the solid that does not depend on the thickness: its
+quads, the sheet's patches and, per unit of thickness, how far every control point and every
+sample of every patch moves.  The patches at thickness ``t`` are ``nets0 + t * nets1`` (the
+nets are affine in the thickness, ``cabbage.cad.bezier``), so a family checks any thickness
+in about a second on a 30,000-vertex sheet.
+
+The check is made on the final geometry: every patch (bicubic or bilinear, as written to the
+files) is sampled on a ``CHECK_RES`` x ``CHECK_RES`` grid, the samples are welded into one
+triangle mesh, and the shell is refused if
+
+* a triangle crosses another triangle it shares no vertex with (``cabbage.intersect``, exact), or
+* a triangle of one of the two faces of the shell turned against the same triangle of the
+  sheet (the offset folded over where the sheet is curved more tightly than the thickness).
+
+Front and back patches are split along matching diagonals (``bezier.back_flags``), so the two
+faces of a thin shell are offsets of one tessellation and cannot cross for want of agreement.
+The same welded mesh is the STL the CAD stage writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cabbage.cad.bezier import (
+    back_flags,
+    bilinear_nets,
+    grid_triangles,
+    sample_patches,
+    solid_nets,
+)
+from cabbage.cad.offset import Solid, thicken
+from cabbage.cad.quads import QuadMesh
+from cabbage.errors import MeshError
+
+#: Samples per patch side for the check (and the STL): 2 gives 8 triangles per patch.
+CHECK_RES = 2
+#: Bisection steps when a thickness is refused (the answer is within thickness / 2**steps).
+BISECTION_STEPS = 8
+#: Rounds of halving the offsets at crumpled points before a thickness is refused.
+THIN_ROUNDS = 5
+
+
+@dataclass(frozen=True)
+class ShellCheck:
+    """What the check found at one thickness.
+
+    Attributes
+    ----------
+    thickness : float
+    crossing : int
+        Triangles of the sampled shell that cross another one.
+    inverted : int
+        Triangles of the two faces that turned against the sheet.
+    """
+
+    thickness: float
+    crossing: int
+    inverted: int
+
+    @property
+    def ok(self) -> bool:
+        """No crossing and no inverted triangle."""
+        return self.crossing == 0 and self.inverted == 0
+
+
+class ShellFamily:
+    """The shells of one quad sheet at every thickness (see the module docstring).
+
+    Parameters
+    ----------
+    sheet : QuadMesh
+    side : {"outer", "inner", "both"}
+    smooth : bool
+        Bicubic patches (``bezier.solid_nets``) or bilinear ones through the quad corners.
+
+    Attributes
+    ----------
+    scale : (n,) float64
+        Per sheet vertex, the fraction of the thickness its offsets get: 1, except at the
+        crumpled points ``fit`` thinned.
+    """
+
+    def __init__(self, sheet: QuadMesh, side: str = "both", smooth: bool = True) -> None:
+        self.sheet = sheet
+        self.side = side
+        self.smooth = bool(smooth)
+        unit = thicken(sheet.V, sheet.Q, 1.0, side, sheet.orientable, normals=sheet.normals)
+        zero = dataclasses.replace(
+            unit, V=np.concatenate([unit.base, unit.base]),
+            displacement=np.zeros_like(unit.displacement), thickness=0.0,
+        )
+        self._unit = unit
+        self.nets0 = self._nets(zero)
+        self.flip = back_flags(unit)
+        self.T_local = grid_triangles(CHECK_RES, self.flip)
+        self.P0 = sample_patches(self.nets0, CHECK_RES)
+        m2 = 2 * unit.n_front
+        self._sheet_normals = self._triangle_normals(self.P0[:m2], self.T_local[:m2])
+        self._labels: np.ndarray | None = None
+        n = sheet.V.shape[0]
+        self.crumpled = (np.zeros(n, dtype=bool) if sheet.crumpled is None
+                         else np.asarray(sheet.crumpled, dtype=bool))
+        self.scale = np.ones(n)
+        self._set_scale(self.scale)
+
+    # ----------------------------------------------------------------------------- geometry
+    def _nets(self, solid: Solid) -> np.ndarray:
+        return solid_nets(solid) if self.smooth else bilinear_nets(solid.V, solid.Q)
+
+    def _set_scale(self, scale: np.ndarray) -> None:
+        self.scale = np.asarray(scale, dtype=np.float64).copy()
+        D = self._unit.displacement * np.concatenate([self.scale, self.scale])[:, None]
+        solid = dataclasses.replace(self._unit, V=np.concatenate([self._unit.base] * 2) + D,
+                                    displacement=D)
+        self.nets1 = self._nets(solid) - self.nets0
+        self.P1 = sample_patches(self.nets1, CHECK_RES)  # samples are linear in the nets
+
+    @staticmethod
+    def _triangle_normals(P: np.ndarray, T: np.ndarray) -> np.ndarray:
+        idx = np.arange(P.shape[0])[:, None]
+        a, b, c = P[idx, T[..., 0]], P[idx, T[..., 1]], P[idx, T[..., 2]]
+        return np.cross(b - a, c - a)
+
+    @property
+    def n_patches(self) -> int:
+        """Patches of every shell of the family (front, back, rim walls)."""
+        return int(self._unit.Q.shape[0])
+
+    def solid(self, thickness: float) -> Solid:
+        """The quad solid at ``thickness`` (with the current ``scale``)."""
+        D = (thickness * self._unit.displacement
+             * np.concatenate([self.scale, self.scale])[:, None])
+        return dataclasses.replace(self._unit, V=np.concatenate([self._unit.base] * 2) + D,
+                                   displacement=D, thickness=float(thickness))
+
+    def nets(self, thickness: float) -> np.ndarray:
+        """The patches' control nets at ``thickness`` ((m, 4, 4, 3), or (m, 2, 2, 3) flat)."""
+        return self.nets0 + thickness * self.nets1
+
+    def samples(self, thickness: float) -> np.ndarray:
+        """(m, (CHECK_RES+1)^2, 3) samples of every patch at ``thickness``."""
+        return self.P0 + thickness * self.P1
+
+    def tessellation(self, thickness: float) -> tuple[np.ndarray, np.ndarray]:
+        """The welded samples at ``thickness``: watertight ``V`` (k, 3), ``T`` (8 m, 3)."""
+        P = self.samples(thickness)
+        m, k = P.shape[0], P.shape[1]
+        flat = P.reshape(-1, 3)
+        if self._labels is None:
+            self._labels = _weld_labels(flat)
+        label = self._labels
+        first = np.full(label.max() + 1, -1, dtype=np.int64)
+        first[label[::-1]] = np.arange(flat.shape[0])[::-1]
+        T = (self.T_local + (np.arange(m) * k)[:, None, None]).reshape(-1, 3)
+        return flat[first], label[T].astype(np.int64)
+
+    # ----------------------------------------------------------------------------- checks
+    def _defects(self, thickness: float) -> tuple[np.ndarray, np.ndarray]:
+        """Crossing patch pairs (p, 2) and patches with an inverted triangle (q,)."""
+        from cabbage.intersect import self_intersecting_pairs
+
+        V, T = self.tessellation(thickness)
+        per = self.T_local.shape[1]
+        pairs = np.asarray(self_intersecting_pairs(V, T), dtype=np.int64).reshape(-1, 2) // per
+        m2 = 2 * self._unit.n_front
+        P = self.samples(thickness)[:m2]
+        nt = self._triangle_normals(P, self.T_local[:m2])
+        flipped = np.einsum("ijk,ijk->ij", nt, self._sheet_normals) <= 0
+        return pairs, np.flatnonzero(flipped.any(axis=1))
+
+    def check(self, thickness: float) -> ShellCheck:
+        """Check the shell at ``thickness`` with the current ``scale`` (module docstring)."""
+        from cabbage.cad.checks import self_intersecting_faces
+
+        V, T = self.tessellation(thickness)
+        crossing = int(np.count_nonzero(self_intersecting_faces(V, T)))
+        m2 = 2 * self._unit.n_front
+        P = self.samples(thickness)[:m2]
+        nt = self._triangle_normals(P, self.T_local[:m2])
+        inverted = int(np.count_nonzero(np.einsum("ijk,ijk->ij", nt, self._sheet_normals) <= 0))
+        return ShellCheck(float(thickness), crossing, inverted)
+
+    def fit(self, thickness: float, rounds: int = THIN_ROUNDS) -> ShellCheck:
+        """Check the shell at ``thickness``, thinning it at crumpled points where it fails.
+
+        Starts from full thickness everywhere.  Where the shell crosses itself or folds over
+        and a patch involved touches a crumpled point's relieved region
+        (``QuadMesh.crumpled``), the offsets of that region's vertices in the patches are
+        halved, and the shell is checked again, up to ``rounds`` times.  A failure away from
+        every crumpled point (sheets too close, a curl too tight) is not thinned: the check
+        returned then fails.
+        """
+        if np.any(self.scale != 1.0):
+            self._set_scale(np.ones_like(self.scale))
+        quads = self._unit.Q % self.sheet.V.shape[0]
+        for _ in range(rounds + 1):
+            pairs, flipped = self._defects(thickness)
+            if pairs.shape[0] == 0 and flipped.size == 0:
+                return ShellCheck(float(thickness), 0, 0)
+            patches = np.unique(np.concatenate([pairs.ravel(), flipped]))
+            touch = self.crumpled[quads[patches]].any(axis=1)
+            fixable = touch[np.searchsorted(patches, pairs)].any(axis=1).all() and bool(
+                touch[np.searchsorted(patches, flipped)].all())
+            if not fixable or _ == rounds:
+                break
+            verts = np.unique(quads[patches[touch]])
+            verts = verts[self.crumpled[verts]]
+            scale = self.scale.copy()
+            scale[verts] *= 0.5
+            self._set_scale(scale)
+        return self.check(thickness)
+
+    def largest_safe(
+        self, thickness: float, steps: int = BISECTION_STEPS,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> float:
+        """The largest thickness in ``(0, thickness]`` that ``fit`` passes, to 4 digits (0: none).
+
+        Bisects ``steps`` times, then rounds the best passing value down to 4 significant
+        digits and checks that value too (halving again if it should fail), so the number it
+        returns is one that was checked and passed.
+        """
+        lo, hi = 0.0, float(thickness)
+        for i in range(steps):
+            mid = 0.5 * (lo + hi)
+            if self.fit(mid).ok:
+                lo = mid
+            else:
+                hi = mid
+            if progress is not None:
+                progress(i + 1, steps)
+        while lo > 0.0:
+            shown = _round_down(lo)
+            if shown > 0.0 and self.fit(shown).ok:
+                return shown
+            lo = 0.5 * lo if shown <= 0.0 else 0.5 * shown
+            if lo < thickness / 2.0 ** (steps + 6):
+                return 0.0
+        return 0.0
+
+    @property
+    def thinned(self) -> tuple[int, float]:
+        """Sheet vertices whose offsets ``fit`` thinned, and the smallest fraction left."""
+        low = self.scale < 1.0
+        return int(np.count_nonzero(low)), float(self.scale.min()) if low.any() else 1.0
+
+
+def _round_down(x: float, digits: int = 4) -> float:
+    """``x`` rounded down to ``digits`` significant digits."""
+    if x <= 0.0:
+        return 0.0
+    e = int(np.floor(np.log10(x))) - digits + 1
+    return float(np.floor(x / 10.0**e) * 10.0**e)
+
+
+def _weld_labels(flat: np.ndarray) -> np.ndarray:
+    """Labels (k,) merging points closer than a round-off tolerance (shared patch samples)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    tol = 1e-9 * max(float(np.ptp(flat, axis=0).max()), 1e-300)
+    pairs = cKDTree(flat).query_pairs(tol, output_type="ndarray")
+    graph = coo_matrix(
+        (np.ones(pairs.shape[0]), (pairs[:, 0], pairs[:, 1])), shape=(flat.shape[0],) * 2
+    )
+    return connected_components(graph, directed=False)[1]
+
+
+def refusal(check: ShellCheck, side: str, safe: float) -> MeshError:
+    """The one-line error for a shell that failed ``check`` (``safe``: largest that passed)."""
+    what = []
+    if check.crossing:
+        what.append(f"{check.crossing} crossing faces")
+    if check.inverted:
+        what.append(f"{check.inverted} folded faces")
+    where = (f"thickness {check.thickness:g} ({side}) makes the shell cross itself "
+             f"({' and '.join(what)}) where sheets come close or the sheet curls tightly")
+    if safe > 0.0:
+        return MeshError(f"{where}; the largest thickness that works is {safe:g}")
+    return MeshError(f"{where}; no thickness down to {check.thickness / 2 ** BISECTION_STEPS:.3g}"
+                     " works: the sheet is folded too sharply somewhere")
