@@ -91,8 +91,9 @@ def test_grown_form_converts_at_a_tenth_of_its_edge(form, grow, tmp_path):
     d = np.linalg.norm(closest_points_on_mesh(Vt, V, F) - Vt, axis=1)
     assert d.max() <= 0.5 * t + 0.5 * L
     assert np.quantile(d, 0.99) <= 0.5 * t + 0.1 * L
-    # its rim follows the grown rim (a crumpled rim point moves at most half an edge)
-    assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) <= 0.5 * L * (1 + 1e-9)
+    # its rim follows the grown rim: a crumpled rim point moves at most half an edge, a rim
+    # quad's new vertex sits 0.08 of its edge outside
+    assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) <= 0.6 * L
 
 
 def test_refusal_names_a_thickness_that_works_and_smaller_ones_work(grow):

@@ -14,6 +14,7 @@ Brep's serialised form (and fix the chunk checksums) before adding it to the fil
 from __future__ import annotations
 
 import base64
+import functools
 import struct
 import zlib
 from dataclasses import dataclass
@@ -143,10 +144,10 @@ def write_3dm(
     if sheet is not None:
         Vs, Qs = sheet
         mesh = rhino3dm.Mesh()
-        for x, y, z in np.asarray(Vs, dtype=np.float64):
-            mesh.Vertices.Add(float(x), float(y), float(z))
-        for a, b, c, d in np.asarray(Qs, dtype=np.int64):
-            mesh.Faces.AddFace(int(a), int(b), int(c), int(d))
+        for x, y, z in np.asarray(Vs, dtype=np.float64).tolist():
+            mesh.Vertices.Add(x, y, z)
+        for a, b, c, d in np.asarray(Qs, dtype=np.int64).tolist():
+            mesh.Faces.AddFace(a, b, c, d)
         layer = rhino3dm.Layer()
         layer.Name = "quad mesh"
         layer.Visible = False
@@ -356,11 +357,6 @@ _SYMMETRIES = [
 ]
 
 
-def _apply_symmetry(A: np.ndarray, k: int, transpose: bool) -> np.ndarray:
-    A = np.swapaxes(A, 0, 1) if transpose else A
-    return np.rot90(A, k, axes=(0, 1))
-
-
 def _encoded(obj) -> np.ndarray:
     """The serialised bytes of a rhino3dm object as a (L,) uint8 array."""
     return np.frombuffer(base64.b64decode(obj.Encode()["data"]), dtype=np.uint8)
@@ -400,6 +396,7 @@ class _Layout(NamedTuple):
     crc: tuple[int, int]
 
 
+@functools.lru_cache(maxsize=4)
 def _marker_layout(degree: int, surface: bool) -> _Layout:
     """Layout of a non-rational single-span NURBS surface or curve of the given degree."""
     import rhino3dm
@@ -471,7 +468,7 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     Q : (m, 4) int64
         Its quads.
     B : (m, 4, 4, 3) float64
-        Bicubic Bézier nets per quad (``cabbage.cad.bezier.bezier_nets``) whose boundary rows
+        Bicubic Bézier nets per quad (``cabbage.cad.bezier.solid_nets``) whose boundary rows
         agree between neighbours; ``B[q, i, j]`` runs ``i`` from corner 0 to 1, ``j`` from 0 to 3.
 
     Returns
@@ -497,15 +494,14 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
             raise MeshError("Brep vertices do not match the quad mesh")
         return i
 
-    quad_of = {tuple(sorted(q)): i for i, q in enumerate(Q.tolist())}
+    n, m = V.shape[0], Q.shape[0]
     local = np.stack([np.stack([Q[:, 0], Q[:, 3]], 1), np.stack([Q[:, 1], Q[:, 2]], 1)], 1)
-    # directed boundary rows of every patch, keyed by (start vertex, end vertex)
-    rows: dict[tuple[int, int], np.ndarray] = {}
-    for qi, q in enumerate(Q.tolist()):
-        b = B[qi]
-        sides = [b[:, 0], b[3, :], b[::-1, 3], b[0, ::-1]]
-        for k in range(4):
-            rows[(q[k], q[(k + 1) % 4])] = sides[k]
+    # directed boundary rows of every patch, keyed by start * n + end
+    sides = np.stack([B[:, :, 0], B[:, 3, :], B[:, ::-1, 3], B[:, 0, ::-1]], axis=1)
+    side_key = (Q * np.int64(n) + np.roll(Q, -1, axis=1)).reshape(-1)
+    side_order = np.argsort(side_key, kind="stable")
+    side_sorted = side_key[side_order]
+    side_rows = sides.reshape(-1, 4, 3)
     corner = np.zeros_like(V)
     corner[Q[:, 0]], corner[Q[:, 1]] = B[:, 0, 0], B[:, 3, 0]
     corner[Q[:, 2]], corner[Q[:, 3]] = B[:, 3, 3], B[:, 0, 3]
@@ -519,17 +515,29 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     corners = _read_doubles(rows_s, old.points, 12).reshape(-1, 3)  # (4 m, 3), u-major
     dom = _read_doubles(rows_s, old.knots)  # (m, 4): u0, u1, v0, v1
     ids_all = vid(corners).reshape(-1, 2, 2)
+    # each face's quad: the one with the same four corners
+    keys = np.concatenate([np.sort(Q, axis=1), np.sort(ids_all.reshape(-1, 4), axis=1)])
+    uniq, inv = np.unique(keys, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    quad_of = np.full(uniq.shape[0], -1, dtype=np.int64)
+    quad_of[inv[:m]] = np.arange(m)
+    qi = quad_of[inv[m:]]
+    if np.any(qi < 0):
+        raise MeshError("a Brep face does not match a quad")
+    # and how the face's parameter square lies on the quad's (one of 8 symmetries)
+    sym = np.full(qi.size, -1, dtype=np.int64)
+    for s_idx, (k, t) in enumerate(_SYMMETRIES):
+        A = np.swapaxes(local[qi], 1, 2) if t else local[qi]
+        hit = (sym < 0) & np.all(np.rot90(A, k, axes=(1, 2)) == ids_all, axis=(1, 2))
+        sym[hit] = s_idx
+    if np.any(sym < 0):
+        raise MeshError("a Brep face is wound unlike its quad")
     nets = np.empty((len(s_objs), 4, 4, 3))
-    for f, ids in enumerate(ids_all):
-        qi = quad_of.get(tuple(sorted(ids.ravel().tolist())))
-        if qi is None:
-            raise MeshError("a Brep face does not match a quad")
-        for k, t in _SYMMETRIES:
-            if np.array_equal(_apply_symmetry(local[qi], k, t), ids):
-                nets[f] = _apply_symmetry(B[qi], k, t)
-                break
-        else:
-            raise MeshError("a Brep face is wound unlike its quad")
+    for s_idx, (k, t) in enumerate(_SYMMETRIES):
+        sel = np.flatnonzero(sym == s_idx)
+        if sel.size:
+            A = np.swapaxes(B[qi[sel]], 1, 2) if t else B[qi[sel]]
+            nets[sel] = np.rot90(A, k, axes=(1, 2))
     knots_s = np.repeat(dom, 3, axis=1)  # clamped cubic: u0 u0 u0 u1 u1 u1 v0 ... v1
     new_surfs = _write_objects(_marker_layout(3, surface=True), knots_s, nets.reshape(-1, 16, 3))
 
@@ -541,10 +549,15 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     rows_c = np.frombuffer(b"".join(c_objs), dtype=np.uint8).reshape(len(c_objs), -1)
     ab_all = vid(_read_doubles(rows_c, old_c.points, 6).reshape(-1, 3)).reshape(-1, 2)
     span = _read_doubles(rows_c, old_c.knots)  # (e, 2)
-    curve_pts = np.empty((len(c_objs), 4, 3))
-    for i, (a, b) in enumerate(ab_all.tolist()):
-        row = rows.get((a, b))
-        curve_pts[i] = row if row is not None else rows[(b, a)][::-1]
+    fwd = ab_all[:, 0] * np.int64(n) + ab_all[:, 1]
+    at = np.minimum(np.searchsorted(side_sorted, fwd), side_sorted.size - 1)
+    found = side_sorted[at] == fwd
+    back = ab_all[:, 1] * np.int64(n) + ab_all[:, 0]
+    at_b = np.minimum(np.searchsorted(side_sorted, back), side_sorted.size - 1)
+    if np.any(~found & (side_sorted[at_b] != back)):
+        raise MeshError("a Brep edge does not match a quad edge")
+    curve_pts = np.where(found[:, None, None], side_rows[side_order[at]],
+                         side_rows[side_order[at_b]][:, ::-1])
     knots_c = np.repeat(span, 3, axis=1)
     new_curves = _write_objects(_marker_layout(3, surface=False), knots_c, curve_pts)
 

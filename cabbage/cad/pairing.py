@@ -9,9 +9,9 @@ graph (faces joined across interior edges):
    proposed.  The cost of a quad is its largest deviation from a right angle plus the fold
    between its two triangles (radians).
 2. **Greedy** matching in order of increasing cost, then **maximum-cardinality augmentation**
-   with Edmonds' blossom algorithm, which leaves only the triangles no matching of the allowed
-   pairs can cover (about 1 % on grown forms, nearly all at the rim, where the rim vertices have
-   few triangles).
+   with Edmonds' blossom algorithm (each search limited to ``MAX_VISIT`` faces), which leaves
+   only the triangles no matching of the allowed pairs can cover (about 1 % on grown forms,
+   nearly all at the rim, where the rim vertices have few triangles).
 3. **Rim quads.**  An unmatched triangle away from the rim is moved to the rim along an
    alternating path (the matching is flipped along it).  An unmatched triangle ``(a, b, c)``
    on a rim edge ``ab`` becomes the quad ``(a, m, b, c)`` with a new rim vertex ``m`` near the
@@ -24,7 +24,7 @@ graph (faces joined across interior edges):
    rim or another split triangle.
 
 The kernels are numba-compiled; ``tests/test_cad.py`` checks the blossom augmentation against
-networkx's maximum matching.
+an exhaustive search on small graphs and scipy's bipartite matching on bipartite ones.
 """
 
 from __future__ import annotations
@@ -41,6 +41,9 @@ MAX_ANGLE = 0.9 * np.pi
 #: Largest fold between the two triangles of a quad (radians): a sharper crease is kept as a
 #: quad edge, never put across a quad (a bilinear or Coons patch over it twists).
 MAX_FOLD = np.radians(90.0)
+#: Faces one augmenting-path search may visit: the paths found are short, and a free triangle
+#: a search gives up on is moved to the rim instead.
+MAX_VISIT = 4000
 #: A rim split's new vertex sits this fraction of the split edge outside its midpoint.
 RIM_BULGE = 0.08
 
@@ -196,12 +199,13 @@ def _mark_path(v, b, child, base, match, parent, in_blossom):  # pragma: no cove
 
 
 @njit(cache=True)
-def blossom_augment(ptr, nbr, match):  # pragma: no cover - compiled
+def blossom_augment(ptr, nbr, match, max_visit=1 << 62):  # pragma: no cover - compiled
     """Augment ``match`` (n,) to a maximum-cardinality matching (Edmonds' blossom algorithm).
 
     The graph is the CSR ``ptr`` (n+1,), ``nbr``.  One search per free vertex, each from the
-    current matching, so a near-maximum start (the greedy matching) costs little.  Returns the
-    number of augmentations.
+    current matching, so a near-maximum start (the greedy matching) costs little.  A search
+    that has reached ``max_visit`` vertices without an augmenting path gives up (the default
+    never does, and then the matching is maximum).  Returns the number of augmentations.
     """
     n = match.shape[0]
     parent = np.full(n, -1, dtype=np.int64)
@@ -225,7 +229,7 @@ def blossom_augment(ptr, nbr, match):  # pragma: no cover - compiled
         tail = 1
         queue[0] = root
         end = -1
-        while head < tail and end < 0:
+        while head < tail and end < 0 and nt < max_visit:
             v = queue[head]
             head += 1
             for j in range(ptr[v], ptr[v + 1]):
@@ -413,7 +417,7 @@ def pair_triangles(
     match = np.full(m, -1, dtype=np.int64)
     greedy_matching(np.argsort(cost, kind="stable"), cost, et.EF, match)
     ptr, nbr = _dual_csr(et.EF, np.isfinite(cost), m)
-    blossom_augment(ptr, nbr, match)
+    blossom_augment(ptr, nbr, match, MAX_VISIT)
     at_rim = np.zeros(m, dtype=np.bool_)
     at_rim[et.EF[et.EF[:, 1] < 0, 0]] = True
     free = np.flatnonzero(match < 0)
