@@ -1,9 +1,15 @@
-"""Time the CAD stage on analytic leaf-like sheets and report file sizes.
+"""Time the CAD stage on grown disks and report patches and file sizes per 1,000 input vertices.
 
-Usage: python benchmarks/bench_cad.py [--step] [--sizes 0.04,0.02] [--mesh FILE]
+Usage: python benchmarks/bench_cad.py [--sizes 3000,10000,30000] [--thickness 0.1] [--step]
+                                      [--repeat N] [--mesh FILE ...]
 
-Prints, per input, the seconds spent in each stage (input check, subdivision, quad remeshing,
-offset with the safe-thickness check, NURBS assembly, file writing) and the size of every file.
+Grows the default disk (``cabbage grow --init disk``, default parameters) to each size, then
+converts it at ``--thickness`` mean edge lengths, centred, with bicubic patches, and writes the
+.3dm and the STL (and STEP with ``--step``).  Prints, per input, the seconds of each stage
+(``convert`` is input checks to the finished Brep; ``write`` the files), the patch count and
+the file sizes, both absolute and per 1,000 input vertices, and the load average of the
+machine (other jobs share it: timings are upper bounds).  ``--repeat`` converts each form that
+many times and reports the fastest.
 """
 
 from __future__ import annotations
@@ -16,157 +22,83 @@ import time
 import numpy as np
 
 from cabbage.cad.pipeline import convert, write_outputs
-from cabbage.cad.samples import ruffled_disk
-from cabbage.cad.topology import boundary_halfedges
+from cabbage.mesh.io import read_mesh
 
 
-def run_one(label: str, V: np.ndarray, F: np.ndarray, thickness: float, step: bool) -> None:
-    t0 = time.perf_counter()
-    result = convert(V, F, thickness, side="outer")
-    t_convert = time.perf_counter() - t0
+def grow_disk(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The default disk grown to ``n`` vertices (what ``cabbage grow --init disk`` makes)."""
+    from cabbage.mesh.shapes import make_shape
+    from cabbage.simulation import Simulation
+
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F)
+    sim.run(max_vertices=n)
+    snap = sim.snapshot()
+    return np.asarray(snap.V), np.asarray(snap.F)
+
+
+def mean_edge(V: np.ndarray, F: np.ndarray) -> float:
+    e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    return float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
+
+
+def run_one(label: str, V: np.ndarray, F: np.ndarray, rel: float, step: bool,
+            repeat: int) -> dict:
+    """Convert and write one form; print and return the figures."""
+    t = rel * mean_edge(V, F)
+    best = None
+    for _ in range(max(repeat, 1)):
+        t0 = time.perf_counter()
+        result = convert(V, F, t)
+        seconds = time.perf_counter() - t0
+        if best is None or seconds < best[0]:
+            best = (seconds, result)
+    seconds, result = best
     with tempfile.TemporaryDirectory() as d:
-        paths = {
-            "3dm": os.path.join(d, "solid.3dm"),
-            "quads.obj": os.path.join(d, "quads.obj"),
-            "solid.obj": os.path.join(d, "solid.obj"),
-            "stl": os.path.join(d, "solid.stl"),
-        }
+        paths = {"out_3dm": os.path.join(d, "solid.3dm"), "stl": os.path.join(d, "solid.stl")}
         if step:
             paths["step"] = os.path.join(d, "solid.step")
         t1 = time.perf_counter()
-        written = write_outputs(result, out_3dm=paths["3dm"], quads_obj=paths["quads.obj"],
-                                solid_obj=paths["solid.obj"], stl=paths["stl"],
-                                step=paths.get("step"))
+        written = write_outputs(result, **paths)
         t_write = time.perf_counter() - t1
         sizes = {k: os.path.getsize(p) / 1e6 for k, p in paths.items()}
+    n = V.shape[0]
+    per_k = 1000.0 / n
+    patches = result.solid.Q.shape[0]
     q = result.sheet
-    print(f"{label}: {V.shape[0]} tri vertices -> {q.V.shape[0]} quad vertices "
-          f"({q.V.shape[0] / V.shape[0]:.0%}), {result.solid.Q.shape[0]} patches; "
-          f"rim deviation {q.boundary_deviation / q.mean_edge:.2f} edge lengths; "
-          f"volume / (area x t) = {result.volume / (result.area * thickness):.4f}")
-    stages = ", ".join(f"{k} {v:.2f}" for k, v in {**result.timings, **written}.items())
-    print(f"  seconds: convert {t_convert:.2f} ({stages}); writing {t_write:.2f}")
-    print("  MB: " + ", ".join(f"{k} {v:.2f}" for k, v in sizes.items()))
-
-
-def _section(V: np.ndarray, T: np.ndarray, normal: np.ndarray) -> list[np.ndarray]:
-    """Segments (2, 3) where the triangles ``(V, T)`` cross the plane ``x . normal = 0``."""
-    d = V @ normal
-    segs = []
-    for tri in T[(d[T].min(axis=1) < 0) & (d[T].max(axis=1) > 0)]:
-        pts = []
-        for i in range(3):
-            a, b = tri[i], tri[(i + 1) % 3]
-            if (d[a] < 0) != (d[b] < 0):
-                t = d[a] / (d[a] - d[b])
-                pts.append(V[a] + t * (V[b] - V[a]))
-        if len(pts) == 2:
-            segs.append(np.array(pts))
-    return segs
-
-
-def render(result, path: str, crest: bool = True) -> None:
-    """Save a picture: the quad sheet, the smooth closed solid, and a section through its rim.
-
-    ``crest``: the section runs along a crest of the analytic ruffled disk; otherwise it is the
-    vertical plane through the rim vertex of largest x, along x.
-    """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
-
-    from cabbage.cad.bezier import bezier_nets, bezier_solid_mesh
-
-    Vs, Ts = bezier_solid_mesh(bezier_nets(result.solid), res=3)
-    light = np.array([0.3, -0.5, 0.8])
-    light /= np.linalg.norm(light)
-    n_q, n_p = result.sheet.Q.shape[0], result.solid.Q.shape[0]
-    panels = [
-        (f"quad sheet: {n_q} quads", result.sheet.V, result.sheet.Q, True, None),
-        (f"closed solid: {n_p} bicubic NURBS patches", Vs, Ts, False, None),
-    ]
-    fig = plt.figure(figsize=(15, 5.2), dpi=110)
-    for k, (title, V, P, edges, _) in enumerate(panels):
-        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
-        poly = V[P]
-        if P.shape[1] == 4:
-            nrm = np.cross(poly[:, 2] - poly[:, 0], poly[:, 3] - poly[:, 1])
-        else:
-            nrm = np.cross(poly[:, 1] - poly[:, 0], poly[:, 2] - poly[:, 0])
-        nrm /= np.linalg.norm(nrm, axis=1, keepdims=True) + 1e-300
-        shade = 0.3 + 0.7 * np.abs(nrm @ light)
-        base = np.array([0.45, 0.72, 0.38]) if edges else np.array([0.88, 0.64, 0.36])
-        lo, hi = V.min(axis=0), V.max(axis=0)
-        c, r = 0.5 * (lo + hi), 0.5 * (hi - lo).max() * 0.75
-        coll = Poly3DCollection(poly, facecolors=np.clip(shade[:, None] * base, 0, 1),
-                                edgecolors=(0.1, 0.2, 0.1, 0.6) if edges else "none",
-                                linewidths=0.3 if edges else 0.0)
-        ax.add_collection3d(coll)
-        ax.set_xlim(c[0] - r, c[0] + r)
-        ax.set_ylim(c[1] - r, c[1] + r)
-        ax.set_zlim(c[2] - r, c[2] + r)
-        ax.view_init(elev=28, azim=-60)
-        ax.set_axis_off()
-        ax.set_title(title)
-    # a vertical section near the rim: the thickness and the creased rim wall
-    if crest:  # along a crest of the ruffled disk, where the sheet is level across the plane
-        th = np.pi / 10
-        along = np.array([np.cos(th), np.sin(th), 0.0])
-        normal = np.array([-np.sin(th), np.cos(th), 0.0])
-        origin = np.zeros(3)
-    else:
-        rim = result.sheet.V[np.unique(boundary_halfedges(result.sheet.Q, result.sheet.V.shape[0]))]
-        origin = rim[np.argmax(rim[:, 0])]
-        along, normal = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
-    ax = fig.add_subplot(1, 3, 3)
-    s_rim = float(origin @ along) if not crest else 1.0
-    span = 0.2 * float(np.ptp(Vs, axis=0).max()) if not crest else 0.2
-    z_lo, z_hi = np.inf, -np.inf
-    for seg in _section(Vs - origin, Ts, normal):
-        seg = seg + origin
-        s_ = seg @ along
-        if np.all(s_ > s_rim - span) and np.all(s_ < s_rim + 0.1 * span):
-            ax.plot(s_, seg[:, 2], color=(0.55, 0.33, 0.12), lw=1.5)
-            z_lo, z_hi = min(z_lo, seg[:, 2].min()), max(z_hi, seg[:, 2].max())
-    ax.set_xlim(s_rim - span, s_rim + 0.1 * span)
-    if np.isfinite(z_lo):
-        mid = 0.5 * (z_lo + z_hi)
-        ax.set_ylim(mid - 0.55 * span, mid + 0.55 * span)
-    ax.set_aspect("equal")
-    ax.set_title(f"section at the rim (thickness {result.solid.thickness:g})")
-    ax.set_xlabel("x" if not crest else "distance from centre")
-    ax.set_ylabel("z")
-    fig.subplots_adjust(left=0, right=0.98, bottom=0.1, top=0.93, wspace=0.05)
-    fig.savefig(path)
-    plt.close(fig)
+    print(f"{label}: {n:,} vertices, thickness {t:.4g} ({rel:g} mean edge), "
+          f"{q.Q.shape[0]:,} quads ({q.relieved} crumpled points relieved, {result.thinned} "
+          f"vertices thinned), {patches:,} patches ({patches * per_k:.0f} per 1,000 vertices)")
+    stages = ", ".join(f"{k} {v:.1f}" for k, v in result.timings.items())
+    files = ", ".join(f"{k} {v:.1f}" for k, v in written.items())
+    print(f"  seconds: convert {seconds:.1f} ({stages}); write {t_write:.1f} ({files}); "
+          f"total {seconds + t_write:.1f}")
+    print("  MB: " + ", ".join(f"{k.replace('out_', '')} {v:.1f} ({v * per_k:.2f} per 1,000)"
+                                for k, v in sizes.items()))
+    print(f"  volume / (area x thickness) = {result.volume / (result.area * t):.3f}")
+    return {"vertices": n, "convert": seconds, "write": t_write, "patches": patches,
+            "sizes": sizes}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sizes", default="0.04,0.02", help="edge lengths of the analytic disks")
-    ap.add_argument("--step", action="store_true", help="also time the STEP export (gmsh)")
-    ap.add_argument("--mesh", default=None, help="also run on this mesh file")
-    ap.add_argument("--thickness", type=float, default=0.03)
-    ap.add_argument("--picture", default=None, help="save a picture of the first input here")
+    ap.add_argument("--sizes", default="3000,10000,30000",
+                    help="vertex counts of the grown disks (comma separated; empty: none)")
+    ap.add_argument("--thickness", type=float, default=0.1, help="in mean edge lengths")
+    ap.add_argument("--step", action="store_true", help="also write and time STEP")
+    ap.add_argument("--repeat", type=int, default=1, help="conversions per form (fastest kept)")
+    ap.add_argument("--mesh", nargs="*", default=[], help="also run on these mesh files")
     args = ap.parse_args()
-    if args.picture and args.mesh:
-        from cabbage.mesh.io import read_mesh
-
-        m = read_mesh(args.mesh)
-        render(convert(m.V, m.F, args.thickness, side="outer"), args.picture, crest=False)
-    elif args.picture:
-        render(convert(*ruffled_disk(h=0.04), args.thickness, side="outer"), args.picture)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     # warm the numba caches so the first row is not a compile time
-    convert(*ruffled_disk(h=0.1), 0.03)
-    for h in [float(x) for x in args.sizes.split(",") if x.strip()]:
-        run_one(f"ruffled disk h={h}", *ruffled_disk(h=h), args.thickness, args.step)
-    if args.mesh:
-        from cabbage.mesh.io import read_mesh
-
-        m = read_mesh(args.mesh)
-        run_one(args.mesh, m.V, m.F, args.thickness, args.step)
+    convert(*grow_disk(400), 0.002)
+    for n in [int(x) for x in args.sizes.split(",") if x.strip()]:
+        V, F = grow_disk(n)
+        run_one(f"disk {n}", V, F, args.thickness, args.step, args.repeat)
+    for path in args.mesh:
+        m = read_mesh(path)
+        run_one(path, m.V, m.F, args.thickness, args.step, args.repeat)
+    print(f"load average {os.getloadavg()[0]:.1f} afterwards")
 
 
 if __name__ == "__main__":

@@ -370,6 +370,41 @@ def test_split_with_chords_gives_a_conforming_quad_mesh():
     assert Q.shape[0] > p.Q.shape[0]  # the chords split quads on their way to the rim
 
 
+# ----------------------------------------------------------------------------- coarsening
+
+
+def test_coarsening_only_where_the_sheet_is_open_and_smooth():
+    from cabbage.cad.coarsen import MAX_EDGE, coarsen, target_sizes
+
+    V, F = ruffled_disk(h=0.05, amplitude=0.0)  # flat: open everywhere but at the rim
+    c = coarsen(V, F)
+    assert c.removed > 0.5 * V.shape[0] and c.V.shape[0] == V.shape[0] - c.removed
+    assert np.allclose(c.V[:, 2], 0.0)  # on the sheet
+    assert euler_characteristic(c.F, c.V.shape[0]) == 1 and not self_intersecting_faces(
+        c.V, c.F).any()
+    L = np.linalg.norm(V[F[:, 0]] - V[F[:, 1]], axis=1).mean()
+    Ec = polygon_edges(c.F, c.V.shape[0]).E
+    assert np.linalg.norm(c.V[Ec[:, 0]] - c.V[Ec[:, 1]], axis=1).max() < 1.4 * MAX_EDGE * L
+    # the rim keeps every vertex where it was
+    rim0 = V[np.unique(boundary_halfedges(F, V.shape[0]))]
+    rim1 = c.V[np.unique(boundary_halfedges(c.F, c.V.shape[0]))]
+    assert rim0.shape == rim1.shape
+    assert np.allclose(np.sort(rim0, axis=0), np.sort(rim1, axis=0))
+    # a tight curl (turns 0.12 = 2 edges apart): where another turn is within 3 edges, no
+    # vertex is open; only the single-layer part of the strip may be coarsened
+    Vs, Fs = curled_strip(pitch=0.12, r0=0.3, h=0.05)
+    Ls = np.linalg.norm(Vs[Fs[:, 0]] - Vs[Fs[:, 1]], axis=1).mean()
+    r = np.hypot(Vs[:, 0], Vs[:, 1])
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(Vs).query_pairs(3.0 * Ls, output_type="ndarray")
+    other = np.abs(r[pairs[:, 0]] - r[pairs[:, 1]]) > 0.06  # a point of the next turn
+    layered = np.zeros(Vs.shape[0], dtype=bool)
+    layered[pairs[other].ravel()] = True
+    hs = target_sizes(Vs, Fs)
+    assert layered.sum() > 0.5 * Vs.shape[0] and not np.any(hs[layered] > 0)
+
+
 # ----------------------------------------------------------------------------- relief
 
 
@@ -584,7 +619,9 @@ def test_quad_sheet_of_a_ruffled_disk(disk, disk_quads):
     V, F = disk
     qm = disk_quads
     assert qm.Q.shape[1] == 4 and qm.orientable
-    assert 0.45 * F.shape[0] <= qm.Q.shape[0] <= 0.6 * F.shape[0]  # about a quad per 2 faces
+    fine = quad_remesh(V, F, coarse=False)
+    assert 0.45 * F.shape[0] <= fine.Q.shape[0] <= 0.6 * F.shape[0]  # a quad per 2 faces
+    assert qm.coarsened > 0 and qm.Q.shape[0] < 0.6 * fine.Q.shape[0]  # open and smooth
     edges = polygon_edges(qm.Q, qm.V.shape[0])
     assert edges.max_faces_per_edge == 2
     assert euler_characteristic(qm.Q, qm.V.shape[0]) == 1  # still a disk
@@ -594,7 +631,7 @@ def test_quad_sheet_of_a_ruffled_disk(disk, disk_quads):
     r = np.hypot(qm.V[rim, 0], qm.V[rim, 1])
     B = boundary_halfedges(F, V.shape[0])
     longest = np.linalg.norm(V[B[:, 0]] - V[B[:, 1]], axis=1).max()
-    assert np.all(r <= 1.0 + 0.081 * longest) and np.all(r >= 1.0 - 1e-12)
+    assert np.all(r <= 1.0 + 0.081 * longest) and np.all(r >= 0.999)  # on the rim polygon
     assert boundary_deviation(qm.V, qm.Q, V, F) <= 0.081 * longest
     assert not self_intersecting_faces(qm.V, triangulate_quads(qm.Q, qm.V)).any()
 

@@ -38,6 +38,8 @@ from cabbage.mesh.adjacency import edge_table
 
 #: Largest corner angle of a proposed quad (radians).
 MAX_ANGLE = 0.9 * np.pi
+#: Largest corner angle of a quad on the path that moves a boxed-in triangle to the rim.
+WIDE_ANGLE = 0.93 * np.pi
 #: Largest fold between the two triangles of a quad (radians): a sharper crease is kept as a
 #: quad edge, never put across a quad (a bilinear or Coons patch over it twists).
 MAX_FOLD = np.radians(90.0)
@@ -427,7 +429,7 @@ def pair_triangles(
         free = np.flatnonzero(match < 0)
         inner = free[~at_rim[free]]
     if inner.size:  # a face boxed in by poor pairs: move it through the least poor ones
-        wide, wide_quad = quad_candidates(V, F, et.E, et.EF, et.EO, N, forbidden, np.pi,
+        wide, wide_quad = quad_candidates(V, F, et.E, et.EF, et.EO, N, forbidden, WIDE_ANGLE,
                                            float(max_fold))
         ptr2, nbr2 = _dual_csr(et.EF, np.isfinite(wide), m)
         move_to_rim(ptr2, nbr2, match, at_rim, inner)

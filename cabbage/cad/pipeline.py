@@ -144,6 +144,7 @@ def convert(
     subdivide: int = 0,
     smooth: bool = True,
     progress: Callable[[str], None] | None = None,
+    coarse: bool = True,
 ) -> CadResult:
     """Convert a grown open triangle mesh into a closed NURBS solid.
 
@@ -166,6 +167,9 @@ def convert(
     progress : callable, optional
         Called with each stage's name (``STAGES``) as it starts, and with
         ``"bisect i/n"`` during the search for the largest safe thickness.
+    coarse : bool
+        Larger quads where the sheet is open and smooth (default); False keeps a quad per
+        two grown triangles everywhere.
 
     Returns
     -------
@@ -209,7 +213,7 @@ def convert(
     timings["subdivide"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("quads")
-    sheet = quad_remesh(V, F)
+    sheet = quad_remesh(V, F, coarse=coarse)
     timings["quads"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("shell")

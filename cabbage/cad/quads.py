@@ -1,11 +1,13 @@
-"""The quad sheet: a pure quad mesh on the grown surface, as fine as its triangles (SPEC 4).
+"""The quad sheet: a pure quad mesh on the grown surface, as fine as the geometry needs (SPEC 4).
 
-``quad_remesh`` first relieves the few crumpled points a grown sheet has (``cabbage.cad.relief``)
-and then pairs its triangles into quads (``cabbage.cad.pairing``), so that every quad is two
-triangles of the (relieved) grown surface and its corners are vertices of it: the quad mesh
-follows every fold and curl, and where two sheets lie close together it is exactly as close to
-each of them as the grown mesh is.  Its rim is the grown rim (a quad edge per rim edge, except
-where a rim quad puts a vertex just outside an edge's midpoint, ``pairing.RIM_BULGE``).
+``quad_remesh`` first coarsens the triangles where the sheet is open and smooth
+(``cabbage.cad.coarsen``: no other sheet near, little curvature), relieves the few crumpled
+points a grown sheet has (``cabbage.cad.relief``) and then pairs the triangles into quads
+(``cabbage.cad.pairing``), so that every quad is two triangles of that surface and its corners
+are vertices of it: the quad mesh follows every fold and curl, and where two sheets lie close
+together it is exactly as close to each of them as the grown mesh is.  Its rim is the grown rim
+(a quad edge per rim edge, except where a rim quad puts a vertex just outside an edge's
+midpoint, ``pairing.RIM_BULGE``).
 """
 
 from __future__ import annotations
@@ -67,6 +69,7 @@ class QuadMesh:
     rim_quads: int = 0
     split_triangles: int = 0
     crumpled: np.ndarray | None = None
+    coarsened: int = 0
 
 
 def euler_characteristic(P: np.ndarray, n_vertices: int) -> int:
@@ -86,8 +89,11 @@ def _clean(Vq: np.ndarray, Q: np.ndarray, N: np.ndarray, mark: np.ndarray):
             inv.reshape(Q.shape).astype(np.int64), np.ascontiguousarray(N[used]), mark[used])
 
 
-def quad_remesh(V: np.ndarray, F: np.ndarray, relief: bool = True) -> QuadMesh:
-    """Quad mesh of an open triangle mesh: relief of crumpled points, then paired triangles.
+def quad_remesh(
+    V: np.ndarray, F: np.ndarray, relief: bool = True, coarse: bool = True
+) -> QuadMesh:
+    """Quad mesh of an open triangle mesh: coarser where open, relief of crumpled points, then
+    paired triangles.
 
     Parameters
     ----------
@@ -97,6 +103,9 @@ def quad_remesh(V: np.ndarray, F: np.ndarray, relief: bool = True) -> QuadMesh:
         Triangles of a manifold open surface (any winding).
     relief : bool
         Refine and smooth crumpled points first (``cabbage.cad.relief.relieve``).
+    coarse : bool
+        Coarsen the triangles where the sheet is open and smooth
+        (``cabbage.cad.coarsen.coarsen``); False keeps every grown triangle.
 
     Returns
     -------
@@ -107,6 +116,7 @@ def quad_remesh(V: np.ndarray, F: np.ndarray, relief: bool = True) -> QuadMesh:
     MeshError
         If the quads do not have the input's topology (a bug, not an input problem).
     """
+    from cabbage.cad.coarsen import coarsen
     from cabbage.cad.pairing import pair_triangles
     from cabbage.cad.relief import relieve
 
@@ -115,8 +125,10 @@ def quad_remesh(V: np.ndarray, F: np.ndarray, relief: bool = True) -> QuadMesh:
     n = V.shape[0]
     euler = euler_characteristic(F, n)
     loops = len(boundary_loops(F, n))
-    r = relieve(V, F) if relief else None
-    Vr, Fr = (r.V, r.F) if r is not None else (V, F)
+    c = coarsen(V, F) if coarse else None
+    Vc, Fc = (c.V, c.F) if c is not None else (V, F)
+    r = relieve(Vc, Fc) if relief else None
+    Vr, Fr = (r.V, r.F) if r is not None else (Vc, Fc)
     paired = pair_triangles(Vr, Fr)
     # the vertices the shell may be thinned at: the relieved regions, and the vertices the
     # pairing added (a rim quad's new rim vertex, the splits' midpoints and centres)
@@ -140,7 +152,7 @@ def quad_remesh(V: np.ndarray, F: np.ndarray, relief: bool = True) -> QuadMesh:
         relieved=r.flagged if r is not None else 0,
         relief_move=r.max_move if r is not None else 0.0,
         rim_quads=paired.rim_splits, split_triangles=paired.fallback_triangles,
-        crumpled=mark,
+        crumpled=mark, coarsened=c.removed if c is not None else 0,
     )
 
 

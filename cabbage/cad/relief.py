@@ -17,8 +17,9 @@ a flagged vertex is split in four, its neighbours with one split edge in two; ri
 at their midpoints, so the rim polyline is kept) for up to ``LEVELS`` rounds, then smooths the
 vertices the refinement made, together with the flagged ones, with ``SMOOTHING`` rounds of
 umbrella smoothing (rim vertices along the rim), each move capped so that no vertex goes further
-than ``MAX_MOVE`` edge lengths from where it was (``MAX_MOVE_RIM`` on the rim); Delaunay flips between nearly coplanar
-triangles before and after the smoothing remove the slivers the refinement leaves.  The
+than ``MAX_MOVE`` edge lengths from where it was (``MAX_MOVE_RIM`` on the rim); Delaunay flips
+between nearly coplanar triangles before and after the smoothing remove the slivers the
+refinement leaves.  The
 vertices around the refined region stay where they are, so the rest of the sheet is untouched.
 A relief that would make faces cross is not applied.
 """

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--subdivide", type=int, default=0, metavar="N",
                    help="rounds of Loop subdivision first (0-3, default 0): smoother, 4x the "
                    "patches per round")
+    p.add_argument("--fine", action="store_true",
+                   help="a quad per two grown triangles everywhere (by default the quads are "
+                   "larger where the sheet is open and smooth)")
     p.add_argument("--flat", action="store_true",
                    help="bilinear patches that follow the quad mesh exactly, instead of smooth "
                    "bicubic ones")
@@ -128,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         result = convert(np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64),
                          thickness, side=args.side, subdivide=args.subdivide,
-                         smooth=not args.flat, progress=progress)
+                         smooth=not args.flat, progress=progress, coarse=not args.fine)
         progress("write")
         written = write_outputs(result, out_3dm=args.out, quads_obj=args.quads,
                                 solid_obj=args.solid_mesh, stl=args.stl, step=args.step,
@@ -148,6 +151,9 @@ def summary(result, args: argparse.Namespace, n_input: int, seconds: float,
     lines = [f"quad sheet: {sheet.Q.shape[0]:,} quads on {sheet.V.shape[0]:,} vertices "
              f"(from {result.input_vertices:,}), rim within {sheet.boundary_deviation:.3g} "
              f"({sheet.boundary_deviation / sheet.mean_edge:.2f} edge lengths)"]
+    if sheet.coarsened:
+        lines.append(f"  {sheet.coarsened:,} grown vertices merged where the sheet is open and "
+                     "smooth")
     if sheet.relieved:
         lines.append(f"  {sheet.relieved} crumpled points refined and smoothed (moved at most "
                      f"{sheet.relief_move:.2f} edge lengths)")
