@@ -3,9 +3,9 @@
     python docs/make_cad_figures.py        # writes docs/img/cad_scenes.png, docs/img/cad_detail.png
 
 Each scene is grown as ``cabbage grow --scene`` grows it and converted at 0.2 of its mean edge
-length (0.1 where 0.2 is refused); the picture shows the sampled patches (the STL), the detail a
-rim of the kale solid with its patch edges and a section through the shell.  Prints the figures
-it shows (thickness, patches, seconds).
+length (0.1 where 0.2 is refused); the picture shows the sampled patches (the STL), the detail
+the quads of one face of the kale solid at a rim and a section through the shell there.  Prints
+the figures it shows (thickness, patches, seconds).
 """
 
 from __future__ import annotations
@@ -124,13 +124,21 @@ def main() -> None:
     solid = result.solid
     q = solid.Q[: solid.n_front]
     keep = np.all(np.abs(solid.V[q].mean(axis=1) - rim_pt) < 0.9 * box, axis=1)
-    edges = np.concatenate([solid.V[q[keep]][:, [i, (i + 1) % 4]] for i in range(4)])
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     fig = plt.figure(figsize=(14, 6.5), dpi=100)
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    shaded(ax, Vt, Tt[inside], np.array([0.86, 0.66, 0.38]), edges=edges)
+    poly = solid.V[q[keep]]
+    nrm = np.cross(poly[:, 2] - poly[:, 0], poly[:, 3] - poly[:, 1])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    light = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    shade = 0.3 + 0.7 * np.abs(nrm @ light)
+    ax.add_collection3d(Poly3DCollection(
+        poly, facecolors=np.clip(shade[:, None] * np.array([0.86, 0.66, 0.38]), 0, 1),
+        edgecolors=(0.15, 0.1, 0.05, 0.9), linewidths=0.6))
     frame(ax, rim_pt - box, rim_pt + box, elev=20, azim=-20)
-    ax.set_title(f"kale at its rim: {keep.sum()} patches of one face (edges drawn), the other "
-                 "face and the rim walls", fontsize=10)
+    ax.set_title(f"kale at its rim: the {keep.sum()} quads (patches) of one face of the shell",
+                 fontsize=10)
     ax2 = fig.add_subplot(1, 2, 2)
     normal = np.array([0.0, 1.0, 0.0])
     for seg in section(Vt, Tt[inside], rim_pt, normal):

@@ -17,6 +17,10 @@ triangle mesh, and the shell is refused if
 Front and back patches are split along matching diagonals (``bezier.back_flags``), so the two
 faces of a thin shell are offsets of one tessellation and cannot cross for want of agreement.
 The same welded mesh is the STL the CAD stage writes.
+
+``ShellFamily.fit`` may make the shell thinner where it fails at a crumpled point
+(``QuadMesh.crumpled``: the relieved regions and the rim quads), never elsewhere;
+``largest_safe`` bisects for the largest thickness ``fit`` passes.
 """
 
 from __future__ import annotations
@@ -42,8 +46,11 @@ from cabbage.errors import MeshError
 CHECK_RES = 2
 #: Bisection steps when a thickness is refused (the answer is within thickness / 2**steps).
 BISECTION_STEPS = 8
-#: Rounds of halving the offsets at crumpled points before a thickness is refused.
-THIN_ROUNDS = 5
+#: Rounds of halving the offsets at crumpled points before a thickness is refused (3: the
+#: shell keeps at least an eighth of the thickness there).
+THIN_ROUNDS = 3
+#: At most this share of the sheet's vertices (plus ten) may be thinned.
+THIN_SHARE = 0.005
 
 
 @dataclass(frozen=True)
@@ -192,7 +199,8 @@ class ShellFamily:
         Starts from full thickness everywhere.  Where the shell crosses itself or folds over
         and a patch involved touches a crumpled point's relieved region
         (``QuadMesh.crumpled``), the offsets of that region's vertices in the patches are
-        halved, and the shell is checked again, up to ``rounds`` times.  A failure away from
+        halved, and the shell is checked again, up to ``rounds`` times, as long as no more
+        than ``THIN_SHARE`` of the vertices (plus ten) are thinned.  A failure away from
         every crumpled point (sheets too close, a curl too tight) is not thinned: the check
         returned then fails.
         """
@@ -213,6 +221,8 @@ class ShellFamily:
             verts = verts[self.crumpled[verts]]
             scale = self.scale.copy()
             scale[verts] *= 0.5
+            if np.count_nonzero(scale < 1.0) > THIN_SHARE * scale.size + 10:
+                break  # too much of the shell would be thinner than asked
             self._set_scale(scale)
         return self.check(thickness)
 

@@ -163,9 +163,9 @@ def summary(result, args: argparse.Namespace, n_input: int, seconds: float,
                  f"input vertices), thickness {result.thickness:g} ({args.side}), volume "
                  f"{result.volume:.6g} (area x thickness {result.area * result.thickness:.6g})")
     if result.thinned:
-        lines.append(f"  thinner at {result.thinned} vertices around crumpled points (down to "
-                     f"{result.thinnest:.0%} of the thickness) so that the shell does not cross "
-                     "itself there")
+        lines.append(f"  thinner at {result.thinned} vertices at crumpled points and rim quads "
+                     f"(down to {result.thinnest:.0%} of the thickness) so that the shell does "
+                     "not cross itself there")
     for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
         if path:
             mb = os.path.getsize(path) / 1e6
