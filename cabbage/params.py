@@ -98,8 +98,8 @@ class Params:
                                        "shell the form is grown for, in the output mesh's "
                                        "length unit (not L0); the collision's normal radius "
                                        "grows to keep the sheets that far apart (at least "
-                                       "2 x thickness / L0) and cabbage cad uses it as its "
-                                       "thickness; unset = off")
+                                       "2.5 x thickness / L0; at most 0.12 L0 thick) and "
+                                       "cabbage cad uses it as its thickness; unset = off")
     rim_spheres: bool = _f(True, None, None, "", "boundary vertices collide as spheres of "
                            "radius max(rn, rt) instead of thin ellipsoids, so rim flaps that "
                            "meet edge-on are held apart (false: rn on every vertex)")

@@ -947,7 +947,7 @@ def test_cli_takes_the_thickness_a_ply_records(tmp_path, capsys, monkeypatch):
 
 
 def test_shell_thickness_parameter_and_collision_radius():
-    from cabbage.collision.corrective import SHELL_MAX, shell_normal_radius
+    from cabbage.collision.corrective import SHELL_MAX, SHELL_RN_PER_THICKNESS, shell_normal_radius
     from cabbage.params import Params
     from cabbage.scene import Scene
 
@@ -961,7 +961,9 @@ def test_shell_thickness_parameter_and_collision_radius():
     # the collider's normal radius follows the thickness, in L0
     assert shell_normal_radius(0.25, None, 0.2) == 0.25
     assert shell_normal_radius(0.25, 0.01, 0.2) == 0.25  # thin: the default is enough
-    assert shell_normal_radius(0.25, 0.04, 0.2) == pytest.approx(0.4)
+    assert shell_normal_radius(0.25, SHELL_MAX * 0.2, 0.2) == pytest.approx(
+        SHELL_RN_PER_THICKNESS * SHELL_MAX)
+    assert shell_normal_radius(0.25, SHELL_MAX * 0.2, 0.2) > 0.25
     with pytest.raises(ParameterError, match="too thick"):
         shell_normal_radius(0.25, 1.01 * SHELL_MAX * 0.2, 0.2)
     text = Scene(params=Params(shell_thickness=0.02)).to_toml()
@@ -975,7 +977,7 @@ def test_shell_thickness_keeps_sheets_apart_in_the_growth():
     from cabbage.simulation import Simulation
 
     V, F = make_shape("disk")
-    sim = Simulation.from_arrays(V, F, params=Params(shell_thickness=0.2 * 0.184 * 0.99))
+    sim = Simulation.from_arrays(V, F, params=Params(shell_thickness=0.1 * 0.184))
     with pytest.raises(ParameterError, match="too thick"):
         sim.set_params(shell_thickness=1.0)
     with pytest.raises(ParameterError, match="too thick"):

@@ -50,7 +50,7 @@ BISECTION_STEPS = 8
 #: shell keeps at least an eighth of the thickness there).
 THIN_ROUNDS = 3
 #: At most this share of the sheet's vertices (plus ten) may be thinned.
-THIN_SHARE = 0.005
+THIN_SHARE = 0.01
 
 
 @dataclass(frozen=True)

@@ -89,10 +89,11 @@ __all__ = [
 #: ``SHELL_RN_PER_THICKNESS * T / L0`` (SPEC section 4): sheets held that far apart leave room
 #: for a centred shell of thickness T, for the sag of the patches between the vertices, and for
 #: folds wide enough (radius about half the normal radius) to take the thickness.
-SHELL_RN_PER_THICKNESS = 2.0
-#: The thickest shell the growth can make room for, in L0 (grown disks, annuli and Möbius
-#: bands converted at their shell_thickness up to this; beyond it tight rim curls win).
-SHELL_MAX = 0.2
+SHELL_RN_PER_THICKNESS = 2.5
+#: The thickest shell the growth can make room for, in L0: grown disks, annuli and Möbius
+#: bands converted at their shell_thickness up to this (docs/cad.md); beyond it the tight curls
+#: of the rims, which the collision does not hold open, limit the thickness.
+SHELL_MAX = 0.12
 
 
 def shell_normal_radius(rn_factor: float, shell_thickness: float | None, L0: float) -> float:
