@@ -15,7 +15,7 @@ import numpy as np
 from cabbage.app.view import COLOURINGS
 
 from cabbage.mesh.shapes import SHAPES
-from cabbage.params import PRESETS, SOURCE_MODES, Params
+from cabbage.params import METHODS, PRESETS, SOURCE_MODES, Params, unused_fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,6 +49,10 @@ SLIDERS: dict[str, tuple[SliderSpec, ...]] = {
                    _hint("bending_stiffness", "Paper range 5e-3 to 3e-2.")),
         SliderSpec("stretch_stiffness", "stretch stiffness", 0.5, 4.0, 0.1,
                    _hint("stretch_stiffness")),
+        SliderSpec("growth_collision_stiffness", "repulsion stiffness", 0.5, 4.0, 0.1,
+                   _hint("growth_collision_stiffness")),
+        SliderSpec("growth_collision_threshold", "repulsion threshold", 0.0, 0.5, 0.01,
+                   _hint("growth_collision_threshold", "The paper's lowest is 0.1.")),
         SliderSpec("collision_stiffness", "collision stiffness", 0.1, 1.0, 0.05,
                    _hint("collision_stiffness", "Paper range 0.1 to 1.")),
         SliderSpec("gravity", "gravity", 0.0, 0.5, 0.01, _hint("gravity")),
@@ -72,6 +76,20 @@ QUALITY_HINT = (
     "about 1.5x faster. final: strict mode, never accepts a state whose faces cross, about 2x "
     "slower."
 )
+
+
+#: Hint of the "method" dropdown.
+METHOD_HINT = (
+    "shell: Cabbage-Shell, stretch and bending forces shape the sheet. collision: "
+    "Cabbage-Collision, vertices that grow push their neighbours within one edge length away, "
+    "which buckles the sheet sooner. Only the chosen method's sliders are shown."
+)
+
+
+def method_slider_visibility(method: str) -> dict[str, bool]:
+    """Which parameter sliders the panel shows for growth ``method`` (field -> shown)."""
+    unused = set(unused_fields(method))
+    return {s.field: s.field not in unused for specs in SLIDERS.values() for s in specs}
 
 
 def quality_changes(mode: str) -> dict[str, Any]:
@@ -142,6 +160,7 @@ class GuiHandles:
     seed: Any  # number, -1 = canonical shape
     upload: Any  # upload button
     sources: Any  # dropdown boundary / picked / both
+    method: Any  # dropdown shell / collision
     clear_picks: Any  # button
     box_pick: Any  # button: the next box dragged on the canvas picks
     box_unpick: Any  # button: the next box dragged on the canvas unpicks
@@ -157,7 +176,7 @@ class GuiHandles:
     plot_vertices: Any  # uplot
     plot_quality: Any  # uplot
     downloads: Any  # button group
-    cad_thickness: Any  # number, 0 = automatic
+    cad_thickness: Any  # number: Params.shell_thickness, 0 = off
     record: Any  # checkbox
     download_recording: Any  # button
 
@@ -279,6 +298,9 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
                    for s in SLIDERS["Growth"]}
     for folder in ("Forces", "Integration"):
         with gui.add_folder(folder, expand_by_default=folder == "Forces"):
+            if folder == "Forces":
+                method_h = gui.add_dropdown("method", METHODS, initial_value=params.method,
+                                            hint=METHOD_HINT)
             sliders.update({s.field: _slider_for(gui, s, getattr(params, s.field))
                             for s in SLIDERS[folder]})
     with gui.add_folder("View"):
@@ -316,14 +338,17 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
     with gui.add_folder("Download"):
         downloads = gui.add_button_group("download", DOWNLOADS)
         cad_thickness = gui.add_number(
-            "CAD thickness", initial_value=0.0, min=0.0, step=0.001,
-            hint="Thickness of the 3DM solid in the mesh's unit; 0: 0.3 of the mean edge length",
+            "shell thickness", initial_value=0.0, min=0.0, step=0.001,
+            hint="Thickness of the printed shell in the mesh's unit: the growth keeps the sheets "
+            "this far apart and the 3DM is this thick; 0: off (3DM 0.1 of the mean edge)",
         )
         record = gui.add_checkbox("record growth", initial_value=False,
                                   hint="Record the scene as it grows, for playback in a browser")
         download_recording = gui.add_button("Download recording", icon="movie", disabled=True)
+    for name, shown in method_slider_visibility(params.method).items():
+        sliders[name].visible = shown
     return GuiHandles(
-        rates=rates, message=message, play=play, step=step, reset=reset, undo=undo,
+        method=method_h, rates=rates, message=message, play=play, step=step, reset=reset, undo=undo,
         history=history, branch=branch, history_info=history_info, history_mb=history_mb_h,
         scene=scene, scene_upload=scene_upload, box_pick=box_pick, box_unpick=box_unpick,
         brush=brush,

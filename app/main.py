@@ -45,6 +45,7 @@ from cabbage.app.gui import (
     NO_SCENE,
     GuiHandles,
     build_gui,
+    method_slider_visibility,
     quality_changes,
     quality_of,
     scene_library,
@@ -837,9 +838,20 @@ class App:
                     slider.value = value
             if self.gui.sources.value != p.sources:
                 self.gui.sources.value = p.sources
+            if self.gui.method.value != p.method:
+                self.gui.method.value = p.method
+            self._show_method_sliders(p.method)
             mode = quality_of(p)
             if mode is not None and self.gui.quality.value != mode:
                 self.gui.quality.value = mode
+            if float(self.gui.cad_thickness.value) != (p.shell_thickness or 0.0):
+                self.gui.cad_thickness.value = p.shell_thickness or 0.0
+
+    def _show_method_sliders(self, method: str) -> None:
+        """Show the sliders of the parameters ``method`` uses, hide the other method's."""
+        for name, shown in method_slider_visibility(method).items():
+            if self.gui.params[name].visible != shown:
+                self.gui.params[name].visible = shown
 
     def _sync_panel(self) -> None:
         """The History folder, the Undo button and the stop-at count follow the engine."""
@@ -930,6 +942,13 @@ class App:
             if self._by_user() and c.params.sources != g.sources.value:
                 self._guarded(lambda: c.set_param("sources", g.sources.value), ev)
 
+        @g.method.on_update
+        def _(ev) -> None:
+            if self._by_user() and c.params.method != g.method.value:
+                self._guarded(lambda: c.set_params(undo_label="method", method=g.method.value),
+                              ev)
+            self._show_method_sliders(c.params.method)
+
         @g.history.on_update
         def _(_ev) -> None:
             if self._by_user():
@@ -985,6 +1004,15 @@ class App:
         @g.downloads.on_click
         def _(ev) -> None:
             self._download(str(g.downloads.value), ev.client)
+
+        @g.cad_thickness.on_update
+        def _(ev) -> None:
+            value = float(g.cad_thickness.value) or None
+            if self._by_user() and c.params.shell_thickness != value:
+                # a value too thick for the mesh is refused by the engine with a warning
+                if not self._guarded(lambda: c.set_params(shell_thickness=value), ev):
+                    with self._programmatic():
+                        g.cad_thickness.value = c.params.shell_thickness or 0.0
 
         @g.record.on_update
         def _(_ev) -> None:
@@ -1174,7 +1202,7 @@ class App:
         stem = f"cabbage_step{snap.step}"
         try:
             if kind == "PLY":
-                name, data = stem + ".ply", ply_bytes(snap)
+                name, data = stem + ".ply", ply_bytes(snap, self.controller.params.shell_thickness)
             elif kind == "OBJ":
                 name, data = stem + ".obj", obj_bytes(snap)
             elif kind == "GLB":
@@ -1215,7 +1243,8 @@ class App:
             if self._cad_pool is None:
                 self._cad_pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"))
-            return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness).result(
+            return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness,
+                                         self.controller.params.shell_thickness).result(
                 timeout=1800)
         finally:
             if note is not None:

@@ -177,6 +177,20 @@ def _check_second_tab(app, page, other) -> None:
     _wait(lambda: page.get_by_label("quality", exact=True).first.input_value() == "final", 20,
           "the first tab's quality dropdown to follow")
 
+    # The method dropdown switches the engine to Cabbage-Collision and shows its sliders.
+    assert _focus_slider(other, "repulsion stiffness") is None  # hidden with the shell method
+    box = other.get_by_label("method", exact=True).first
+    assert box.input_value() == "shell"
+    box.click()
+    other.get_by_role("option", name="collision").click()
+    _wait(lambda: app.controller.engine_params.method == "collision", 20,
+          "the collision method in the engine")
+    _wait(lambda: page.get_by_label("method", exact=True).first.input_value() == "collision",
+          20, "the first tab's method dropdown to follow")
+    _wait(lambda: _focus_slider(page, "repulsion stiffness") is not None
+          and _focus_slider(page, "bending stiffness") is None, 20,
+          "the collision method's sliders in place of the shell method's")
+
 
 def _assert_coloured_mesh(path: Path) -> None:
     from PIL import Image

@@ -731,6 +731,35 @@ def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
     assert report.n_breps == 1 and report.valid and report.solid and report.volume > 0
 
 
+def test_shell_thickness_field_sets_the_growth_and_the_3dm(app, tmp_path):
+    import rhino3dm
+
+    from cabbage.mesh.io import read_mesh
+
+    c = app.controller
+    app.gui.cad_thickness.value = 0.01  # what a browser's number field does
+    assert c.params.shell_thickness == 0.01
+    c.request_step()
+    c.advance()
+    snap = c.snapshot
+    app._display(snap, c.version)
+    client = _FakeClient()
+    app._download("3DM", client)
+    app._download("PLY", client)
+    stem = f"cabbage_step{snap.step}"
+    path = tmp_path / "solid.3dm"
+    path.write_bytes(client.files[stem + ".3dm"])
+    model = rhino3dm.File3dm.Read(str(path))
+    (solid,) = [o for o in model.Objects if isinstance(o.Geometry, rhino3dm.Brep)]
+    assert solid.Geometry.IsValid and solid.Geometry.IsSolid
+    assert float(solid.Attributes.GetUserString("cabbage.thickness")) == 0.01
+    assert float(solid.Attributes.GetUserString("cabbage.shell_thickness")) == 0.01
+    (tmp_path / "grown.ply").write_bytes(client.files[stem + ".ply"])
+    assert read_mesh(tmp_path / "grown.ply").shell_thickness == 0.01
+    app.gui.cad_thickness.value = 0.0  # off again
+    assert c.params.shell_thickness is None
+
+
 def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
     from cabbage.app.gui import QUALITY_MODES, quality_changes, quality_of
 
@@ -754,6 +783,47 @@ def test_quality_dropdown_applies_presets_and_follows_the_engine(app):
     assert app.gui.quality.value == "preview"
     with pytest.raises(ValueError, match="allowed: standard, preview, final"):
         quality_changes("ultra")
+
+
+def test_method_dropdown_switches_the_engine_and_shows_its_sliders(app):
+    from cabbage.params import METHOD_FIELDS
+
+    c, g = app.controller, app.gui
+    assert g.method.value == "shell" and c.params.method == "shell"
+    shell_only = [f for f in METHOD_FIELDS["shell"] if f in g.params]
+    collision_only = [f for f in METHOD_FIELDS["collision"] if f in g.params]
+    assert shell_only and len(collision_only) == 2
+    assert all(g.params[f].visible for f in shell_only)
+    assert not any(g.params[f].visible for f in collision_only)
+    c.request_step()
+    c.advance()
+    assert c.sim.last_stats.repulsion_pairs == 0  # the shell method has no repulsion
+    g.method.value = "collision"  # what a browser's dropdown event does
+    for _ in range(3):
+        c.request_step()
+        c.advance()
+    assert c.sim.params.method == "collision" and c.sim.last_stats.repulsion_pairs > 0
+    app._sync_params()
+    assert not any(g.params[f].visible for f in shell_only)
+    assert all(g.params[f].visible for f in collision_only)
+    assert g.params["collision_stiffness"].visible  # the corrective collision serves both
+    g.params["growth_collision_stiffness"].value = 3.0
+    assert c.params.growth_collision_stiffness == 3.0
+    # undo restores the repulsion stiffness, then the method
+    assert c.undo_label == "repulsion stiffness"
+    c.undo()
+    c.advance()
+    assert c.params.growth_collision_stiffness == 2.0
+    assert c.undo_label == "method"
+    c.undo()
+    c.advance()
+    assert c.params.method == "shell"
+    app._sync_params()
+    assert g.method.value == "shell" and g.params["bending_stiffness"].visible
+    # a method set from elsewhere (a scene, another tab) moves the dropdown
+    c.set_params(method="collision")
+    app._sync_params()
+    assert g.method.value == "collision"
 
 
 def test_history_panel_follows_the_state_on_show(app):

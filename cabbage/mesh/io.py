@@ -29,6 +29,7 @@ is untouched and the temporary file removed.
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 from collections.abc import Callable, Iterator
@@ -65,6 +66,9 @@ class MeshData:
         Polygons with more than three corners that were split into triangles.
     notes : list of str
         One line per thing the reader did to the file's data (welding, triangulation).
+    shell_thickness : float or None
+        The ``shell_thickness`` the mesh was grown for (a ``comment shell_thickness T`` line
+        of our PLY files), in the mesh's length unit.
 
     ``V, F = read_mesh(path)`` unpacks the geometry alone.
     """
@@ -76,6 +80,7 @@ class MeshData:
     welded: int = 0
     triangulated: int = 0
     notes: list[str] = field(default_factory=list)
+    shell_thickness: float | None = None
 
     def __iter__(self) -> Iterator[np.ndarray]:
         yield self.V
@@ -179,8 +184,9 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             f"welded {welded} vertices at identical positions (split along texture or "
             "normal seams, or stored per triangle)"
         )
+    shell = _ply_shell_thickness(path) if ext == ".ply" else None
     return MeshData(V, F, growth, sources, welded=welded, triangulated=triangulated,
-                    notes=notes)
+                    notes=notes, shell_thickness=shell)
 
 
 def _load_with_trimesh(path: str, ext: str):
@@ -207,6 +213,23 @@ def _load_with_trimesh(path: str, ext: str):
         if "source" in names:
             sources = np.ascontiguousarray(data["source"]).reshape(-1) != 0
     return V, F.reshape(-1, 3), growth, sources
+
+
+def _ply_shell_thickness(path: str) -> float | None:
+    """The value of a ``comment shell_thickness T`` line in a PLY header, if any."""
+    import math
+
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    for line in head.split(b"end_header", 1)[0].splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[0] == b"comment" and parts[1] == b"shell_thickness":
+            try:
+                value = float(parts[2])
+            except ValueError:
+                return None
+            return value if math.isfinite(value) and value > 0 else None
+    return None
 
 
 def _flatten_scene(scene) -> tuple[np.ndarray, np.ndarray]:
@@ -465,12 +488,16 @@ def _write_off(fh: BinaryIO, V, F, growth, sources) -> None:
     fh.write("\n".join(f"3 {a} {b} {c}" for a, b, c in F.tolist()).encode() + b"\n")
 
 
-def _write_ply(fh: BinaryIO, V, F, growth, sources) -> None:
+def _write_ply(fh: BinaryIO, V, F, growth, sources, shell_thickness=None) -> None:
     fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
     header = [
         "ply",
         "format binary_little_endian 1.0",
         "comment written by cabbage",
+    ]
+    if shell_thickness is not None:
+        header.append(f"comment shell_thickness {float(shell_thickness)!r}")
+    header += [
         f"element vertex {V.shape[0]}",
         "property double x",
         "property double y",
@@ -541,6 +568,7 @@ def write_mesh(
     F: np.ndarray,
     growth: np.ndarray | None = None,
     sources: np.ndarray | None = None,
+    shell_thickness: float | None = None,
 ) -> None:
     """Write a triangle mesh atomically; the format follows the extension.
 
@@ -558,6 +586,10 @@ def write_mesh(
     sources : (n,) bool or None
         Growth-source flag per vertex: a ``uchar source`` vertex property in PLY; ignored by
         the other formats.
+    shell_thickness : float or None
+        The shell thickness the mesh was grown for: a ``comment shell_thickness T`` header
+        line in PLY (``cabbage cad`` uses it when no ``--thickness`` is given); ignored by the
+        other formats.
 
     Raises
     ------
@@ -593,6 +625,8 @@ def write_mesh(
     if not os.path.isdir(directory):
         raise MeshError(f"cannot write {name!r}: directory {directory!r} does not exist")
     writer = _WRITERS[ext]
+    if ext == ".ply" and shell_thickness is not None:
+        writer = functools.partial(_write_ply, shell_thickness=shell_thickness)
     try:
         _atomic_write(path, lambda fh: writer(fh, V, F, growth, sources))
     except OSError as exc:
