@@ -102,9 +102,10 @@ def main() -> None:
               f"{rel} mean edge ({result.thickness:.4g}) in {seconds:.1f} s: "
               f"{result.solid.Q.shape[0]:,} patches, {result.thinned} vertices thinned")
 
-    fig = plt.figure(figsize=(15, 10), dpi=100)
+    cols = (len(results) + 1) // 2
+    fig = plt.figure(figsize=(5 * cols, 10), dpi=100)
     for k, (name, (V, _F, result, rel)) in enumerate(results.items()):
-        ax = fig.add_subplot(2, 3, k + 1, projection="3d")
+        ax = fig.add_subplot(2, cols, k + 1, projection="3d")
         Vt, Tt = result.tessellation
         shaded(ax, Vt, Tt, np.array([0.86, 0.66, 0.38]))
         frame(ax, Vt.min(axis=0), Vt.max(axis=0))

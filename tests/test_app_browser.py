@@ -10,7 +10,6 @@ chromium``); without it this test fails rather than skips.
 from __future__ import annotations
 
 import re
-import shutil
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,10 +20,6 @@ import pytest
 pytestmark = pytest.mark.browser
 
 STATUS = re.compile(r"step ([\d,]+) · ([\d,]+) vertices · ([\d,]+) sources · ([\d,]+) picked")
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
-    "--disable-component-update", "--disable-sync", "--no-first-run",
-]
 VIEWPORT = {"width": 1000, "height": 700}
 
 
@@ -56,19 +51,6 @@ _FOCUS_SLIDER = """label => {
 def _focus_slider(page, label: str) -> str | None:
     """Focus the slider labelled ``label``; returns its value as shown, None if there is none."""
     return page.evaluate(_FOCUS_SLIDER, label)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.fail("chromium is not installed (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")

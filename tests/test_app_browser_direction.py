@@ -4,12 +4,9 @@ from the library.  Both tabs must agree after every stage."""
 
 from __future__ import annotations
 
-import shutil
-
 import numpy as np
 import pytest
 from test_app_browser import (
-    CHROMIUM_ARGS,
     VIEWPORT,
     _click_button,
     _focus_slider,
@@ -20,19 +17,6 @@ from test_app_browser import (
 pytestmark = pytest.mark.browser
 
 STOP_AT = 6000
-
-
-@pytest.fixture(scope="module")
-def browser():
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.fail("chromium is not installed (apt-get install -y chromium)")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=exe, args=CHROMIUM_ARGS)
-        yield b
-        b.close()
 
 
 @pytest.fixture(scope="module")
