@@ -11,6 +11,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import cabbage.scenes
 import numpy as np
 from cabbage.app.view import COLOURINGS
 
@@ -72,9 +73,9 @@ QUALITY_MODES: tuple[str, ...] = ("standard", *PRESETS)
 
 #: Hint of the "quality" dropdown.
 QUALITY_HINT = (
-    "standard: the paper's settings. preview: geodesics refreshed rarely, no crossing checks, "
-    "about 1.5x faster. final: strict mode, never accepts a state whose faces cross, about 2x "
-    "slower."
+    "standard: the paper's settings. preview: geodesics refreshed rarely, faster, the same "
+    "growth. final: strict mode, a second and independent crossing check of every step, "
+    "slower. The crossing guard keeps every state free of crossings in all three."
 )
 
 
@@ -114,8 +115,9 @@ def quality_of(params: Params) -> str | None:
 #: Labels of the download buttons (one button group).
 DOWNLOADS: tuple[str, ...] = ("PLY", "OBJ", "GLB", "TOML", "PNG", "3DM")
 
-#: Where the shipped scenes live (the repository's ``assets/scenes``).
-SCENE_DIR = Path(__file__).resolve().parent.parent / "assets" / "scenes"
+#: Where the shipped scenes live: the package ``cabbage.scenes`` (the repository's
+#: ``assets/scenes``, installed under Cabbage's name).
+SCENE_DIR = Path(cabbage.scenes.__file__).resolve().parent
 
 #: The scene dropdown's entry that loads nothing.
 NO_SCENE = "(choose a scene)"

@@ -45,6 +45,7 @@ def test_every_package_folder_is_listed():
     found = {".".join(p.parent.relative_to(ROOT).parts) for p in (ROOT / "cabbage").rglob(
         "__init__.py") if "__pycache__" not in p.parts}
     found |= {"cabbage.app"} if (ROOT / "app" / "__init__.py").exists() else set()
+    found |= {"cabbage.scenes"} if (ROOT / "assets" / "scenes" / "__init__.py").exists() else set()
     assert listed == found
 
 
@@ -60,6 +61,19 @@ def test_app_installs_as_cabbage_app_and_not_as_app(tmp_path):
                          text=True, check=True).stdout.split("\n")
     assert out[0] == "True"
     assert Path(out[1]).resolve() == (ROOT / "app" / "main.py").resolve()
+
+
+def test_a_built_wheel_carries_the_app_and_the_shipped_scenes(tmp_path):
+    """What a non-editable install gets: cabbage.app and every scene of assets/scenes."""
+    import zipfile
+
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                    "-q", "-w", str(tmp_path), str(ROOT)], check=True, capture_output=True)
+    (wheel,) = tmp_path.glob("cabbage-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    scenes = {p.name for p in (ROOT / "assets" / "scenes").glob("*.toml")}
+    assert scenes and {f"cabbage/scenes/{s}" for s in scenes} <= names
+    assert "cabbage/app/main.py" in names and not any(n.startswith("app/") for n in names)
 
 
 def test_every_dependency_is_locked():
