@@ -826,6 +826,27 @@ def test_method_dropdown_switches_the_engine_and_shows_its_sliders(app):
     assert g.method.value == "collision"
 
 
+def test_a_rewound_state_remembers_the_method_that_grew_it(app):
+    c, g = app.controller, app.gui
+    for _ in range(4):
+        c.request_step()
+        c.advance()
+    g.method.value = "collision"
+    for _ in range(4):
+        c.request_step()
+        c.advance()
+    assert c.sim.params.method == "collision" and c.sim.step_count == 8
+    c.show_state(3)
+    c.advance()
+    snap, version, shown = c.latest()
+    app._display(snap, version, shown)
+    assert shown.step == 3 and shown.params.method == "shell"
+    assert "method shell (now collision)" in g.history_info.content
+    c.show_state(7)
+    c.advance()
+    assert c.shown.params.method == "collision"
+
+
 def test_history_panel_follows_the_state_on_show(app):
     c = app.controller
     for _ in range(12):
