@@ -237,6 +237,56 @@ def test_loop_subdivision_keeps_rim_and_counts():
         loop_subdivide(V, F, 5)
 
 
+def test_subdivision_keeps_a_tight_fold_free_of_crossings():
+    """Two sheets folded close together: Loop's smoothing pulls them through each other, the
+    clean round keeps the vertices there at their midpoints and crosses nothing."""
+    from cabbage.cad.checks import self_intersecting_faces
+    from cabbage.cad.subdivide import loop_subdivide_clean
+
+    # a strip folded into a hairpin: two flat sheets a small gap apart, joined by a tight bend
+    n, gap = 12, 0.06
+    xs = np.linspace(0.0, 1.0, n)
+    ys = np.linspace(0.0, 0.5, 5)
+    rows = [np.stack([xs, np.full(n, y), np.zeros(n)], axis=1) for y in ys]
+    top = [np.stack([xs, np.full(n, y), np.full(n, gap)], axis=1) for y in ys]
+    # the bend: the two sheets joined at x = 0 by one column of vertices at mid height
+    V = np.concatenate(rows + top + [np.array([[-0.02, y, gap / 2] for y in ys])])
+    idx = np.arange(V.shape[0])
+    low = idx[: 5 * n].reshape(5, n)
+    high = idx[5 * n: 10 * n].reshape(5, n)
+    tip = idx[10 * n:]
+    F = []
+    for grid in (low, high[:, ::-1]):
+        for r in range(4):
+            for c in range(n - 1):
+                a, b, d, e = grid[r, c], grid[r, c + 1], grid[r + 1, c], grid[r + 1, c + 1]
+                F += [[a, b, e], [a, e, d]]
+    for r in range(4):  # bend faces: low column 0 -> tip -> high column 0
+        for col_a, col_b in ((low[:, 0], tip), (tip, high[:, 0])):
+            a, b, d, e = col_a[r], col_b[r], col_a[r + 1], col_b[r + 1]
+            F += [[a, e, b], [a, d, e]]
+    F = np.array(F, dtype=np.int64)
+    V = V.copy()
+    V[low[:, 1:3], 2] += 0.025  # ripples that Loop smooths towards the other sheet
+    V[high[:, 1:3], 2] -= 0.025
+    assert not self_intersecting_faces(V, F).any()
+    from trimesh.remesh import subdivide_loop
+
+    Vl, Fl = subdivide_loop(V, F, iterations=1)
+    Vl = np.asarray(Vl)
+    assert self_intersecting_faces(Vl, np.asarray(Fl)).any()  # plain Loop crosses here
+    Vs, Fs, kept = loop_subdivide_clean(V, F, 1)
+    assert np.array_equal(Fs, Fl)
+    assert not self_intersecting_faces(Vs, Fs).any()
+    # only the region around the crossing left Loop's positions, not the whole round
+    moved = ~np.all(Vs == Vl, axis=1)
+    assert 0 < np.count_nonzero(moved) <= kept < 0.5 * Vs.shape[0]
+    # and a sheet Loop does not cross is Loop's round, bit for bit
+    V2, F2 = ruffled_disk(h=0.1)
+    W, _, kept2 = loop_subdivide_clean(V2, F2, 1)
+    assert kept2 == 0 and np.array_equal(W, np.asarray(subdivide_loop(V2, F2, iterations=1)[0]))
+
+
 # ----------------------------------------------------------------------------- pairing
 
 

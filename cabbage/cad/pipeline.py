@@ -16,7 +16,7 @@ import numpy as np
 
 from cabbage.cad.offset import SIDES, Solid, sheet_area, signed_volume
 from cabbage.cad.quads import QuadMesh, quad_remesh
-from cabbage.cad.subdivide import loop_subdivide
+from cabbage.cad.subdivide import loop_subdivide_clean
 from cabbage.cad.topology import boundary_loops, orient_polygons, polygon_edges
 from cabbage.errors import MeshError, ParameterError
 
@@ -53,6 +53,9 @@ class CadResult:
         Sheet vertices at crumpled points where the shell had to be thinner (0 mostly).
     thinnest : float
         The smallest fraction of the thickness left there (1 when nothing was thinned).
+    kept_midpoints : int
+        With ``subdivide``: vertices of the last round that kept (or moved towards) their
+        midpoint positions because Loop's smoothing made faces cross there.
     side : str
         Where the material is (``"outer"``, ``"inner"``, ``"both"``).
     timings : dict of str to float
@@ -70,6 +73,7 @@ class CadResult:
     tessellation: tuple[np.ndarray, np.ndarray]
     thinned: int = 0
     thinnest: float = 1.0
+    kept_midpoints: int = 0
     side: str = "both"
     timings: dict[str, float] = field(default_factory=dict)
 
@@ -209,7 +213,7 @@ def convert(
     timings["check"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("subdivide")
-    V, F = loop_subdivide(V, F, subdivide)
+    V, F, kept_midpoints = loop_subdivide_clean(V, F, subdivide)
     timings["subdivide"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("quads")
@@ -244,6 +248,7 @@ def convert(
         tessellation=(Vt, Tt),
         thinned=family.thinned[0],
         thinnest=family.thinned[1],
+        kept_midpoints=kept_midpoints,
         side=side,
         timings=timings,
     )
