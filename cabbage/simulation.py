@@ -767,9 +767,12 @@ class Simulation:
                             dt *= 0.5
                             frozen, freeze_all, rounds, reuse = set(), False, 0, None
                             continue
+                        # what would have kept the sheets apart: the corrective collision,
+                        # then the crossing guard, then a stiffer collision response
+                        cause = ("collision" if not params.collision else "crossing_guard"
+                                 if not params.crossing_guard else "collision_stiffness")
                         problem = ("self-intersection",
-                                   f"{n_bad} faces cross even with dt = {dt:.3g}",
-                                   "collision_stiffness")
+                                   f"{n_bad} faces cross even with dt = {dt:.3g}", cause)
                 if problem is None:
                     break
                 check, detail, cause = problem

@@ -317,9 +317,21 @@ def test_strict_mode_gives_up_and_keeps_the_last_good_snapshot():
     with pytest.raises(SimulationError) as info:
         sim.step()
     assert info.value.check == "self-intersection" and sim.step_count == 3
+    assert info.value.cause == "collision_stiffness"  # collision and guard were both on
     after = sim.snapshot()
     assert after.step == 3 and np.array_equal(after.V, before.V)
     assert np.array_equal(after.F, before.F)
+
+
+@pytest.mark.parametrize("off, cause", [({"collision": False}, "collision = False"),
+                                        ({"crossing_guard": False}, "crossing_guard = False")])
+def test_strict_mode_failure_names_what_was_switched_off(off, cause):
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(strict=True, strict_retries=1, **off))
+    sim.run(max_steps=3)
+    _fake_crossings(sim, [5, 5])
+    with pytest.raises(SimulationError, match=f"likely cause: {cause}"):
+        sim.step()
 
 
 def test_strict_mode_runs_clean_on_the_disk():
