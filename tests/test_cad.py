@@ -707,6 +707,37 @@ def test_tight_curl_refused_with_a_thickness_that_works():
     assert not fam.fit(2.0 * pitch).ok and fam.thinned == (0, 1.0)
 
 
+@pytest.mark.parametrize("limit", [0.0, 0.3, 0.999])
+def test_largest_safe_against_a_known_limit(limit):
+    """With a fit that passes exactly below ``limit``, the bisection returns a checked value
+    within the resolution below it, and 0 at once (one fit) when nothing passes."""
+    from cabbage.cad.shell import BISECTION_STEPS, ShellCheck
+
+    calls = []
+    fam = object.__new__(ShellFamily)
+
+    def fit(t):
+        calls.append(t)
+        ok = t < limit
+        return ShellCheck(t, 0 if ok else 1, 0)
+
+    fam.fit = fit
+    safe = fam.largest_safe(1.0)
+    if limit == 0.0:
+        assert safe == 0.0 and len(calls) == 1
+    else:
+        assert 0.0 < safe < limit and limit - safe <= 2.0 ** -BISECTION_STEPS + 1e-3
+        assert fit(safe).ok and calls[-2] == safe  # the value returned was checked
+
+
+def test_refusal_after_subdivision_says_to_convert_without_it():
+    from cabbage.cad.shell import ShellCheck, refusal
+
+    err = refusal(ShellCheck(0.02, 5, 0), "both", 0.0, " (after --subdivide 1: convert without it)")
+    assert "no thickness down to" in str(err) and str(err).endswith("convert without it)")
+    assert "\n" not in str(err)
+
+
 # ----------------------------------------------------------------------------- NURBS
 
 

@@ -227,7 +227,10 @@ def convert(
         def bisect(i: int, n: int) -> None:
             stage(f"bisect {i}/{n}")
 
-        raise refusal(result, side, family.largest_safe(float(thickness), progress=bisect))
+        hint = (f" (after --subdivide {subdivide}: Loop subdivision crumples tight folds "
+                "further; convert without it)" if subdivide else "")
+        raise refusal(result, side, family.largest_safe(float(thickness), progress=bisect),
+                      hint)
     timings["shell"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("nurbs")

@@ -237,6 +237,9 @@ class ShellFamily:
         returns is one that was checked and passed.
         """
         lo, hi = 0.0, float(thickness)
+        floor = _round_down(hi / 2.0**steps)
+        if floor > 0.0 and not self.fit(floor).ok:
+            return 0.0  # the thinnest candidate fails: no need to bisect down to it
         for i in range(steps):
             mid = 0.5 * (lo + hi)
             if self.fit(mid).ok:
@@ -283,8 +286,9 @@ def _weld_labels(flat: np.ndarray) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
-def refusal(check: ShellCheck, side: str, safe: float) -> MeshError:
-    """The one-line error for a shell that failed ``check`` (``safe``: largest that passed)."""
+def refusal(check: ShellCheck, side: str, safe: float, hint: str = "") -> MeshError:
+    """The one-line error for a shell that failed ``check`` (``safe``: largest that passed;
+    ``hint``: what to try instead, added when no thickness works)."""
     what = []
     if check.crossing:
         what.append(f"{check.crossing} crossing faces")
@@ -295,4 +299,4 @@ def refusal(check: ShellCheck, side: str, safe: float) -> MeshError:
     if safe > 0.0:
         return MeshError(f"{where}; the largest thickness that works is {safe:g}")
     return MeshError(f"{where}; no thickness down to {check.thickness / 2 ** BISECTION_STEPS:.3g}"
-                     " works: the sheet is folded too sharply somewhere")
+                     f" works: the sheet is folded too sharply somewhere{hint}")
