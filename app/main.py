@@ -945,8 +945,10 @@ class App:
         @g.method.on_update
         def _(ev) -> None:
             if self._by_user() and c.params.method != g.method.value:
-                self._guarded(lambda: c.set_params(undo_label="method", method=g.method.value),
-                              ev)
+                if not self._guarded(lambda: c.set_params(undo_label="method",
+                                                          method=g.method.value), ev):
+                    with self._programmatic():  # refused: the dropdown snaps back
+                        g.method.value = c.params.method
             self._show_method_sliders(c.params.method)
 
         @g.history.on_update

@@ -826,6 +826,16 @@ def test_method_dropdown_switches_the_engine_and_shows_its_sliders(app):
     assert g.method.value == "collision"
 
 
+def test_a_refused_method_switch_snaps_the_dropdown_back(app):
+    c, g = app.controller, app.gui
+    c.set_params(growth_collision_stiffness=8.0, dt=0.02)  # fine for the shell method
+    c.advance()
+    g.method.value = "collision"  # 8 x 0.02 > 0.1: explicit Euler would explode
+    assert c.params.method == "shell" and g.method.value == "shell"
+    assert "growth_collision_stiffness * dt" in g.message.content
+    assert g.params["bending_stiffness"].visible
+
+
 def test_a_rewound_state_remembers_the_method_that_grew_it(app):
     c, g = app.controller, app.gui
     for _ in range(4):
