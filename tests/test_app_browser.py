@@ -70,6 +70,22 @@ _CLICK_BUTTON = """text => {
 }"""
 
 
+def _settled(app, page, quiet: float = 1.5) -> Callable[[], object]:
+    """A condition for ``_wait``: the engine's step has not changed for ``quiet`` seconds and
+    the page's status line shows it; its value is the status."""
+    last = [None, time.monotonic()]
+
+    def cond():
+        step = app.controller.snapshot.step
+        if step != last[0]:
+            last[0], last[1] = step, time.monotonic()
+            return None
+        s = _status(page)
+        return time.monotonic() - last[1] >= quiet and s and s[0] == step and s
+
+    return cond
+
+
 def _click_button(page, text: str, timeout: float = 20.0) -> None:
     """Click the panel button labelled ``text`` as soon as it is enabled (the panel's enabled
     state follows the engine a moment later, longer on a loaded machine)."""
@@ -92,16 +108,19 @@ def test_grow_slide_pick_download_in_two_tabs(app, browser, tmp_path):
 def _check_first_tab(app, page, tmp_path: Path) -> None:
     # The default scene starts growing at once and the status line counts vertices up.
     first = _wait(lambda: _status(page), 60, "the status line")
-    _wait(lambda: (s := _status(page)) and s[1] > first[1] and s[0] > first[0], 40,
-          "the vertex count to grow")
+    # (to 3,000 vertices, so that the colours below have room; on a cold numba cache the
+    # first steps compile for a minute)
+    _wait(lambda: (s := _status(page)) and s[1] >= max(3000, first[1] + 1) and s[0] > first[0],
+          150, "the vertex count to grow to 3,000")
 
     # Pause from the page (the growth is fast; what follows wants a still mesh), then one step.
     _click_button(page, "Pause")
     _wait(lambda: not app.controller.playing, 15, "the simulation to pause")
-    paused_at = _wait(lambda: (s := _status(page)) and s[0] == app.controller.snapshot.step
-                      and s, 15, "the status line to show the paused step")
+    # a step that was running when Pause arrived still lands (on a cold numba cache the first
+    # steps take seconds): wait until the engine's step stays put and the page shows it
+    paused_at = _wait(_settled(app, page), 60, "the status line to show the paused step")
     _click_button(page, "Step")  # the button reads "Play" now; Step is enabled
-    _wait(lambda: _status(page)[0] == paused_at[0] + 1, 20, "one step from the Step button")
+    _wait(lambda: _status(page)[0] == paused_at[0] + 1, 30, "one step from the Step button")
 
     # The three paper sliders are there under their names; moving one by keyboard changes the
     # engine's parameter (End: to the top of the paper's range), without a restart.
