@@ -9,43 +9,18 @@ import numpy as np
 from numba import njit
 from scipy.spatial import cKDTree
 
+from cabbage.collision.crossing import closest_point_triangle_xyz
 from cabbage.mesh.adjacency import csr_vertex_faces
 
 
 @njit(cache=True)
 def closest_point_triangle(p, a, b, c):  # pragma: no cover - compiled
-    """Closest point to ``p`` on triangle ``(a, b, c)``, all (3,) float64.
-
-    Region test of Ericson, *Real-Time Collision Detection*, section 5.1.5.
-    """
-    ab = b - a
-    ac = c - a
-    ap = p - a
-    d1 = ab @ ap
-    d2 = ac @ ap
-    if d1 <= 0.0 and d2 <= 0.0:
-        return a.copy()
-    bp = p - b
-    d3 = ab @ bp
-    d4 = ac @ bp
-    if d3 >= 0.0 and d4 <= d3:
-        return b.copy()
-    vc = d1 * d4 - d3 * d2
-    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        return a + (d1 / (d1 - d3)) * ab
-    cp = p - c
-    d5 = ab @ cp
-    d6 = ac @ cp
-    if d6 >= 0.0 and d5 <= d6:
-        return c.copy()
-    vb = d5 * d2 - d1 * d6
-    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-        return a + (d2 / (d2 - d6)) * ac
-    va = d3 * d6 - d5 * d4
-    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
-        return b + ((d4 - d3) / ((d4 - d3) + (d5 - d6))) * (c - b)
-    denom = 1.0 / (va + vb + vc)
-    return a + ab * (vb * denom) + ac * (vc * denom)
+    """Closest point to ``p`` on triangle ``(a, b, c)``, all (3,) float64 (the engine's
+    kernel, :func:`cabbage.collision.crossing.closest_point_triangle_xyz`)."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = closest_point_triangle_xyz(
+        p[0], p[1], p[2], a[0], a[1], a[2], b[0], b[1], b[2], c[0], c[1], c[2])
+    return out
 
 
 @njit(cache=True)

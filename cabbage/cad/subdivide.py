@@ -68,15 +68,15 @@ def _one_round(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray, in
     from cabbage.cad.checks import self_intersecting_faces
 
     Vl, Fl = subdivide_loop(V, F, iterations=1)
-    Vm, Fm = subdivide(V, F)
     Fl = np.ascontiguousarray(Fl, dtype=np.int64)
-    if not np.array_equal(Fl, Fm):  # trimesh builds both from the same edge table
-        raise RuntimeError("Loop and midpoint subdivision disagree on the faces")
     Vl = np.ascontiguousarray(Vl, dtype=np.float64)
-    Vm = np.ascontiguousarray(Vm, dtype=np.float64)
     bad = self_intersecting_faces(Vl, Fl)
     if not bad.any():
         return Vl, Fl, 0
+    Vm, Fm = subdivide(V, F)  # the midpoints, needed only where Loop crossed
+    if not np.array_equal(Fl, Fm):  # trimesh builds both from the same edge table
+        raise RuntimeError("Loop and midpoint subdivision disagree on the faces")
+    Vm = np.ascontiguousarray(Vm, dtype=np.float64)
     n = Vl.shape[0]
     weight = np.zeros(n)  # 0: Loop's position, 1: the midpoint position
     region = np.zeros(n, dtype=bool)

@@ -53,7 +53,7 @@ import numpy as np
 from numba import njit, prange
 
 from cabbage.collision.spatial_hash import build_hash, column_runs, neighbourhood_max
-from cabbage.intersect import _EXP_CAP, _faces_cross, _plane_of
+from cabbage.intersect import _EXP_CAP, _faces_cross, _plane_of, _share_vertex
 
 __all__ = ["CrossingReport", "crossing_faces", "fan_tables", "pair_radii", "star_lengths"]
 
@@ -464,9 +464,12 @@ def fan_tables(F: np.ndarray, O: np.ndarray, vcorner: np.ndarray, valence: np.nd
 
 
 @njit(cache=True, inline="always")
-def _point_triangle_distance2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+def closest_point_triangle_xyz(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     # pragma: no cover - compiled
-    # Squared distance from p to triangle abc (Ericson, Real-Time Collision Detection, 5.1.5).
+    """The point of triangle ``abc`` closest to ``p``, as three floats (scalars in, scalars out).
+
+    Region test of Ericson, *Real-Time Collision Detection*, section 5.1.5.
+    """
     abx = bx - ax
     aby = by - ay
     abz = bz - az
@@ -479,48 +482,47 @@ def _point_triangle_distance2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
-        return apx * apx + apy * apy + apz * apz
+        return ax, ay, az
     bpx = px - bx
     bpy = py - by
     bpz = pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
-        return bpx * bpx + bpy * bpy + bpz * bpz
+        return bx, by, bz
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         t = d1 / (d1 - d3)
-        qx = ax + t * abx - px
-        qy = ay + t * aby - py
-        qz = az + t * abz - pz
-        return qx * qx + qy * qy + qz * qz
+        return ax + t * abx, ay + t * aby, az + t * abz
     cpx = px - cx
     cpy = py - cy
     cpz = pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
-        return cpx * cpx + cpy * cpy + cpz * cpz
+        return cx, cy, cz
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         t = d2 / (d2 - d6)
-        qx = ax + t * acx - px
-        qy = ay + t * acy - py
-        qz = az + t * acz - pz
-        return qx * qx + qy * qy + qz * qz
+        return ax + t * acx, ay + t * acy, az + t * acz
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        qx = bx + t * (cx - bx) - px
-        qy = by + t * (cy - by) - py
-        qz = bz + t * (cz - bz) - pz
-        return qx * qx + qy * qy + qz * qz
+        return bx + t * (cx - bx), by + t * (cy - by), bz + t * (cz - bz)
     den = 1.0 / (va + vb + vc)
     v = vb * den
     w = vc * den
-    qx = ax + abx * v + acx * w - px
-    qy = ay + aby * v + acy * w - py
-    qz = az + abz * v + acz * w - pz
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+@njit(cache=True, inline="always")
+def _point_triangle_distance2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    # pragma: no cover - compiled
+    # Squared distance from p to triangle abc.
+    qx, qy, qz = closest_point_triangle_xyz(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
+    qx -= px
+    qy -= py
+    qz -= pz
     return qx * qx + qy * qy + qz * qz
 
 
@@ -768,15 +770,6 @@ def pair_radii(mlen: np.ndarray, lstar: np.ndarray) -> tuple[np.ndarray, np.ndar
 
 
 @njit(cache=True)
-def _shares(F, f, g):  # pragma: no cover - compiled
-    for i in range(3):
-        for j in range(3):
-            if F[f, i] == F[g, j]:
-                return True
-    return False
-
-
-@njit(cache=True)
 def _has(F, f, x):  # pragma: no cover - compiled
     return F[f, 0] == x or F[f, 1] == x or F[f, 2] == x
 
@@ -900,7 +893,7 @@ def _exact_stage(V, F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, 
                     continue
                 for t in range(ptr[b], ptr[b] + nface[b]):
                     g = fans[t]
-                    if _has(F, g, a) or _shares(F, f, g):
+                    if _has(F, g, a) or _share_vertex(F, f, g):
                         continue
                     pairs, npairs, _ = _test(V, F, N, P, axis, have, e, f, g, mark, pairs,
                                              npairs)

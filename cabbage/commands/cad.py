@@ -151,7 +151,7 @@ def summary(result, args: argparse.Namespace, n_input: int, seconds: float,
     lines = [f"quad sheet: {sheet.Q.shape[0]:,} quads on {sheet.V.shape[0]:,} vertices "
              f"(from {result.input_vertices:,}), rim within {sheet.boundary_deviation:.3g} "
              f"({sheet.boundary_deviation / sheet.mean_edge:.2f} edge lengths)"]
-    if getattr(result, "kept_midpoints", 0):
+    if result.kept_midpoints:
         lines.append(f"  subdivision: {result.kept_midpoints:,} vertices kept on the input "
                      "surface (midpoints) where Loop's smoothing made sheets cross")
     if sheet.coarsened:
