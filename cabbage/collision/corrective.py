@@ -69,7 +69,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs, moved_hash
+from cabbage.collision.spatial_hash import (
+    SpatialHash,
+    build_hash,
+    column_runs,
+    moved_hash,
+    query_cells,
+)
 from cabbage.errors import MeshError, ParameterError
 from cabbage.mesh.adjacency import vertex_normals
 
@@ -240,12 +246,7 @@ def _forces(rt, rn, k, ptr, idx, reach, cell, origin, strides, mask, start, orde
         box2 = box * box
         box += motion  # cells of a hash built before the points moved (Cabbage-Collision)
         nr = 0
-        ilo = np.int64(math.floor((xi - box - origin[0]) * inv))
-        ihi = np.int64(math.floor((xi + box - origin[0]) * inv))
-        jlo = np.int64(math.floor((yi - box - origin[1]) * inv))
-        jhi = np.int64(math.floor((yi + box - origin[1]) * inv))
-        klo = np.int64(math.floor((zi - box - origin[2]) * inv))
-        khi = np.int64(math.floor((zi + box - origin[2]) * inv))
+        ilo, ihi, jlo, jhi, klo, khi = query_cells(xi, yi, zi, box, origin, inv)
         nxi = Ns[s_i, 0]
         nyi = Ns[s_i, 1]
         nzi = Ns[s_i, 2]

@@ -52,7 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import build_hash, column_runs, neighbourhood_max
+from cabbage.collision.spatial_hash import build_hash, column_runs, neighbourhood_max, query_cells
 from cabbage.intersect import _EXP_CAP, _faces_cross, _plane_of, _share_vertex
 
 __all__ = ["CrossingReport", "crossing_faces", "fan_tables", "pair_radii", "star_lengths"]
@@ -604,12 +604,7 @@ def _close_faces_of(x, s_x, V, F, FN, ptr, ring, fans, nface, half, cover, radiu
     zx = Ps[s_x, 2]
     reach = radius[x]
     reach2 = reach * reach
-    ilo = np.int64(math.floor((xx - reach - origin[0]) * inv))
-    ihi = np.int64(math.floor((xx + reach - origin[0]) * inv))
-    jlo = np.int64(math.floor((yx - reach - origin[1]) * inv))
-    jhi = np.int64(math.floor((yx + reach - origin[1]) * inv))
-    klo = np.int64(math.floor((zx - reach - origin[2]) * inv))
-    khi = np.int64(math.floor((zx + reach - origin[2]) * inv))
+    ilo, ihi, jlo, jhi, klo, khi = query_cells(xx, yx, zx, reach, origin, inv)
     r0 = ptr[x]
     r1 = ptr[x] + nface[x] + 1
     found = 0

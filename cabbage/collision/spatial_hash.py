@@ -266,6 +266,18 @@ def moved_hash(grid: SpatialHash, P: np.ndarray,
     return grid._replace(P=Ps), motion
 
 
+@njit(cache=True, inline="always")
+def query_cells(x, y, z, r, origin, inv):  # pragma: no cover - compiled
+    """The cell index ranges ``ilo, ihi, jlo, jhi, klo, khi`` of the box of half-width ``r``
+    around ``(x, y, z)`` (``inv``: one over the cell size)."""
+    return (np.int64(math.floor((x - r - origin[0]) * inv)),
+            np.int64(math.floor((x + r - origin[0]) * inv)),
+            np.int64(math.floor((y - r - origin[1]) * inv)),
+            np.int64(math.floor((y + r - origin[1]) * inv)),
+            np.int64(math.floor((z - r - origin[2]) * inv)),
+            np.int64(math.floor((z + r - origin[2]) * inv)))
+
+
 @njit(cache=True)
 def query_ball(q, r, cell, origin, strides, mask, start, order, ijk, Ps, out):  # pragma: no cover
     """Hashed points strictly within distance ``r`` of ``q``; a compiled kernel.
@@ -288,12 +300,7 @@ def query_ball(q, r, cell, origin, strides, mask, start, order, ijk, Ps, out):  
         call again with a larger ``out``.
     """
     inv = 1.0 / cell
-    ilo = np.int64(math.floor((q[0] - r - origin[0]) * inv))
-    ihi = np.int64(math.floor((q[0] + r - origin[0]) * inv))
-    jlo = np.int64(math.floor((q[1] - r - origin[1]) * inv))
-    jhi = np.int64(math.floor((q[1] + r - origin[1]) * inv))
-    klo = np.int64(math.floor((q[2] - r - origin[2]) * inv))
-    khi = np.int64(math.floor((q[2] + r - origin[2]) * inv))
+    ilo, ihi, jlo, jhi, klo, khi = query_cells(q[0], q[1], q[2], r, origin, inv)
     r2 = r * r
     cnt = 0
     cap = out.shape[0]

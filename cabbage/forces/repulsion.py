@@ -38,7 +38,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs
+from cabbage.collision.spatial_hash import SpatialHash, build_hash, column_runs, query_cells
 from cabbage.errors import MeshError, ParameterError
 from cabbage.forces.stretch import _force_buffer, _nonnegative, _positions
 
@@ -77,12 +77,7 @@ def _repulsion_kernel(k, radius, active, cell, origin, strides, mask, start, ord
         xi = Ps[s_i, 0]
         yi = Ps[s_i, 1]
         zi = Ps[s_i, 2]
-        ilo = np.int64(math.floor((xi - radius - origin[0]) * inv))
-        ihi = np.int64(math.floor((xi + radius - origin[0]) * inv))
-        jlo = np.int64(math.floor((yi - radius - origin[1]) * inv))
-        jhi = np.int64(math.floor((yi + radius - origin[1]) * inv))
-        klo = np.int64(math.floor((zi - radius - origin[2]) * inv))
-        khi = np.int64(math.floor((zi + radius - origin[2]) * inv))
+        ilo, ihi, jlo, jhi, klo, khi = query_cells(xi, yi, zi, radius, origin, inv)
         fx = 0.0
         fy = 0.0
         fz = 0.0
