@@ -235,6 +235,53 @@ def _sheet_of(V, F, defects):
     return V, F[keep]
 
 
+def test_hole_sizes_do_not_trip_over_slivers():
+    """Hole filling can leave faces of zero area (the remeshing removes them); counting the
+    holes in between must not refuse them as check_mesh does."""
+    from cabbage.mesh.prepare import _hole_sizes
+
+    g = np.arange(16).reshape(4, 4)
+    V = np.array([(i, j, 0.0) for i in range(4) for j in range(4)], dtype=float)
+    F = np.array([t for i in range(3) for j in range(3)
+                  for t in ((g[i, j], g[i + 1, j], g[i + 1, j + 1]),
+                            (g[i, j], g[i + 1, j + 1], g[i, j + 1]))])
+    F = F[[k for k in range(F.shape[0]) if k not in (8, 9)]]  # a hole in the middle cell
+    V[5] = (V[0] + V[4]) / 2.0  # vertex 5 on the segment 0-4: face (0, 4, 5) has no area
+    with pytest.raises(RepairableMeshError, match="zero area"):
+        check_mesh(V, F)
+    assert sorted(_hole_sizes(V, F)) == [4, 12]
+
+
+def test_prepare_mends_a_grown_form_exported_with_holes_and_a_loose_piece(tmp_path, capsys):
+    """A tightly folded form from another tool (a grown kale as STL, holes punched, a stray
+    triangle): coarse remeshing across its close sheets pinches bowties, which prepare splits
+    too, so its output passes check and grows."""
+    from pathlib import Path
+
+    from cabbage.scene import Scene
+
+    scene = Scene.load(Path(__file__).parents[1] / "assets" / "scenes" / "kale.toml")
+    sim = scene.build()
+    sim.run(max_vertices=scene.max_vertices, max_steps=scene.max_steps)
+    snap = sim.snapshot()
+    V, F = np.asarray(snap.V), np.asarray(snap.F)
+    keep = np.ones(F.shape[0], dtype=bool)
+    keep[::97] = False
+    stray = V[:3] + 5.0
+    mesh = trimesh.Trimesh(np.vstack([V, stray]),
+                           np.vstack([F[keep], [[V.shape[0], V.shape[0] + 1, V.shape[0] + 2]]]),
+                           process=False)
+    src, out = tmp_path / "kale.stl", tmp_path / "kale.ply"
+    mesh.export(src)
+    assert main(["prepare", str(src), "--out", str(out), "--fill-holes", "10"]) == 0
+    assert "Hausdorff distance" in capsys.readouterr().out
+    data = read_mesh(out)
+    assert check_mesh(data.V, data.F).components == 1
+    sim = Simulation.from_arrays(data.V, data.F, params=Params())
+    sim.run(max_steps=5)
+    assert sim.step_count == 5
+
+
 def test_prepare_keeps_pieces_on_request(scan, tmp_path, capsys):
     path, *_ = scan
     status, out, _ = _run(capsys, ["prepare", str(path), "--out", str(tmp_path / "all.obj"),

@@ -207,10 +207,13 @@ def _largest_piece(V, F, repairs: list[str]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _hole_sizes(V, F) -> list[int]:
-    from cabbage.mesh.check import check_mesh as _check
+    """Edge counts of the boundary loops of a manifold mesh (which may still hold slivers:
+    MeshLab's hole filling can make faces of zero area, which the remeshing removes)."""
+    from cabbage.mesh.adjacency import edge_table
+    from cabbage.mesh.check import _boundary_loops
 
-    s = _check(V, F, single_component=False)
-    return s.loop_lengths
+    E, EF, _, _ = edge_table(F, V.shape[0])
+    return [int(loop.size) for loop in _boundary_loops(E, EF, V.shape[0])]
 
 
 def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: float,
@@ -378,6 +381,11 @@ def prepare_mesh(
         ms = _remesh(V, F, vertices, diagonal, area, repairs, progress)
         ms.meshing_remove_null_faces()
         ms.meshing_remove_unreferenced_vertices()
+        # coarse edges across tightly folded sheets can pinch the remeshed surface into
+        # bowties: split them as on the input
+        after: list[str] = []
+        _make_manifold(ms, after)
+        repairs.extend(f"after remeshing: {line}" for line in after)
         if progress:
             progress("measuring the Hausdorff distance")
         result_id = ms.current_mesh_id()
