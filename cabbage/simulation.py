@@ -1057,27 +1057,11 @@ class Simulation:
         x_pre, ids_pre, half0, cover0, rec, nrec = pre
         tables = fan_tables(F1, m.O, m.vcorner, m.valence, n, V1)
         half1, cover1, _ = pair_radii(tables[7], tables[8])
-        # each vertex now and where it was at the scan (remeshing only removes vertices)
-        where = np.full(int(max(ids_pre.max(initial=0), m.vid[:n].max(initial=0))) + 1, -1,
-                        dtype=np.int64)
-        where[ids_pre] = np.arange(ids_pre.shape[0])
-        before = where[m.vid[:n]]
-        delta = np.linalg.norm(V1 - x_pre[before], axis=1)
-        risky = ((delta > GUARD_SLACK) | touched[before]
-                 | (half1 - half0[before] > GUARD_SLACK) | (cover1 - cover0[before] > GUARD_SLACK))
         if rec is None:  # no collision scan this step: every vertex searches
-            risky[:] = True
-            pairs = np.zeros((0, 2), dtype=np.int64)
-        else:
-            risky |= nrec[before] > rec.shape[1]
-            now = np.full(ids_pre.shape[0], -1, dtype=np.int64)
-            now[before] = np.arange(n)
-            room = np.arange(rec.shape[1])[None, :] < np.minimum(nrec, rec.shape[1])[:, None]
-            rows, cols = np.nonzero(room)
-            x = now[rows]
-            y = now[rec[rows, cols]]
-            keep = (x >= 0) & (y >= 0)
-            pairs = np.stack([x[keep], y[keep]], axis=1)
+            rec = np.zeros((0, 0), dtype=np.int64)
+            nrec = np.zeros(0, dtype=np.int64)
+        risky, pairs = _guard_pairs(V1, m.vid[:n], x_pre, ids_pre, half0, cover0, half1,
+                                    cover1, touched, rec, nrec, GUARD_SLACK)
         return crossing_faces(V1, F1, m.O, m.vcorner, m.valence, pairs=pairs,
                               query=np.flatnonzero(risky), tables=tables)
 
@@ -1191,6 +1175,67 @@ def _fold_revert(V0, V, E, EO, limit, flag, moved, touched, round_id):  # pragma
             touched[v] = round_id
         count += 1
     return count
+
+
+@njit(cache=True)
+def _guard_pairs(V1, ids, x_pre, ids_pre, half0, cover0, half1, cover1, touched, rec, nrec,
+                 slack):  # fmt: skip
+    # pragma: no cover - compiled
+    """The crossing guard's class C input (see ``Simulation._crossing_check``).
+
+    ``risky`` (n,): the vertices that search for their close faces themselves -- moved by
+    more than ``slack`` since the scan at ``x_pre`` (ids ``ids_pre``; remeshing only removes
+    vertices), their faces changed by remeshing (``touched``, by scan index), ``half`` or
+    ``cover`` grown by more than ``slack``, or their record full; all of them when there was no
+    scan (``rec`` with no rows).  ``pairs`` (k, 2): the recorded pairs, both ends still there,
+    in current indices, row by row of the record.
+    """
+    n = V1.shape[0]
+    n0 = ids_pre.shape[0]
+    top = 0
+    for i in range(n0):
+        top = max(top, ids_pre[i])
+    for i in range(n):
+        top = max(top, ids[i])
+    where = np.full(top + 1, -1, dtype=np.int64)
+    for i in range(n0):
+        where[ids_pre[i]] = i
+    now = np.full(n0, -1, dtype=np.int64)
+    risky = np.zeros(n, dtype=np.bool_)
+    scanned = rec.shape[0] > 0
+    room = rec.shape[1]
+    s2 = slack * slack
+    for i in range(n):
+        b = where[ids[i]]
+        now[b] = i
+        dx = V1[i, 0] - x_pre[b, 0]
+        dy = V1[i, 1] - x_pre[b, 1]
+        dz = V1[i, 2] - x_pre[b, 2]
+        risky[i] = (not scanned or dx * dx + dy * dy + dz * dz > s2 or touched[b]
+                    or half1[i] - half0[b] > slack or cover1[i] - cover0[b] > slack
+                    or nrec[b] > room)
+    k = 0
+    if scanned:
+        for r in range(n0):
+            if now[r] < 0:
+                continue
+            for j in range(min(nrec[r], room)):
+                if now[rec[r, j]] >= 0:
+                    k += 1
+    pairs = np.empty((k, 2), dtype=np.int64)
+    k = 0
+    if scanned:
+        for r in range(n0):
+            x = now[r]
+            if x < 0:
+                continue
+            for j in range(min(nrec[r], room)):
+                y = now[rec[r, j]]
+                if y >= 0:
+                    pairs[k, 0] = x
+                    pairs[k, 1] = y
+                    k += 1
+    return risky, pairs
 
 
 def _fold_guard(V0, V, E, EO, limit, moved, passes=3):

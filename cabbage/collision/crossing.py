@@ -826,14 +826,13 @@ def _apart(V, F, f, g):  # pragma: no cover - compiled
 
 @njit(cache=True)
 def _test(V, F, N, P, axis, have, e, f, g, mark, pairs, npairs):  # pragma: no cover - compiled
-    # Exact crossing test of faces f, g (planes computed on first use); records a crossing.
-    if f == g or _apart(V, F, f, g):
-        return pairs, npairs, False
+    # Exact crossing test of faces f, g that _apart could not separate (planes computed on
+    # first use); records a crossing.
     for h in (f, g):
         if not have[h]:
             _plane_of(V, F, h, N, P, axis, e)
             have[h] = True
-    if f == g or axis[f] < 0 or axis[g] < 0:
+    if axis[f] < 0 or axis[g] < 0:
         return pairs, npairs, False
     if not _faces_cross(V, F, N, P, axis, f, g, e):
         return pairs, npairs, False
@@ -854,29 +853,24 @@ def _test(V, F, N, P, axis, have, e, f, g, mark, pairs, npairs):  # pragma: no c
 
 
 @njit(cache=True)
-def _exact_stage(V, F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
-                 extra_f):  # fmt: skip
+def _exact_pairs(F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
+                 extra_f, out):  # fmt: skip
     # pragma: no cover - compiled
-    m = F.shape[0]
-    N = np.empty((m, 3))
-    P = np.empty((m, 3))
-    axis = np.full(m, -1, dtype=np.int64)
-    have = np.zeros(m, dtype=np.bool_)
-    e = np.empty(_EXP_CAP)
-    mark = np.zeros(m, dtype=np.bool_)
-    pairs = np.empty((16, 2), dtype=np.int64)
-    npairs = 0
-    tests = 0
-    # A: every pair of an uncertified fan
+    # The face pairs to test exactly, in order, into out[:k] (k returned; with out too small
+    # only counted): A, every pair of an uncertified fan; B, the vertex-disjoint pairs of the
+    # two fans of an edge with an uncertified half; C, each close face against the fan of its
+    # vertex (cand, then extra).
+    k = 0
+    cap = out.shape[0]
     for v in range(nface.shape[0]):
         if not bad_fan[v]:
             continue
         for s in range(ptr[v], ptr[v] + nface[v]):
             for t in range(s + 1, ptr[v] + nface[v]):
-                pairs, npairs, _ = _test(V, F, N, P, axis, have, e, fans[s], fans[t], mark,
-                                         pairs, npairs)
-                tests += 1
-    # B: vertex-disjoint pairs of the two fans of an edge with an uncertified half
+                if k < cap:
+                    out[k, 0] = fans[s]
+                    out[k, 1] = fans[t]
+                k += 1
     for a in range(nface.shape[0]):
         for s0 in range(ptr[a], ptr[a + 1]):
             if not bad_half[s0]:
@@ -890,25 +884,81 @@ def _exact_stage(V, F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, 
                     g = fans[t]
                     if _has(F, g, a) or _share_vertex(F, f, g):
                         continue
-                    pairs, npairs, _ = _test(V, F, N, P, axis, have, e, f, g, mark, pairs,
-                                             npairs)
-                    tests += 1
-    # C: each close face against the fan of its vertex
+                    if k < cap:
+                        out[k, 0] = f
+                        out[k, 1] = g
+                    k += 1
     for r in range(ncand.shape[0]):
         for j in range(ncand[r]):
             v = cand_v[r, j]
             f = cand[r, j]
             for t in range(ptr[v], ptr[v] + nface[v]):
-                pairs, npairs, _ = _test(V, F, N, P, axis, have, e, f, fans[t], mark, pairs,
-                                         npairs)
-                tests += 1
+                if k < cap:
+                    out[k, 0] = f
+                    out[k, 1] = fans[t]
+                k += 1
     for j in range(extra_f.shape[0]):
         v = extra_v[j]
         f = extra_f[j]
         for t in range(ptr[v], ptr[v] + nface[v]):
-            pairs, npairs, _ = _test(V, F, N, P, axis, have, e, f, fans[t], mark, pairs, npairs)
-            tests += 1
-    return mark, pairs[:npairs], tests
+            if k < cap:
+                out[k, 0] = f
+                out[k, 1] = fans[t]
+            k += 1
+    return k
+
+
+@njit(cache=True, parallel=True)
+def _apart_all(V, F, todo, apart):  # pragma: no cover - compiled
+    # apart[r]: faces todo[r] are one face or _apart (no exact test needed)
+    for r in prange(todo.shape[0]):
+        f = todo[r, 0]
+        g = todo[r, 1]
+        apart[r] = f == g or _apart(V, F, f, g)
+
+
+@njit(cache=True)
+def _exact_tests(V, F, todo, apart):  # pragma: no cover - compiled
+    # The exact tests of the pairs todo[r] not apart, in order: (mark, crossing pairs).
+    m = F.shape[0]
+    N = np.empty((m, 3))
+    P = np.empty((m, 3))
+    axis = np.full(m, -1, dtype=np.int64)
+    have = np.zeros(m, dtype=np.bool_)
+    e = np.empty(_EXP_CAP)
+    mark = np.zeros(m, dtype=np.bool_)
+    pairs = np.empty((16, 2), dtype=np.int64)
+    npairs = 0
+    for r in range(todo.shape[0]):
+        if apart[r]:
+            continue
+        pairs, npairs, _ = _test(V, F, N, P, axis, have, e, todo[r, 0], todo[r, 1], mark,
+                                 pairs, npairs)
+    return mark, pairs[:npairs]
+
+
+def _exact_stage(V, F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
+                 extra_f):  # fmt: skip
+    """The exact tests of what the certificates left: (mark, crossing pairs, number of tests).
+
+    The pairs are listed first, the float separating-axis filter runs on them in parallel, and
+    the exact predicates on the rest, in the listed order (the result does not depend on the
+    number of threads)."""
+    args = (F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
+            extra_f)
+    # room for the usual number (counted again when it does not fit)
+    guess = (64 * int(np.count_nonzero(bad_fan)) + 16 * int(np.count_nonzero(bad_half))
+             + 16 * (int(ncand.sum()) + int(extra_f.shape[0])))
+    todo = np.empty((guess, 2), dtype=np.int64)
+    k = _exact_pairs(*args, todo)
+    if k > todo.shape[0]:
+        todo = np.empty((k, 2), dtype=np.int64)
+        _exact_pairs(*args, todo)
+    todo = todo[:k]
+    apart = np.empty(k, dtype=np.bool_)
+    _apart_all(V, F, todo, apart)
+    mark, pairs = _exact_tests(V, F, todo, apart)
+    return mark, pairs, k
 
 
 # ----------------------------------------------------------------------------------------------
@@ -928,6 +978,14 @@ def _redo_full_rows(rows, run_one, ncand, cand, cand_v):
         vs.append(bv[:c])
     ncand[full] = 0
     return np.concatenate(vs), np.concatenate(fs)
+
+
+def _keep_found(cand, cand_v, ncand, cands, cand_vs, ncands):
+    """Appends the rows that found a pair (most find none), in order, to the three lists."""
+    rows = np.flatnonzero(ncand)
+    cands.append(cand[rows])
+    cand_vs.append(cand_v[rows])
+    ncands.append(ncand[rows])
 
 
 def crossing_faces(
@@ -995,9 +1053,7 @@ def crossing_faces(
         ev, ef = _redo_full_rows(np.arange(P.shape[0]), one_pair, ncand, cand, cand_v)
         extra_v.append(ev)
         extra_f.append(ef)
-        cands.append(cand)
-        cand_vs.append(cand_v)
-        ncands.append(ncand)
+        _keep_found(cand, cand_v, ncand, cands, cand_vs, ncands)
     if pairs is None:
         query = np.arange(n, dtype=np.int64)
         query_radius = radius
@@ -1036,9 +1092,7 @@ def crossing_faces(
         ev, ef = _redo_full_rows(query, one_query, ncand, cand, cand_v)
         extra_v.append(ev)
         extra_f.append(ef)
-        cands.append(cand)
-        cand_vs.append(cand_v)
-        ncands.append(ncand)
+        _keep_found(cand, cand_v, ncand, cands, cand_vs, ncands)
     if cands:
         cand = np.concatenate(cands)
         cand_v = np.concatenate(cand_vs)
