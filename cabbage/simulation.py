@@ -62,9 +62,13 @@ STAGES = ("geodesics", "split", "forces", "smoothing", "collision", "remesh", "c
 
 #: The crossing guard's slack for motion after the collision scan, units of L0: a vertex that
 #: moved further after the scan (collision response, fold guard, a collapse) searches for its
-#: close faces itself; the others use the pairs the scan recorded, with radii 3 times this
-#: larger than needed.
-GUARD_SLACK = 0.02
+#: close faces itself; the others use the pairs the scan recorded.
+GUARD_SLACK = 0.03
+#: The same for the growth of a vertex's class C radii (``half``, ``cover``) after the scan.
+#: The scan records every pair within the radii plus 2 (GUARD_SLACK + GUARD_GROWTH).  The
+#: split 0.03 / 0.01 leaves about a quarter fewer vertices to search than 0.02 / 0.02 on a
+#: grown 30k disk (most of them moved in the collision response).
+GUARD_GROWTH = 0.01
 #: The mesh is renumbered along a space-filling curve (SurfaceMesh.reorder) whenever it has
 #: grown by this factor since the last time: neighbourhood kernels then read memory in order.
 REORDER_GROWTH = 1.1
@@ -981,7 +985,7 @@ class Simulation:
                 V, t.F, t.E, ptr, idx, fptr, fidx,
                 shell_normal_radius(p.rn_factor, p.shell_thickness, self.L0), p.rt_factor,
                 p.collision_stiffness, rim_spheres=p.rim_spheres,
-                record=(pre[2], pre[3], 4.0 * GUARD_SLACK) if guard else None,
+                record=(pre[2], pre[3], 2.0 * (GUARD_SLACK + GUARD_GROWTH)) if guard else None,
                 grid=grid,
             )
             V[:] = res.V_new
@@ -1042,9 +1046,10 @@ class Simulation:
         ``cover`` there, the recorded pairs of non-neighbours, their counts), ``touched`` (by
         pre-remesh index): the vertices whose faces remeshing changed.  Class C of
         :mod:`cabbage.collision.crossing` takes its pairs from the scan's record, which holds
-        every pair within ``half + cover`` plus 4 ``GUARD_SLACK`` at the scan.  A pair within
-        ``half + cover`` now was within that then unless one of its vertices moved more than
-        ``GUARD_SLACK`` since, or its ``half`` or ``cover`` grew by more: such a vertex, and one
+        every pair within ``half + cover`` plus 2 (``GUARD_SLACK + GUARD_GROWTH``) at the scan.
+        A pair within ``half + cover`` now was within that then unless one of its vertices moved
+        more than ``GUARD_SLACK`` since, or its ``half`` or ``cover`` grew by more than
+        ``GUARD_GROWTH``: such a vertex, and one
         whose faces remeshing changed or whose record was full, searches for its close faces
         itself.
         """
@@ -1061,7 +1066,7 @@ class Simulation:
             rec = np.zeros((0, 0), dtype=np.int64)
             nrec = np.zeros(0, dtype=np.int64)
         risky, pairs = _guard_pairs(V1, m.vid[:n], x_pre, ids_pre, half0, cover0, half1,
-                                    cover1, touched, rec, nrec, GUARD_SLACK)
+                                    cover1, touched, rec, nrec, GUARD_SLACK, GUARD_GROWTH)
         return crossing_faces(V1, F1, m.O, m.vcorner, m.valence, pairs=pairs,
                               query=np.flatnonzero(risky), tables=tables)
 
@@ -1179,14 +1184,14 @@ def _fold_revert(V0, V, E, EO, limit, flag, moved, touched, round_id):  # pragma
 
 @njit(cache=True)
 def _guard_pairs(V1, ids, x_pre, ids_pre, half0, cover0, half1, cover1, touched, rec, nrec,
-                 slack):  # fmt: skip
+                 slack, growth):  # fmt: skip
     # pragma: no cover - compiled
     """The crossing guard's class C input (see ``Simulation._crossing_check``).
 
     ``risky`` (n,): the vertices that search for their close faces themselves -- moved by
     more than ``slack`` since the scan at ``x_pre`` (ids ``ids_pre``; remeshing only removes
     vertices), their faces changed by remeshing (``touched``, by scan index), ``half`` or
-    ``cover`` grown by more than ``slack``, or their record full; all of them when there was no
+    ``cover`` grown by more than ``growth``, or their record full; all of them when there was no
     scan (``rec`` with no rows).  ``pairs`` (k, 2): the recorded pairs, both ends still there,
     in current indices, row by row of the record.
     """
@@ -1212,7 +1217,7 @@ def _guard_pairs(V1, ids, x_pre, ids_pre, half0, cover0, half1, cover1, touched,
         dy = V1[i, 1] - x_pre[b, 1]
         dz = V1[i, 2] - x_pre[b, 2]
         risky[i] = (not scanned or dx * dx + dy * dy + dz * dz > s2 or touched[b]
-                    or half1[i] - half0[b] > slack or cover1[i] - cover0[b] > slack
+                    or half1[i] - half0[b] > growth or cover1[i] - cover0[b] > growth
                     or nrec[b] > room)
     k = 0
     if scanned:
