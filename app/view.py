@@ -7,14 +7,14 @@ bindings survive):
 * ``/cabbage/picked``  the user's picked sources, larger and red.
 
 The GLB is what crosses the network every frame, so it is small: positions quantised to 16 bits
-(glTF's ``KHR_mesh_quantization``, the node's scale and offset restore them), the colour as an
-8-bit index into a 256-texel colormap texture, 16-bit triangle indices below 65,535 vertices,
-no normals (the viewer computes them from the faces), and the boundary edges as a line
-primitive indexing the same vertices (orange where the boundary is a growth source, grey
-where it is not).  About 19 bytes per vertex before viser's zstd, against 52 for float
-positions, normals and RGBA colours.  Growth sources always are boundary vertices (modes
-``boundary`` and ``both``) or picked ones, so the boundary's colour and the red dots show them
-all.
+(glTF's ``KHR_mesh_quantization``, the node's scale and offset restore them), the colour as
+8-bit linear-light RGB vertex colours (no texture: the viewer would show no surface until its
+image had decoded), 16-bit triangle indices below 65,535 vertices, no normals (the viewer
+computes them from the faces), and the boundary edges as a line primitive indexing the same
+vertices (orange where the boundary is a growth source, grey where it is not).  About 22 bytes
+per vertex before viser's zstd, against 52 for float positions, normals and RGBA colours.
+Growth sources always are boundary vertices (modes ``boundary`` and ``both``) or picked
+ones, so the boundary's colour and the red dots show them all.
 
 The browser shades by winding.  The engine keeps the winding of its input through splits,
 flips and collapses, so a consistently wound start stays consistent and the faces go out as
@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import io
 import json
 import struct
 
@@ -48,7 +47,7 @@ __all__ = [
     "MeshView",
     "apply_colormap",
     "build_frame",
-    "colormap_png",
+    "colormap_bytes",
     "colour_index",
     "colour_values",
     "display_glb",
@@ -656,17 +655,22 @@ def colour_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=8)
-def colormap_png(colouring: str) -> bytes:
-    """The colouring's colormap as a 256 x 1 sRGB PNG (texel ``i`` is index ``i``)."""
-    from PIL import Image
-
+def colormap_bytes(colouring: str) -> np.ndarray:
+    """The colouring's colormap as 256 sRGB bytes (row ``i`` is index ``i``), (256, 3) uint8."""
     anchors = COLOURINGS[colouring].anchors
     x = np.linspace(0.0, 1.0, 256)
     pos = np.linspace(0.0, 1.0, len(anchors))
     rgb = np.stack([np.interp(x, pos, anchors[:, k]) for k in range(3)], axis=-1)
-    buf = io.BytesIO()
-    Image.fromarray(np.rint(rgb).astype(np.uint8)[None]).save(buf, format="PNG")
-    return buf.getvalue()
+    out = np.rint(rgb).astype(np.uint8)
+    out.flags.writeable = False
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _linear_colormap(colouring: str) -> np.ndarray:
+    out = _SRGB_TO_LINEAR[colormap_bytes(colouring)]  # glTF vertex colours are linear
+    out.flags.writeable = False
+    return out
 
 
 #: Largest quantised coordinate (int16, symmetric so that -1 and 1 are exact).
@@ -706,7 +710,7 @@ def display_glb(
     lines: np.ndarray | None = None, line_rgb: tuple[int, int, int] = (255, 120, 30),
     bbox: np.ndarray | None = None,
 ) -> bytes:
-    """The compact GLB the browser shows: quantised positions, colormap index, optional lines.
+    """The compact GLB the browser shows: quantised positions, vertex colours, optional lines.
 
     Parameters
     ----------
@@ -717,7 +721,8 @@ def display_glb(
     index : (n,) uint8 array
         Each vertex's position in the colouring's colormap (:func:`colour_index`).
     colouring : str
-        A key of :data:`COLOURINGS`: the 256 x 1 texture embedded (:func:`colormap_png`).
+        A key of :data:`COLOURINGS`: the colormap (:func:`colormap_bytes`) that turns the
+        index into each vertex's colour.
     lines : (b, 2) int array, optional
         Edges drawn as a line primitive over the same vertices, in ``line_rgb``.
     bbox : (2, 3) array, optional
@@ -727,32 +732,36 @@ def display_glb(
     -------
     bytes
         A glTF 2.0 binary that requires ``KHR_mesh_quantization``: one interleaved vertex
-        buffer (int16 x, y, z normalised, then uint8 u, v normalised; 8 bytes a vertex), the
-        node's translation and uniform scale undoing the quantisation.
+        buffer (int16 x, y, z normalised, then the linear-light colour as uint8 r, g, b
+        normalised and a pad byte; 10 bytes a vertex), the node's translation and uniform
+        scale undoing the quantisation.  No texture: three.js loads a glTF's textures
+        asynchronously, and the viewer drops the old mesh when a new GLB arrives, so with a
+        colormap texture the surface was missing from every render until the image had
+        decoded: in headless Chromium (software WebGL) nine renders in ten of a streaming tab
+        were empty and most frames were never drawn.  Vertex colours parse without waiting.
     """
     q, centre, scale = quantise_positions(V, bbox)
     n = len(q)
     index = np.asarray(index, dtype=np.uint8)
     if index.shape != (n,):
         raise ValueError("display_glb: index must have one entry per vertex")
-    inter = np.empty((n, 4), dtype=np.int16)
+    inter = np.zeros((n, 5), dtype=np.int16)
     inter[:, :3] = q
-    inter[:, 3] = index  # little-endian: bytes (u, v) = (index, 0)
+    rgb = inter.view(np.uint8)[:, 6:9]
+    rgb[:] = _linear_colormap(colouring)[index]
     small = n < 65535
     itype, icode = (np.uint16, 5123) if small else (np.uint32, 5125)
     tri = np.ascontiguousarray(F, dtype=itype)
     blobs = [tri.tobytes(), inter.tobytes()]
-    png = colormap_png(colouring)
     has_lines = lines is not None and len(lines) > 0
     if has_lines:
         blobs.append(np.ascontiguousarray(lines, dtype=itype).tobytes())
-    blobs.append(png)
     views = []
     offset = 0
     for i, blob in enumerate(blobs):
         view = {"buffer": 0, "byteOffset": offset, "byteLength": len(blob)}
         if i == 1:
-            view.update(target=34962, byteStride=8)
+            view.update(target=34962, byteStride=10)
         elif i == 0 or (has_lines and i == 2):
             view["target"] = 34963
         views.append(view)
@@ -765,13 +774,12 @@ def display_glb(
         {"bufferView": 1, "byteOffset": 0, "componentType": 5122, "normalized": True,
          "count": n, "type": "VEC3", "min": qmin, "max": qmax},
         {"bufferView": 1, "byteOffset": 6, "componentType": 5121, "normalized": True,
-         "count": n, "type": "VEC2"},
+         "count": n, "type": "VEC3"},
     ]
-    primitives = [{"attributes": {"POSITION": 1, "TEXCOORD_0": 2}, "indices": 0,
+    primitives = [{"attributes": {"POSITION": 1, "COLOR_0": 2}, "indices": 0,
                    "material": 0, "mode": 4}]
     materials = [{
-        "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0,
-                                 "roughnessFactor": 0.8},
+        "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": 0.8},
         "doubleSided": True,
     }]
     if has_lines:
@@ -792,9 +800,6 @@ def display_glb(
                    "scale": [scale, scale, scale]}],
         "meshes": [{"primitives": primitives}],
         "materials": materials,
-        "textures": [{"source": 0, "sampler": 0}],
-        "samplers": [{"magFilter": 9729, "minFilter": 9729, "wrapS": 33071, "wrapT": 33071}],
-        "images": [{"bufferView": len(blobs) - 1, "mimeType": "image/png"}],
         "accessors": accessors,
         "bufferViews": views,
         "buffers": [{"byteLength": offset}],

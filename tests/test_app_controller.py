@@ -18,6 +18,7 @@ from cabbage.app.view import (
     COLOURINGS,
     apply_colormap,
     build_frame,
+    colormap_bytes,
     colour_index,
     colour_values,
     display_mesh,
@@ -413,7 +414,7 @@ def test_colour_values_ranges():
 
 
 def _read_display_glb(data: bytes) -> dict:
-    """Decode the app's compact GLB independently: dequantised positions, colour index,
+    """Decode the app's compact GLB independently: dequantised positions, vertex colours,
     triangles and boundary lines."""
     import json
 
@@ -421,6 +422,9 @@ def _read_display_glb(data: bytes) -> dict:
     n_json = struct.unpack("<I", data[12:16])[0]
     gltf = json.loads(data[20 : 20 + n_json])
     assert gltf["extensionsRequired"] == ["KHR_mesh_quantization"]
+    # nothing three.js loads asynchronously (a texture's image): the viewer drops the old mesh
+    # when a GLB arrives and shows nothing until the new one is parsed
+    assert not {"images", "textures"} & gltf.keys()
     binary = data[20 + n_json + 8 :]
     types = {5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32}
 
@@ -451,7 +455,7 @@ def _read_display_glb(data: bytes) -> dict:
     q = raw.astype(np.float64) / 32767.0
     out = {
         "V": np.asarray(node["translation"]) + q * np.asarray(node["scale"]),
-        "index": read(prims[0]["attributes"]["TEXCOORD_0"], 2)[:, 0],
+        "rgb": read(prims[0]["attributes"]["COLOR_0"], 3),
         "F": read(prims[0]["indices"], 1).reshape(-1, 3),
         "lines": read(prims[1]["indices"], 1).reshape(-1, 2) if len(prims) > 1 else None,
         "scale": float(node["scale"][0]),
@@ -474,9 +478,15 @@ def test_frame_of_a_real_snapshot(paused):
     # positions to 16 bits of the largest extent, faces as the engine's triangles re-wound
     assert np.abs(g["V"] - s.V).max() <= g["scale"] / 32767.0
     np.testing.assert_array_equal(np.sort(g["F"], axis=1), np.sort(s.F, axis=1))
-    np.testing.assert_array_equal(g["index"], colour_index(s.growth, 0.0, 1.0))
+    # the colormap at each vertex's index, in linear light (glTF vertex colours)
+    lut = colormap_bytes("growth factor")
+    ends = COLOURINGS["growth factor"].anchors[[0, -1]]
+    np.testing.assert_array_equal(lut[[0, 255]], ends)
+    srgb = lut[colour_index(s.growth, 0.0, 1.0)]
+    np.testing.assert_array_equal(g["rgb"], srgb_to_linear(
+        np.column_stack([srgb, np.full(len(srgb), 255, np.uint8)]))[:, :3])
     np.testing.assert_array_equal(g["lines"], s.boundary_edges)
-    assert len(fr.glb) < 22 * s.n_vertices  # compact: quantised, 8-bit colours, no normals
+    assert len(fr.glb) < 24 * s.n_vertices  # compact: quantised, 8-bit colours, no normals
     assert _read_display_glb(build_frame(s, boundary=False).glb)["lines"] is None
     series = PlotSeries(max_points=4)
     for step in range(10):
