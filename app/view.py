@@ -11,8 +11,9 @@ The GLB is what crosses the network every frame, so it is small: positions quant
 8-bit linear-light RGB vertex colours (no texture: the viewer would show no surface until its
 image had decoded), 16-bit triangle indices below 65,535 vertices, no normals (the viewer
 computes them from the faces), and the boundary edges as a line primitive indexing the same
-vertices (orange where the boundary is a growth source, grey where it is not).  About 22 bytes
-per vertex before viser's zstd, against 52 for float positions, normals and RGBA colours.
+vertices (orange where the boundary is a growth source, grey where it is not).  About 24 bytes
+per vertex before viser's zstd (16.5 after it on a grown 30k form), against 52 for float
+positions, normals and RGBA colours.
 Growth sources always are boundary vertices (modes ``boundary`` and ``both``) or picked
 ones, so the boundary's colour and the red dots show them all.
 
@@ -732,9 +733,10 @@ def display_glb(
     -------
     bytes
         A glTF 2.0 binary that requires ``KHR_mesh_quantization``: one interleaved vertex
-        buffer (int16 x, y, z normalised, then the linear-light colour as uint8 r, g, b
-        normalised and a pad byte; 10 bytes a vertex), the node's translation and uniform
-        scale undoing the quantisation.  No texture: three.js loads a glTF's textures
+        buffer (int16 x, y, z normalised and two pad bytes, then the linear-light colour as
+        uint8 r, g, b normalised and a pad byte: 12 bytes a vertex, every attribute on a 4-byte
+        boundary as glTF requires), the node's translation and uniform scale undoing the
+        quantisation.  No texture: three.js loads a glTF's textures
         asynchronously, and the viewer drops the old mesh when a new GLB arrives, so with a
         colormap texture the surface was missing from every render until the image had
         decoded: in headless Chromium (software WebGL) nine renders in ten of a streaming tab
@@ -745,9 +747,9 @@ def display_glb(
     index = np.asarray(index, dtype=np.uint8)
     if index.shape != (n,):
         raise ValueError("display_glb: index must have one entry per vertex")
-    inter = np.zeros((n, 5), dtype=np.int16)
+    inter = np.zeros((n, 6), dtype=np.int16)
     inter[:, :3] = q
-    rgb = inter.view(np.uint8)[:, 6:9]
+    rgb = inter.view(np.uint8)[:, 8:11]
     rgb[:] = _linear_colormap(colouring)[index]
     small = n < 65535
     itype, icode = (np.uint16, 5123) if small else (np.uint32, 5125)
@@ -761,7 +763,7 @@ def display_glb(
     for i, blob in enumerate(blobs):
         view = {"buffer": 0, "byteOffset": offset, "byteLength": len(blob)}
         if i == 1:
-            view.update(target=34962, byteStride=10)
+            view.update(target=34962, byteStride=12)
         elif i == 0 or (has_lines and i == 2):
             view["target"] = 34963
         views.append(view)
@@ -773,7 +775,7 @@ def display_glb(
         {"bufferView": 0, "componentType": icode, "count": int(tri.size), "type": "SCALAR"},
         {"bufferView": 1, "byteOffset": 0, "componentType": 5122, "normalized": True,
          "count": n, "type": "VEC3", "min": qmin, "max": qmax},
-        {"bufferView": 1, "byteOffset": 6, "componentType": 5121, "normalized": True,
+        {"bufferView": 1, "byteOffset": 8, "componentType": 5121, "normalized": True,
          "count": n, "type": "VEC3"},
     ]
     primitives = [{"attributes": {"POSITION": 1, "COLOR_0": 2}, "indices": 0,

@@ -427,6 +427,12 @@ def _read_display_glb(data: bytes) -> dict:
     assert not {"images", "textures"} & gltf.keys()
     binary = data[20 + n_json + 8 :]
     types = {5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32}
+    # glTF: every vertex attribute's elements start on a 4-byte boundary in their view
+    for prim in gltf["meshes"][0]["primitives"]:
+        for i in prim["attributes"].values():
+            acc = gltf["accessors"][i]
+            assert acc.get("byteOffset", 0) % 4 == 0
+            assert gltf["bufferViews"][acc["bufferView"]].get("byteStride", 4) % 4 == 0
 
     def read(i, width):
         acc = gltf["accessors"][i]
@@ -486,7 +492,8 @@ def test_frame_of_a_real_snapshot(paused):
     np.testing.assert_array_equal(g["rgb"], srgb_to_linear(
         np.column_stack([srgb, np.full(len(srgb), 255, np.uint8)]))[:, :3])
     np.testing.assert_array_equal(g["lines"], s.boundary_edges)
-    assert len(fr.glb) < 24 * s.n_vertices  # compact: quantised, 8-bit colours, no normals
+    # compact: 12 bytes a vertex (16-bit positions, 8-bit colours, no normals), 16-bit faces
+    assert len(fr.glb) < 26 * s.n_vertices
     assert _read_display_glb(build_frame(s, boundary=False).glb)["lines"] is None
     series = PlotSeries(max_points=4)
     for step in range(10):
