@@ -24,6 +24,9 @@ Printed per size, client and tab count:
 * ``ratio``    -- the two divided (the issue asks >= 0.70 with one tab);
 * ``fps``      -- frames per second each tab took in (acknowledged after its message queue
   applied them), the slowest tab (the issue asks >= 10 at 30k);
+* ``drawn``    -- frames per second the slowest Chromium tab drew: WebGL renders that drew the
+  surface with another triangle count than the render of it before (the form grows every
+  step, and viser's viewer renders one frame several times), counted in the page;
 * ``B/vtx``    -- bytes the server sent the slowest tab per frame and per vertex, counted on
   the TCP connection by the proxy (everything: mesh, markers, status, panel; the issue asks
   < 25);
@@ -256,6 +259,9 @@ class _ProtocolPage:
     def evaluate(self, script: str) -> str:
         return ""  # no page text: the status line is read from the real browser only
 
+    def add_init_script(self, script: str) -> None:
+        pass  # draws nothing
+
     def close(self) -> None:
         if self.tab is not None:
             self.tab.close()
@@ -296,6 +302,40 @@ def _wait(cond, timeout: float, what: str, poll: float = 0.05):
     raise RuntimeError(f"timed out waiting for {what}")
 
 
+#: In the page: per WebGL render (a ``clear`` starts one), its time and the largest index count
+#: drawn in it -- the surface's triangles; viser's background plane draws 6.
+_COUNT_RENDERS = """(() => {
+    window.__renders = [];
+    let largest = 0;
+    for (const C of [WebGLRenderingContext, WebGL2RenderingContext]) {
+        const clear = C.prototype.clear, draw = C.prototype.drawElements;
+        C.prototype.clear = function (mask) {
+            window.__renders.push([performance.now(), largest]);
+            largest = 0;
+            return clear.call(this, mask);
+        };
+        C.prototype.drawElements = function (mode, count, type, offset) {
+            largest = Math.max(largest, count);
+            return draw.call(this, mode, count, type, offset);
+        };
+    }
+})();"""
+
+
+def _drawn_times(page) -> list[float]:
+    """Monotonic times at which a Chromium page drew a new frame of the surface (a render
+    whose surface differs in triangle count from the surface render before it)."""
+    clock = page.evaluate("() => performance.now()")
+    offset = time.monotonic() - 1e-3 * clock if clock else 0.0
+    renders = page.evaluate("() => window.__renders") or []
+    out, last = [], None
+    for t, count in renders:
+        if count > 6 and count != last:
+            out.append(offset + 1e-3 * t)
+            last = count
+    return out
+
+
 def _dom_step(page) -> int | None:
     m = STATUS.search(page.evaluate("() => document.body.innerText"))
     return int(m.group(1).replace(",", "")) if m else None
@@ -314,6 +354,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
     try:
         for _ in range(n_tabs):
             page = browser.new_page(viewport=VIEWPORT)
+            page.add_init_script(_COUNT_RENDERS)
             page.goto(f"http://127.0.0.1:{proxy.port}")
             pages.append(page)
         _wait(lambda: len(app.tabs) == n_tabs and all(t.snapshot is not None
@@ -367,6 +408,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
         cpu1 = cpu_seconds()
         t_cpu1 = time.monotonic()
         bytes1 = proxy.total()
+        drawn_times = [_drawn_times(page) for page in pages]
     finally:
         for page in pages:
             page.close()
@@ -397,6 +439,8 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
             if step in timeline and newer and min(newer) < t:
                 dom_ages.append(t - timeline[step])
     slowest = int(np.argmin([p["fps"] for p in per_tab])) if per_tab else 0
+    drawn = [sum(1 for t in ts if any(t0 <= t <= t1 for t0, t1, _, _ in windows)) / duration
+             for ts in drawn_times if ts]
     all_ages = [a for p in per_tab for a in p["ages"]]
     frames = sum(p["frames"] for p in per_tab)
     taken = sum(p["taken"] for p in per_tab)
@@ -408,6 +452,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
         "fps": per_tab[slowest]["fps"] if per_tab else float("nan"),
         "browser_ms": 1e3 * cpu["chromium"] * wall / taken if taken else float("nan"),
         "fps_all": [p["fps"] for p in per_tab],
+        "drawn": min(drawn) if drawn else float("nan"),
         "bytes_frame": sum(sent) / taken if taken else float("nan"),
         "vertices": float(np.mean(sizes)),
         "lag_max": max(all_ages) if all_ages else float("nan"),
@@ -440,7 +485,8 @@ def main() -> None:
           f"{VIEWPORT['width']}x{VIEWPORT['height']} (software WebGL); view frames/s "
           f"{args.view_fps:g}")
     print(f"{'vertices':>9} {'client':>8} {'tabs':>4} | {'alone':>6} {'steps/s':>7} {'ratio':>5} | "
-          f"{'fps':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} {'dom':>5} | "
+          f"{'fps':>5} {'drawn':>5} {'B/frame':>9} {'B/vtx':>6} | {'lag max':>7} {'p95':>5} "
+          f"{'dom':>5} | "
           f"{'build':>6} {'browser':>7} | cpu: engine server chromium others")
     warm = Scene().build()  # compile (or load) every kernel before timing anything
     for _ in range(3):
@@ -476,7 +522,7 @@ def main() -> None:
                     label = client if n_tabs else "none"
                     print(f"{r['vertices']:>9,.0f} {label:>8} {n_tabs:>4} | {alone:>6.1f} "
                           f"{r['steps/s']:>7.1f} {r['steps/s'] / alone:>5.2f} | "
-                          f"{r['fps']:>5.1f} {r['bytes_frame']:>9,.0f} "
+                          f"{r['fps']:>5.1f} {r['drawn']:>5.1f} {r['bytes_frame']:>9,.0f} "
                           f"{r['bytes_frame'] / r['vertices']:>6.1f} | {r['lag_max']:>7.2f} "
                           f"{r['lag_p95']:>5.2f} {r['dom_lag_max']:>5.2f} | "
                           f"{1e3 * float(np.median(build)):>6.1f} {r['browser_ms']:>7.0f} | "
