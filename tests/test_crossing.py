@@ -8,7 +8,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cabbage.collision.crossing import crossing_faces, fan_tables, pair_radii
+from cabbage.collision.crossing import _exact_stage, crossing_faces, fan_tables, pair_radii
 from cabbage.intersect import self_intersecting_faces
 from cabbage.mesh.adjacency import csr_one_ring, edge_table
 from cabbage.mesh.shapes import make_shape
@@ -210,3 +210,31 @@ def test_a_fan_folded_onto_itself_is_found():
     assert ref.any() and np.array_equal(rep.faces, ref)
     assert rep.uncertified_fans >= 1
     assert not _check(V, F).faces.any()
+
+
+def test_a_fan_wound_twice_round_is_tested_pair_by_pair():
+    # 16 wedges that turn twice round the centre, one turn sinking and the next rising, so
+    # the two turns cut through each other: class A fails and every one of the fan's 120 face
+    # pairs goes to the exact stage (more than its first guess of room, so it counts again)
+    k = 16
+    ang = 4 * np.pi * np.arange(k) / k
+    t = np.arange(k) % (k // 2) / (k // 2)
+    z = np.where(np.arange(k) < k // 2, 0.3 - 0.6 * t, -0.3 + 0.6 * t)
+    r = np.where(np.arange(k) < k // 2, 1.0, 0.8)
+    V = np.vstack([[0, 0, 0], np.stack([r * np.cos(ang), r * np.sin(ang), z], 1)])
+    F = np.array([[0, i + 1, (i + 1) % k + 1] for i in range(k)])
+    rep = _check(V, F)
+    ref = self_intersecting_faces(V, F)
+    assert ref.any() and np.array_equal(rep.faces, ref)
+    assert rep.uncertified_fans >= 1 and rep.exact_tests >= k * (k - 1) // 2
+    # the exact stage with too little room at first lists the pairs again: the same answer
+    m = _mesh(V, F)
+    t = fan_tables(m.F[: m.nf], m.O, m.vcorner, m.valence, m.nv, m.V[: m.nv])
+    none = np.zeros((0, 16), dtype=np.int64)
+    args = (m.V[: m.nv], m.F[: m.nf], t[0], t[1], t[2], t[3], t[5], t[6], none, none,
+            np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64),
+            np.zeros(0, dtype=np.int64))
+    mark, pairs, tests = _exact_stage(*args)
+    mark1, pairs1, tests1 = _exact_stage(*args, room=1)
+    assert tests == tests1 >= k * (k - 1) // 2 and np.array_equal(mark, mark1)
+    assert np.array_equal(pairs, pairs1) and np.array_equal(mark, ref)

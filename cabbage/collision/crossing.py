@@ -938,18 +938,19 @@ def _exact_tests(V, F, todo, apart):  # pragma: no cover - compiled
 
 
 def _exact_stage(V, F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
-                 extra_f):  # fmt: skip
+                 extra_f, room=None):  # fmt: skip
     """The exact tests of what the certificates left: (mark, crossing pairs, number of tests).
 
     The pairs are listed first, the float separating-axis filter runs on them in parallel, and
     the exact predicates on the rest, in the listed order (the result does not depend on the
-    number of threads)."""
+    number of threads).  ``room``: pairs to make room for at first (default: a generous guess
+    from the counts; when they do not fit they are counted and listed again)."""
     args = (F, ptr, ring, fans, nface, bad_fan, bad_half, cand, cand_v, ncand, extra_v,
             extra_f)
-    # room for the usual number (counted again when it does not fit)
-    guess = (64 * int(np.count_nonzero(bad_fan)) + 16 * int(np.count_nonzero(bad_half))
-             + 16 * (int(ncand.sum()) + int(extra_f.shape[0])))
-    todo = np.empty((guess, 2), dtype=np.int64)
+    if room is None:
+        room = (64 * int(np.count_nonzero(bad_fan)) + 16 * int(np.count_nonzero(bad_half))
+                + 16 * (int(ncand.sum()) + int(extra_f.shape[0])))
+    todo = np.empty((room, 2), dtype=np.int64)
     k = _exact_pairs(*args, todo)
     if k > todo.shape[0]:
         todo = np.empty((k, 2), dtype=np.int64)
