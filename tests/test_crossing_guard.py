@@ -241,3 +241,53 @@ def test_a_start_that_already_crosses_is_refused():
     sim = Simulation.from_arrays(V, F, params=Params(crossing_guard=False))  # allowed off
     with pytest.raises(ParameterError, match="crossing faces"):
         sim.set_params(crossing_guard=True)
+
+
+def _guard_pairs_reference(V1, ids, x_pre, ids_pre, half0, cover0, half1, cover1, touched, rec,
+                           nrec, slack, growth):
+    """The crossing guard's class C input, the slow obvious way (numpy masks)."""
+    where = np.full(int(max(ids_pre.max(initial=0), ids.max(initial=0))) + 1, -1)
+    where[ids_pre] = np.arange(len(ids_pre))
+    before = where[ids]
+    delta = np.linalg.norm(V1 - x_pre[before], axis=1)
+    risky = ((delta > slack) | touched[before] | (half1 - half0[before] > growth)
+             | (cover1 - cover0[before] > growth) | (nrec[before] > rec.shape[1]))
+    now = np.full(len(ids_pre), -1)
+    now[before] = np.arange(len(ids))
+    room = np.arange(rec.shape[1])[None, :] < np.minimum(nrec, rec.shape[1])[:, None]
+    rows, cols = np.nonzero(room)
+    x, y = now[rows], now[rec[rows, cols]]
+    keep = (x >= 0) & (y >= 0)
+    return risky, np.stack([x[keep], y[keep]], axis=1)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_guard_pair_list_matches_a_slow_reference(seed):
+    # a scan of n0 vertices, some removed by remeshing and the rest renumbered, positions,
+    # radii and records at random; the kernel and the numpy reference agree exactly
+    rng = np.random.default_rng(seed)
+    n0, room = 200, 6
+    ids_pre = rng.permutation(400)[:n0]
+    alive = rng.random(n0) > 0.2
+    ids = rng.permutation(ids_pre[alive])
+    x_pre = rng.random((n0, 3))
+    where = {int(i): k for k, i in enumerate(ids_pre)}
+    back = np.array([where[int(i)] for i in ids])
+    V1 = x_pre[back] + rng.normal(scale=0.02, size=(len(ids), 3))
+    half0, cover0 = rng.random(n0), rng.random(n0)
+    half1 = half0[back] + rng.normal(scale=0.01, size=len(ids))
+    cover1 = cover0[back] + rng.normal(scale=0.01, size=len(ids))
+    touched = rng.random(n0) < 0.1
+    nrec = rng.integers(0, room + 3, n0)
+    rec = rng.integers(0, n0, (n0, room))
+    args = (V1, ids, x_pre, ids_pre, half0, cover0, half1, cover1, touched, rec, nrec,
+            simulation.GUARD_SLACK, simulation.GUARD_GROWTH)
+    risky, pairs = simulation._guard_pairs(*args)
+    risky_ref, pairs_ref = _guard_pairs_reference(*args)
+    assert risky.any() and not risky.all() and len(pairs)
+    np.testing.assert_array_equal(risky, risky_ref)
+    np.testing.assert_array_equal(pairs, pairs_ref)
+    # no scan (no record): every vertex searches, no pairs
+    none = (np.zeros((0, 0), dtype=np.int64), np.zeros(0, dtype=np.int64))
+    risky, pairs = simulation._guard_pairs(*args[:9], *none, *args[11:])
+    assert risky.all() and pairs.shape == (0, 2)
