@@ -42,10 +42,12 @@ from cabbage.mesh.adjacency import csr_vertex_faces, vertex_normals
 from cabbage.metrics import face_quality
 
 __all__ = [
+    "BACKGROUND_INDICES",
     "COLOURINGS",
     "Colouring",
     "Frame",
     "MeshView",
+    "RENDER_PROBE_JS",
     "apply_colormap",
     "build_frame",
     "colormap_bytes",
@@ -658,11 +660,8 @@ def colour_index(values: np.ndarray, lo: float, hi: float) -> np.ndarray:
 @functools.lru_cache(maxsize=8)
 def colormap_bytes(colouring: str) -> np.ndarray:
     """The colouring's colormap as 256 sRGB bytes (row ``i`` is index ``i``), (256, 3) uint8."""
-    anchors = COLOURINGS[colouring].anchors
-    x = np.linspace(0.0, 1.0, 256)
-    pos = np.linspace(0.0, 1.0, len(anchors))
-    rgb = np.stack([np.interp(x, pos, anchors[:, k]) for k in range(3)], axis=-1)
-    out = np.rint(rgb).astype(np.uint8)
+    out = apply_colormap(np.linspace(0.0, 1.0, 256), 0.0, 1.0,
+                         COLOURINGS[colouring].anchors)[:, :3]
     out.flags.writeable = False
     return out
 
@@ -909,6 +908,30 @@ def build_frame(snapshot, colouring: str = "growth factor", boundary: bool = Tru
 
 
 _EMPTY_POINTS = np.zeros((1, 3), dtype=np.float32)
+
+#: A page script for tests and benchmarks (``page.add_init_script``): records in
+#: ``window.__renders``, per WebGL render of the viewer (a ``clear`` starts one), the time
+#: (``performance.now()``, ms) and the largest index count drawn in the render before it --
+#: the surface's triangles; viser's background plane draws :data:`BACKGROUND_INDICES`.
+RENDER_PROBE_JS = """(() => {
+    window.__renders = [];
+    let largest = 0;
+    for (const C of [WebGLRenderingContext, WebGL2RenderingContext]) {
+        const clear = C.prototype.clear, draw = C.prototype.drawElements;
+        C.prototype.clear = function (mask) {
+            window.__renders.push([performance.now(), largest]);
+            largest = 0;
+            return clear.call(this, mask);
+        };
+        C.prototype.drawElements = function (mode, count, type, offset) {
+            largest = Math.max(largest, count);
+            return draw.call(this, mode, count, type, offset);
+        };
+    }
+})();"""
+#: Indices viser's background plane draws (two triangles): a render drawing no more drew no
+#: surface.
+BACKGROUND_INDICES = 6
 
 
 def configure_scene(scene) -> None:

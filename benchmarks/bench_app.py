@@ -59,7 +59,7 @@ from typing import Any
 
 import numpy as np
 from cabbage.app.main import App
-from cabbage.app.view import build_frame
+from cabbage.app.view import BACKGROUND_INDICES, RENDER_PROBE_JS, build_frame
 
 from cabbage.scene import Scene
 from cabbage.simulation import Simulation
@@ -302,26 +302,6 @@ def _wait(cond, timeout: float, what: str, poll: float = 0.05):
     raise RuntimeError(f"timed out waiting for {what}")
 
 
-#: In the page: per WebGL render (a ``clear`` starts one), its time and the largest index count
-#: drawn in it -- the surface's triangles; viser's background plane draws 6.
-_COUNT_RENDERS = """(() => {
-    window.__renders = [];
-    let largest = 0;
-    for (const C of [WebGLRenderingContext, WebGL2RenderingContext]) {
-        const clear = C.prototype.clear, draw = C.prototype.drawElements;
-        C.prototype.clear = function (mask) {
-            window.__renders.push([performance.now(), largest]);
-            largest = 0;
-            return clear.call(this, mask);
-        };
-        C.prototype.drawElements = function (mode, count, type, offset) {
-            largest = Math.max(largest, count);
-            return draw.call(this, mode, count, type, offset);
-        };
-    }
-})();"""
-
-
 def _drawn_times(page) -> list[float]:
     """Monotonic times at which a Chromium page drew a new frame of the surface (a render
     whose surface differs in triangle count from the surface render before it)."""
@@ -330,7 +310,7 @@ def _drawn_times(page) -> list[float]:
     renders = page.evaluate("() => window.__renders") or []
     out, last = [], None
     for t, count in renders:
-        if count > 6 and count != last:
+        if count > BACKGROUND_INDICES and count != last:
             out.append(offset + 1e-3 * t)
             last = count
     return out
@@ -354,7 +334,7 @@ def measure(app: App, browser, n: int, n_tabs: int, seconds: float) -> dict[str,
     try:
         for _ in range(n_tabs):
             page = browser.new_page(viewport=VIEWPORT)
-            page.add_init_script(_COUNT_RENDERS)
+            page.add_init_script(RENDER_PROBE_JS)
             page.goto(f"http://127.0.0.1:{proxy.port}")
             pages.append(page)
         _wait(lambda: len(app.tabs) == n_tabs and all(t.snapshot is not None

@@ -14,28 +14,11 @@ from __future__ import annotations
 import time
 
 import pytest
+from cabbage.app.view import BACKGROUND_INDICES as BACKGROUND
+from cabbage.app.view import RENDER_PROBE_JS
 from test_app_browser import VIEWPORT, _wait
 
 pytestmark = pytest.mark.browser
-
-#: per render (a ``clear`` starts one), the largest index count drawn in the render before it
-_COUNT_RENDERS = """(() => {
-    window.__renders = [];
-    let largest = 0;
-    for (const C of [WebGLRenderingContext, WebGL2RenderingContext]) {
-        const clear = C.prototype.clear, draw = C.prototype.drawElements;
-        C.prototype.clear = function (mask) {
-            window.__renders.push(largest);
-            largest = 0;
-            return clear.call(this, mask);
-        };
-        C.prototype.drawElements = function (mode, count, type, offset) {
-            largest = Math.max(largest, count);
-            return draw.call(this, mode, count, type, offset);
-        };
-    }
-})();"""
-BACKGROUND = 6  # the background plane's two triangles
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +33,9 @@ def app():
 def test_renders_of_a_streaming_tab_show_the_surface(app, browser):
     page = browser.new_page(viewport=VIEWPORT)
     try:
-        page.add_init_script(_COUNT_RENDERS)
+        page.add_init_script(RENDER_PROBE_JS)
         page.goto(app.url)
-        _wait(lambda: page.evaluate(f"window.__renders.some(c => c > {BACKGROUND})"), 120,
+        _wait(lambda: page.evaluate(f"window.__renders.some(r => r[1] > {BACKGROUND})"), 120,
               "the first render of the surface")
         _wait(lambda: app.tabs, 30, "the tab")
         tab = app.tabs[0]
@@ -67,7 +50,7 @@ def test_renders_of_a_streaming_tab_show_the_surface(app, browser):
     finally:
         page.close()
     frames = len(tab.ack_times) - taken
-    empty = sum(1 for c in renders if c <= BACKGROUND)
+    empty = sum(1 for _, c in renders if c <= BACKGROUND)
     assert frames >= 20 and len(renders) >= 10, "too few frames or renders to tell"
     # the viewer may catch a render between React's commit of a new GLB and the end of its
     # parse; with a part loaded asynchronously nine renders in ten were empty
