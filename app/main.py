@@ -65,7 +65,7 @@ from cabbage.errors import CabbageError, MeshError, ParameterError
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
-__all__ = ["App", "PlotSeries", "Tab", "load_uploaded_mesh", "read_uploaded_mesh",
+__all__ = ["App", "PlotSeries", "Settler", "Tab", "load_uploaded_mesh", "read_uploaded_mesh",
            "read_uploaded_scene"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
@@ -94,6 +94,75 @@ RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
 #: Upper bound of an uploaded file.
 UPLOAD_MAX_BYTES = 200_000_000
+#: A number typed into a box applies once it has stayed unchanged this long (seconds): the
+#: browser reports every keystroke, and "2000" typed into *memory (MB)* must not first apply
+#: 2 and 20 (which would thin the History out for good) or "50000" into *stop at* 5 (which
+#: pauses the run).  A slider's refused value (a keystroke on the way to a valid one) is
+#: reported and undone only after the same wait, if no other value came in the meantime.
+TYPING_SETTLE = 1.0
+
+
+class Settler:
+    """Runs the last of a burst of calls under one key, once none came for ``delay`` seconds.
+
+    ``later(key, fn)`` replaces a waiting call of the same key; ``flush()`` runs every waiting
+    call now (tests, and what a user's Enter would do); ``cancel()`` drops them (shutdown).
+    Calls run in a timer thread.
+    """
+
+    def __init__(self, delay: float) -> None:
+        self.delay = float(delay)
+        self._lock = threading.Lock()
+        self._waiting: dict[Any, tuple[threading.Timer, Callable[[], None]]] = {}
+
+    def later(self, key: Any, fn: Callable[[], None]) -> None:
+        """Run ``fn`` after ``delay`` seconds unless another call under ``key`` comes first."""
+        timer = threading.Timer(self.delay, self._fire, (key,))
+        timer.daemon = True
+        with self._lock:
+            old = self._waiting.pop(key, None)
+            self._waiting[key] = (timer, fn)
+        if old is not None:
+            old[0].cancel()
+        timer.start()
+
+    def _fire(self, key: Any) -> None:
+        with self._lock:
+            entry = self._waiting.get(key)
+            if entry is None or entry[0] is not threading.current_thread():
+                return  # replaced or flushed meanwhile
+            del self._waiting[key]
+        entry[1]()
+
+    def drop(self, key: Any) -> None:
+        """Forget the call waiting under ``key``, if any."""
+        with self._lock:
+            entry = self._waiting.pop(key, None)
+        if entry is not None:
+            entry[0].cancel()
+
+    def flush(self) -> None:
+        """Run every waiting call now, in this thread, in the order they were made."""
+        with self._lock:
+            entries = list(self._waiting.values())
+            self._waiting.clear()
+        for timer, fn in entries:
+            timer.cancel()
+            fn()
+
+    def cancel(self) -> None:
+        """Drop every waiting call."""
+        with self._lock:
+            entries = list(self._waiting.values())
+            self._waiting.clear()
+        for timer, _ in entries:
+            timer.cancel()
+
+    @property
+    def waiting(self) -> int:
+        """Calls waiting to run."""
+        with self._lock:
+            return len(self._waiting)
 
 
 def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray]:
@@ -535,6 +604,7 @@ class App:
         self._orient = True
         self._panel_time = -np.inf
         self._local = threading.local()  # marks panel values set by the app, not a user
+        self._settle = Settler(TYPING_SETTLE)
         self._library = scene_library()
         #: the panel's shape and seed when the current run started
         self._panel_start = (self.gui.shape.value, scene.shape_seed)
@@ -577,6 +647,7 @@ class App:
     def stop(self) -> None:
         """Stop the threads, the simulation and the server."""
         self._stop.set()
+        self._settle.cancel()
         self.controller.close()
         self._redraw.set()
         self._frames.wake()
@@ -925,7 +996,7 @@ class App:
         @g.max_vertices.on_update
         def _(ev) -> None:
             if self._by_user():
-                self._guarded(lambda: c.set_max_vertices(int(g.max_vertices.value)), ev)
+                self._typed("stop at", ev, lambda: self._apply_max_vertices(ev))
 
         for name, slider in g.params.items():
             slider.on_update(self._param_callback(name, slider))
@@ -965,8 +1036,8 @@ class App:
 
         @g.history_mb.on_update
         def _(ev) -> None:
-            self._guarded(lambda: c.set_history_bytes(int(float(g.history_mb.value) * 1e6)),
-                          ev)
+            if self._by_user():
+                self._typed("memory", ev, lambda: self._apply_history_mb(ev))
 
         @g.colouring.on_update
         def _(_ev) -> None:
@@ -1009,12 +1080,8 @@ class App:
 
         @g.cad_thickness.on_update
         def _(ev) -> None:
-            value = float(g.cad_thickness.value) or None
-            if self._by_user() and c.params.shell_thickness != value:
-                # a value too thick for the mesh is refused by the engine with a warning
-                if not self._guarded(lambda: c.set_params(shell_thickness=value), ev):
-                    with self._programmatic():
-                        g.cad_thickness.value = c.params.shell_thickness or 0.0
+            if self._by_user():
+                self._typed("shell thickness", ev, lambda: self._apply_thickness(ev))
 
         @g.record.on_update
         def _(_ev) -> None:
@@ -1023,6 +1090,38 @@ class App:
         @g.download_recording.on_click
         def _(ev) -> None:
             self._download_recording(ev.client)
+
+    def _typed(self, key: str, ev: Any, apply: Callable[[], None]) -> None:
+        """A number box changed: apply it once the typing has settled (:data:`TYPING_SETTLE`)."""
+        self._settle.later(key, apply)
+
+    def settle_typing(self) -> None:
+        """Apply the numbers typed into boxes now, without waiting for the typing to settle."""
+        self._settle.flush()
+
+    def _apply_max_vertices(self, ev: Any) -> None:
+        g, c = self.gui, self.controller
+        if not self._guarded(lambda: c.set_max_vertices(int(g.max_vertices.value)), ev):
+            with self._programmatic():  # refused: the box shows the limit in force
+                g.max_vertices.value = c.max_vertices
+
+    def _apply_history_mb(self, ev: Any) -> None:
+        g, c = self.gui, self.controller
+        if not self._guarded(lambda: c.set_history_bytes(int(float(g.history_mb.value) * 1e6)),
+                             ev):
+            info = c.history_info()
+            if info:
+                with self._programmatic():
+                    g.history_mb.value = round(info["budget"] / 1e6)
+
+    def _apply_thickness(self, ev: Any) -> None:
+        g, c = self.gui, self.controller
+        value = float(g.cad_thickness.value) or None
+        if c.params.shell_thickness != value:
+            # a value too thick for the mesh is refused by the engine with a warning
+            if not self._guarded(lambda: c.set_params(shell_thickness=value), ev):
+                with self._programmatic():
+                    g.cad_thickness.value = c.params.shell_thickness or 0.0
 
     def _guarded(self, fn: Callable[[], Any], ev: Any) -> bool:
         try:
@@ -1037,12 +1136,25 @@ class App:
             value = float(slider.value)
             if not self._by_user() or float(getattr(self.controller.params, name)) == value:
                 return  # the panel catching up with the engine, not the user
-            if not self._guarded(lambda: self.controller.set_params(
-                    undo_label=slider_label_of(name), **{name: value}), ev):
-                with self._programmatic():
-                    slider.value = float(getattr(self.controller.params, name))
+            try:
+                self.controller.set_params(undo_label=slider_label_of(name), **{name: value})
+            except CabbageError as err:
+                # maybe a keystroke on the way to a valid number ("0" of "0.45"): say so and
+                # undo it only if nothing else was typed meanwhile
+                text = str(err)
+                self._settle.later(("refused", name), lambda: self._refused(slider, name,
+                                                                            value, text, ev))
+                return
+            self._settle.drop(("refused", name))  # a valid value: no refusal to report
 
         return callback
+
+    def _refused(self, slider: Any, name: str, value: float, text: str, ev: Any) -> None:
+        if float(slider.value) != value:
+            return  # the user typed on
+        self._show_message("warning", text, client=getattr(ev, "client", None))
+        with self._programmatic():
+            slider.value = float(getattr(self.controller.params, name))
 
     # ------------------------------------------------------------------ picking
     def _tab_of(self, client: Any) -> Tab | None:

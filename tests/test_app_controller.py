@@ -612,6 +612,7 @@ def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
     app.gui.params["dt"].value = 0.02  # within its slider, fine alone...
     app.gui.params["stretch_stiffness"].max = 8.0
     app.gui.params["stretch_stiffness"].value = 8.0  # ...but 8 * 0.02 breaks the coupled limit
+    app.settle_typing()  # a refusal is reported once the typing settles
     assert "stretch_stiffness * dt" in app.gui.message.content
     assert app.gui.params["stretch_stiffness"].value == app.controller.params.stretch_stiffness
     assert app.controller.params.stretch_stiffness == 2.0
@@ -755,6 +756,7 @@ def test_shell_thickness_field_sets_the_growth_and_the_3dm(app, tmp_path):
 
     c = app.controller
     app.gui.cad_thickness.value = 0.01  # what a browser's number field does
+    app.settle_typing()
     assert c.params.shell_thickness == 0.01
     c.request_step()
     c.advance()
@@ -774,6 +776,7 @@ def test_shell_thickness_field_sets_the_growth_and_the_3dm(app, tmp_path):
     (tmp_path / "grown.ply").write_bytes(client.files[stem + ".ply"])
     assert read_mesh(tmp_path / "grown.ply").shell_thickness == 0.01
     app.gui.cad_thickness.value = 0.0  # off again
+    app.settle_typing()
     assert c.params.shell_thickness is None
 
 
@@ -946,3 +949,66 @@ def test_scene_uploads_are_validated_and_library_scenes_start_with_their_limits(
     assert c.label == "kale.toml" and c.max_vertices == kale.max_vertices == 15000
     assert c.sim.params == kale.params and c.sim.step_count >= 1
     assert len(c.history.branches) == 3  # the two runs before are still in the History
+
+
+def test_settler_runs_only_the_last_call_of_a_burst():
+    import threading
+
+    from cabbage.app.main import Settler
+
+    ran: list[int] = []
+    done = threading.Event()
+    s = Settler(0.05)
+    for i in range(5):
+        s.later("k", lambda i=i: (ran.append(i), done.set()))
+    assert s.waiting == 1
+    assert done.wait(5.0)
+    assert ran == [4] and s.waiting == 0
+    s.later("a", lambda: ran.append(10))
+    s.later("b", lambda: ran.append(11))
+    s.drop("a")
+    s.flush()  # runs what waits, at once
+    assert ran == [4, 11] and s.waiting == 0
+
+
+def test_numbers_typed_into_boxes_apply_only_once_the_typing_settles(app):
+    """A browser reports every keystroke: "2000" typed into memory (MB) must not first apply
+    2 (refused) and 20 (which would thin the History out for good), nor "50000" typed into
+    stop at first 5 (which pauses a growing run)."""
+    c, g = app.controller, app.gui
+    for _ in range(30):
+        c.request_step()
+        c.advance()
+    states = c.history_info()["states"]
+    budget = c.history_info()["budget"]
+    for typed in (2, 20, 200, 2000):
+        g.history_mb.value = typed
+    for typed in (5, 50, 500, 5000, 50000):
+        g.max_vertices.value = typed
+    c.advance()
+    assert c.history_info()["budget"] == budget and c.max_vertices == 30_000  # nothing yet
+    app.settle_typing()
+    c.advance()
+    info = c.history_info()
+    assert info["budget"] == 2000e6 and info["states"] == states
+    assert c.max_vertices == 50_000
+    assert "⚠️" not in g.message.content  # no refusal of the keystrokes on the way
+    # a final value that is out of range is refused and the box shows what is in force
+    g.history_mb.value = 5
+    app.settle_typing()
+    assert "at least 10 MB" in g.message.content and g.history_mb.value == 2000
+    assert c.history_info()["states"] == states
+
+
+def test_a_slider_refuses_only_the_value_the_typing_ends_on(app):
+    c, g = app.controller, app.gui
+    slider = g.params["cutoff"]
+    for typed in (0.0, 0.4, 0.45):  # "0", "0.4", "0.45": the first is out of range
+        slider.value = typed
+    app.settle_typing()
+    assert c.params.cutoff == 0.45 and slider.value == 0.45
+    assert "⚠️" not in g.message.content
+    slider.value = 0.0  # the user stops at an out-of-range value
+    assert c.params.cutoff == 0.45
+    app.settle_typing()
+    assert "cutoff" in g.message.content and slider.value == 0.45
