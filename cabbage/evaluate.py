@@ -29,6 +29,7 @@ reused by :mod:`cabbage.tradeoff`.
 from __future__ import annotations
 
 import csv
+import io
 import logging
 import math
 import os
@@ -44,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from cabbage.atomic import atomic_write_text
 from cabbage.errors import ParameterError
 from cabbage.mesh.shapes import SHAPES
 from cabbage.params import Params
@@ -534,19 +536,12 @@ def write_csv_atomic(path: str | os.PathLike[str], rows: Iterable[dict[str, Any]
     A reader (or an interrupted run) sees either the old file or the new one, never half.
     Missing keys become empty cells; keys not in ``columns`` are dropped.
     """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(columns)
-            for row in rows:
-                w.writerow([_cell(row.get(c)) for c in columns])
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    buf = io.StringIO(newline="")
+    w = csv.writer(buf)
+    w.writerow(columns)
+    for row in rows:
+        w.writerow([_cell(row.get(c)) for c in columns])
+    atomic_write_text(path, buf.getvalue())
 
 
 def _parse(text: str) -> Any:
@@ -962,10 +957,7 @@ def evaluate(
     }
     summary_path = out_dir / "summary.md"
     text = summary_markdown(rows, meta, method=specs[0].make_params().method)
-    fd, tmp = tempfile.mkstemp(prefix=".summary.", dir=out_dir)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, summary_path)
+    atomic_write_text(summary_path, text)
     written = plot_results(rows, out_dir) if plots else []
     return EvaluationResult(rows, summary, csv_path, summary_path, written, wall)
 

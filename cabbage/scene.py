@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,6 +39,7 @@ from typing import Any
 import numpy as np
 import tomli_w
 
+from cabbage.atomic import atomic_write_text
 from cabbage.errors import MeshError, ParameterError
 from cabbage.params import Params
 
@@ -127,7 +127,11 @@ class Scene:
             raise ParameterError(
                 f"unknown scene table {unknown[0]!r}; allowed: scene, params, picked, schedule"
             )
-        head = dict(data.get("scene", {}))
+        head = data.get("scene", {})
+        if not isinstance(head, dict):
+            raise ParameterError("[scene] must be a table of key = value (shape, mesh, "
+                                 f"max_vertices, ...), got {type(head).__name__} {head!r}")
+        head = dict(head)
         bad = sorted(set(head) - set(SCENE_KEYS) - {"mesh_vertices", "mesh_faces"})
         if bad:
             raise ParameterError(
@@ -188,6 +192,8 @@ class Scene:
             text = p.read_text(encoding="utf-8")
         except OSError as err:
             raise ParameterError(f"cannot read scene '{p}': {err.strerror or err}") from None
+        except UnicodeDecodeError:
+            raise ParameterError(f"scene '{p}' is not a text file (TOML in UTF-8)") from None
         return cls.from_toml(text, base_dir=p.resolve().parent)
 
     def save(self, path: str | os.PathLike[str]) -> None:
@@ -283,15 +289,5 @@ def _plain_event(e: dict[str, Any]) -> dict[str, Any]:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically: a temporary file beside it, then ``os.replace``."""
-    path = Path(path)
-    directory = path.resolve().parent
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """Write ``text`` to ``path`` atomically (:func:`cabbage.atomic.atomic_write_text`)."""
+    atomic_write_text(path, text)

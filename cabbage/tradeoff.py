@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import os
 import statistics
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -39,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from cabbage.atomic import atomic_write_text
 from cabbage.errors import ParameterError
 from cabbage.evaluate import (
     CSV_COLUMNS,
@@ -780,10 +780,7 @@ def tradeoff(
     if geo_fail:
         meta["geodesic study failures"] = "; ".join(geo_fail)
     text = tradeoff_markdown(rows_sorted, geo_rows, meta, scaling)
-    fd, tmp = tempfile.mkstemp(prefix=".tradeoff.", dir=out_dir)
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
-        fh.write(text)
-    os.replace(tmp, out_dir / "tradeoff.md")
+    atomic_write_text(out_dir / "tradeoff.md", text)
     paths = [out_dir / "tradeoff.csv", out_dir / "tradeoff.md"]
     if geo_rows:
         paths.append(out_dir / "geodesics.csv")

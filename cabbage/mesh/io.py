@@ -31,13 +31,13 @@ from __future__ import annotations
 
 import functools
 import os
-import tempfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
 import numpy as np
 
+from cabbage.atomic import atomic_write
 from cabbage.errors import MeshError
 
 #: Extensions ``read_mesh`` accepts.
@@ -635,20 +635,4 @@ def write_mesh(
 
 def _atomic_write(path: str, fill: Callable[[BinaryIO], None]) -> None:
     """Run ``fill`` on a temporary file beside ``path``, then move it over ``path``."""
-    directory = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(
-        dir=directory, prefix="." + os.path.basename(path) + ".", suffix=".tmp"
-    )
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fill(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        # mkstemp makes the file private; give it the old file's mode, or rw-r--r--
-        mode = os.stat(path).st_mode & 0o777 if os.path.exists(path) else 0o644
-        os.chmod(tmp, mode)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write(path, fill)

@@ -1,0 +1,57 @@
+"""Atomic file writes: a reader, or a run interrupted half-way, sees the old file or the new
+one, never a part of it.
+
+The content goes to a temporary file beside the target, is flushed to disk, gets the target's
+permissions (those of the file it replaces, else what the process's umask gives a new file:
+``rw-r--r--`` under the usual 022, not the owner-only mode of a temporary file) and is then
+moved over the target with :func:`os.replace`.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from typing import BinaryIO
+
+__all__ = ["atomic_write", "atomic_write_text", "new_file_mode"]
+
+
+def new_file_mode() -> int:
+    """The permission bits a newly created file gets under the process's umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def atomic_write(path: str | os.PathLike[str], fill: Callable[[BinaryIO], None]) -> None:
+    """Write the bytes ``fill(fh)`` writes into ``fh`` to ``path``, atomically.
+
+    Raises
+    ------
+    OSError
+        The folder does not exist or is not writable (nothing is left behind), or ``fill``
+        failed on the disk; any exception of ``fill`` propagates after the temporary file is
+        removed.
+    """
+    target = os.path.abspath(os.fspath(path))
+    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(target),
+                               prefix="." + os.path.basename(target) + ".", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fill(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        mode = os.stat(target).st_mode & 0o777 if os.path.exists(target) else new_file_mode()
+        os.chmod(tmp, mode)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
+    data = text.encode("utf-8")
+    atomic_write(path, lambda fh: fh.write(data))

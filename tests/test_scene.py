@@ -1,0 +1,55 @@
+"""Scene files: what a malformed one is refused with, and how they are written."""
+
+from __future__ import annotations
+
+import pytest
+
+from cabbage.errors import CabbageError
+from cabbage.scene import Scene
+
+
+def test_saved_scene_files_get_the_usual_permissions(tmp_path):
+    import os
+    import stat
+
+    from cabbage.atomic import new_file_mode
+
+    path = tmp_path / "s.toml"
+    Scene(shape="disk").save(path)
+    assert stat.S_IMODE(os.stat(path).st_mode) == new_file_mode()
+    os.chmod(path, 0o640)  # a file replaced keeps the mode it had
+    Scene(shape="annulus").save(path)
+    assert stat.S_IMODE(os.stat(path).st_mode) == 0o640
+    assert Scene.load(path).shape == "annulus"
+    assert [p.name for p in tmp_path.iterdir()] == ["s.toml"]  # no temporary file left
+
+
+@pytest.mark.parametrize("text, words", [
+    ("scene = 5\n", "[scene] must be a table"),
+    ('scene = "disk"\n', "[scene] must be a table"),
+    ("params = 3\n", "[params] must be a table"),
+    ("[scene]\nshape = 'cube'\n", "allowed"),
+])
+def test_a_malformed_scene_is_refused_in_one_line(tmp_path, text, words):
+    path = tmp_path / "m.toml"
+    path.write_text(text)
+    with pytest.raises(CabbageError, match=None) as info:
+        Scene.load(path)
+    assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_scene_that_is_not_text_is_refused(tmp_path):
+    path = tmp_path / "m.toml"
+    path.write_bytes(b"\xff\xfe[scene]\n")
+    with pytest.raises(CabbageError, match="not a text file"):
+        Scene.load(path)
+
+
+def test_the_cli_refuses_a_malformed_scene_with_status_2(tmp_path, capsys):
+    from cabbage.cli import main
+
+    path = tmp_path / "m.toml"
+    path.write_text("scene = 5\n")
+    assert main(["grow", "--scene", str(path), "--out", str(tmp_path / "o.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "[scene] must be a table" in err and "Traceback" not in err
