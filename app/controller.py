@@ -218,7 +218,7 @@ class Controller:
         self.sim = sim or self.scene.build()
         self._pending: dict[str, Any] = {}
         self._picks: deque[tuple[str, Any, bool, str]] = deque()
-        self._reset_to: tuple[Scene, Simulation | None, str, bool] | None = None
+        self._reset_to: tuple[Scene, Simulation | None, str, bool, str] | None = None
         #: what the current run started from, for messages
         self.label = scene_label(self.scene)
         self._single_steps = 0
@@ -256,6 +256,18 @@ class Controller:
 
     def _message(self, level: str, text: str) -> None:
         self._emit(Event("message", text=text, level=level))
+
+    def _nothing_grows(self) -> str | None:
+        """Why Play would grow nothing from the state on show, with what to do, or None."""
+        if self._view is not None:
+            return None  # an earlier state: its picks come back with it
+        with self._lock:
+            if self._picks or self._pending.get("sources") or self._reset_to is not None:
+                return None  # picks, a source mode or a new start on their way
+        why = self.sim.nothing_grows()
+        if why is None:
+            return None
+        return f"{why}: click or Box pick the vertices it should grow from, then press Play"
 
     # ------------------------------------------------------------------ reading state
     @property
@@ -353,7 +365,12 @@ class Controller:
             self._cond.notify_all()
 
     def play(self) -> None:
-        """Start stepping continuously (from the state on show)."""
+        """Start stepping continuously (from the state on show); refused with a message when
+        nothing can grow (:meth:`Simulation.nothing_grows`)."""
+        why = self._nothing_grows()
+        if why is not None:
+            self._message("warning", why)
+            return
         if not self._playing:
             self._playing = True
             self._emit(Event("playing"))
@@ -374,7 +391,7 @@ class Controller:
 
     def reset(
         self, scene: Scene | None = None, sim: Simulation | None = None, label: str = "",
-        limits: bool = False,
+        limits: bool = False, note: str = "",
     ) -> None:
         """Start a new run from ``scene``, or from the current run's scene.
 
@@ -390,12 +407,15 @@ class Controller:
         limits : bool
             Take the scene's ``max_vertices`` as the new stop-at count and pause at its
             ``max_steps`` (scenes chosen from the library or uploaded).
+        note : str
+            Said after "started from ..." in the same message (what preparing an upload
+            changed), so that nothing overwrites it.
         """
         if scene is None:
             scene = dataclasses.replace(self.scene, params=self.params, picked=[], schedule=[])
             label = label or self.label
         with self._lock:
-            self._reset_to = (scene, sim, label or scene_label(scene), bool(limits))
+            self._reset_to = (scene, sim, label or scene_label(scene), bool(limits), note)
         self._wake()
 
     def set_param(self, name: str, value: Any) -> Params:
@@ -637,6 +657,11 @@ class Controller:
             changed = True
             if self._playing and stats.n_vertices >= self._max_vertices:
                 break
+            if self._playing and not stats.n_sources:
+                why = self._nothing_grows()
+                if why is not None:  # the last source went (unpicked, or a mode changed)
+                    self._stop(f"paused: {why}")
+                    break
         if picked and not stepped:  # the newest state changed without a step: keep it
             self.history.add(self.branch, self.sim.checkpoint())
         if changed:
@@ -726,7 +751,8 @@ class Controller:
         self._message("info", note)
         return True
 
-    def _do_reset(self, scene: Scene, sim: Simulation | None, label: str, limits: bool) -> bool:
+    def _do_reset(self, scene: Scene, sim: Simulation | None, label: str, limits: bool,
+                  note: str = "") -> bool:
         try:
             sim = sim or scene.build()
         except CabbageError as err:
@@ -748,7 +774,16 @@ class Controller:
         self._step_times.clear()
         self._emit(Event("reset"))
         self._emit(Event("params"))
-        self._message("info", f"started from {label}")
+        text = f"started from {label}" + (f"; {note}" if note else "")
+        why = sim.nothing_grows()
+        if why is not None:
+            if self._playing:
+                self._playing = False
+                self._emit(Event("playing"))
+            self._message("warning", f"{text}; {why}: click or Box pick the vertices it "
+                          "should grow from, then press Play")
+        else:
+            self._message("info", text)
         return True
 
     def _do_pick(self, kind: str, arg: Any, on: bool, label: str) -> bool:

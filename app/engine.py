@@ -433,9 +433,9 @@ class EngineProcess:
         self._call("request_step")
 
     def reset(self, scene: Scene | None = None, sim: Any = None, label: str = "",
-              limits: bool = False) -> None:
+              limits: bool = False, note: str = "") -> None:
         """Start over (see :meth:`Controller.reset`; a prebuilt ``sim`` is not sent)."""
-        self._call("reset", scene, None, label, limits)
+        self._call("reset", scene, None, label, limits, note)
 
     def set_param(self, name: str, value: Any) -> Params:
         """Change one parameter; see :meth:`set_params`."""

@@ -1064,6 +1064,8 @@ class App:
         def _(ev) -> None:
             if self._by_user() and g.scene.value != NO_SCENE:
                 self._load_library_scene(str(g.scene.value), ev.client)
+                with self._programmatic():  # ready to start the same scene again
+                    g.scene.value = NO_SCENE
 
         @g.scene_upload.on_upload
         def _(ev) -> None:
@@ -1300,9 +1302,7 @@ class App:
             self._show_message("warning", f"upload refused: {name!r} is not a readable mesh "
                                f"({type(err).__name__})", client=client)
             return
-        self.controller.reset(scene, sim, label=name)
-        if notes:
-            self._show_message("info", "; ".join(notes), client=client)
+        self.controller.reset(scene, sim, label=name, note="; ".join(notes))
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))
 

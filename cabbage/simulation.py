@@ -556,6 +556,31 @@ class Simulation:
         """Current number of vertices."""
         return self.mesh.nv
 
+    def source_count(self) -> int:
+        """Vertices that are growth sources now: the boundary and/or the picked ones, as
+        ``Params.sources`` says."""
+        with self.lock:
+            return int(np.count_nonzero(self._sources(_Tables(self.mesh), self._params.sources)))
+
+    def sources_scheduled(self) -> bool:
+        """Whether a scheduled event still to come picks vertices or sets the source mode."""
+        with self.lock:
+            return any(e.get("pick") or "sources" in e.get("set", {})
+                       for step, events in self.schedule.items() if step >= self.step_count
+                       for e in events)
+
+    def nothing_grows(self) -> str | None:
+        """Why no growth can happen from here, or None: no vertex is a source and no scheduled
+        event will make one (a closed surface with no picks, or ``sources = "picked"`` with
+        none).  Splits then stop, and smoothing and the collapses slowly shrink the surface."""
+        if self.source_count() or self.sources_scheduled():
+            return None
+        if self._params.sources != "picked" and not self.has_boundary:
+            return ("nothing can grow: the surface is closed (it has no boundary to grow from) "
+                    "and no vertex is picked as a growth source")
+        return (f"nothing can grow: sources = {self._params.sources!r} and no vertex is picked "
+                "as a growth source")
+
     # ------------------------------------------------------------------ state
     def snapshot(self) -> Snapshot:
         """The state published at the end of the last step (never blocks)."""

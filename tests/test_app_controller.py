@@ -594,10 +594,11 @@ def test_upload_that_needs_repairs_is_prepared_and_says_so(app, tmp_path):
     V, F, _ = scan_like()
     write_mesh(tmp_path / "scan.ply", V, F)
     app._upload("scan.ply", (tmp_path / "scan.ply").read_bytes(), client=None)
-    text = app.gui.message.content
-    assert "prepared 'scan.ply'" in text and "split 2 bowtie vertices" in text
-    assert "kept the largest piece" in text and "Hausdorff distance" in text
     assert app.controller.advance() is True  # the run restarted on the prepared mesh
+    text = app.gui.message.content  # one message: what started, and what preparing changed
+    assert text.startswith("ℹ️ started from scan.ply; prepared 'scan.ply'")
+    assert "split 2 bowtie vertices" in text
+    assert "kept the largest piece" in text and "Hausdorff distance" in text
     snap = app.controller.snapshot
     summary = check_mesh(snap.V, snap.F)
     assert summary.components == 1 and abs(summary.n_vertices - 3000) < 400
@@ -1012,3 +1013,46 @@ def test_a_slider_refuses_only_the_value_the_typing_ends_on(app):
     assert c.params.cutoff == 0.45
     app.settle_typing()
     assert "cutoff" in g.message.content and slider.value == 0.45
+
+
+def test_a_surface_that_cannot_grow_is_not_played_and_says_what_to_do(app, tmp_path):
+    import trimesh
+
+    from cabbage.mesh.io import write_mesh
+
+    c, g = app.controller, app.gui
+    s = trimesh.creation.icosphere(subdivisions=2)
+    write_mesh(tmp_path / "sphere.ply", np.asarray(s.vertices), np.asarray(s.faces))
+    c.play()
+    app._upload("sphere.ply", (tmp_path / "sphere.ply").read_bytes(), client=None)
+    c.advance()
+    text = g.message.content
+    assert "started from sphere.ply" in text and "the surface is closed" in text
+    assert "Box pick" in text and not c.playing
+    c.play()  # refused: nothing would grow
+    c.advance()
+    assert not c.playing and "nothing can grow" in g.message.content
+    step = c.sim.step_count
+    snap = c.snapshot
+    c.toggle_pick(int(snap.ids[0]))  # a source: now it grows
+    c.play()
+    c.advance()
+    assert c.playing and c.sim.step_count > step
+    # the last source unpicked while playing: it pauses and says why
+    c.toggle_pick(int(snap.ids[0]))
+    for _ in range(3):
+        c.advance()
+    assert not c.playing and "paused: nothing can grow" in g.message.content
+
+
+def test_the_same_library_scene_can_be_chosen_again(app):
+    from cabbage.app.gui import NO_SCENE
+
+    c, g = app.controller, app.gui
+    g.scene.value = "petal"  # what a browser's dropdown event does
+    c.advance()
+    assert c.label == "petal.toml" and g.scene.value == NO_SCENE
+    runs = len(c.history.branches)
+    g.scene.value = "petal"  # the same again: a fresh run of it
+    c.advance()
+    assert c.label == "petal.toml" and len(c.history.branches) == runs + 1

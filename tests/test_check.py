@@ -391,3 +391,17 @@ def test_check_command_in_a_real_process(tmp_path):
     )
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr == "cabbage check: error: cannot read 'missing.obj': no such file\n"
+
+
+@pytest.mark.parametrize("scale, offset, words", [
+    (1e30, 0.0, "allowed within ±1e+12"),
+    (1.0, 1e13, "allowed within ±1e+12"),
+    (1e-12, 1e4, "too small to resolve"),
+])
+def test_coordinates_the_viewer_and_the_engine_cannot_resolve_are_refused(scale, offset, words):
+    base = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.2]])
+    F = np.array([[0, 1, 2], [1, 3, 2]])
+    with pytest.raises(MeshError, match=None) as info:
+        check_mesh(base * scale + offset, F)
+    assert words in str(info.value) and "\n" not in str(info.value)
+    check_mesh(base * 1e3 + 1e4, F)  # the same shape in millimetres, off the origin: fine

@@ -107,3 +107,70 @@ def test_grow_preset_sets_its_parameters_and_set_wins(tmp_path):
     assert main(["grow", "--init", "disk", "--preset", "preview", "--max-steps", "15",
                  "--out", str(out), "--quiet"]) == 0
     assert read_mesh(out).V.shape[0] > make_shape("disk")[0].shape[0]
+
+
+def _grow_scene_file(scene_path, out):
+    """Grow a saved scene on its own limits, as ``cabbage grow --scene`` does."""
+    assert main(["grow", "--scene", str(scene_path), "--out", str(out), "--quiet"]) == 0
+    return read_mesh(out)
+
+
+@pytest.mark.parametrize("limits", [["--max-vertices", "400"], ["--max-steps", "12"]])
+def test_a_saved_scene_regrows_the_written_mesh_on_its_own_limits(tmp_path, limits):
+    out, scene = tmp_path / "d.ply", tmp_path / "d.toml"
+    assert main(["grow", "--init", "disk", "--seed", "3", *limits, "--out", str(out),
+                 "--save-scene", str(scene), "--quiet"]) == 0
+    first = read_mesh(out)
+    again = _grow_scene_file(scene, tmp_path / "again.ply")  # no limits on the command line
+    assert again.V.shape == first.V.shape
+    np.testing.assert_array_equal(again.V, first.V)
+    np.testing.assert_array_equal(again.F, first.F)
+
+
+@pytest.mark.parametrize("name, needle", [
+    ("nodir/s.toml", "does not exist"),
+    ("s.txt", "ends in .toml"),
+    ("folder.toml", "is a folder"),
+])
+def test_a_bad_save_scene_path_is_refused_before_growing(tmp_path, capsys, name, needle):
+    (tmp_path / "folder.toml").mkdir()
+    out = tmp_path / "x.ply"
+    status = main(["grow", "--init", "disk", "--max-vertices", "300", "--out", str(out),
+                   "--save-scene", str(tmp_path / name), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and needle in err and "\n" not in err and "Traceback" not in err
+    assert not out.exists()  # refused before growing
+
+
+def test_nothing_to_grow_is_refused(tmp_path, capsys):
+    import trimesh
+
+    sphere = tmp_path / "sphere.ply"
+    s = trimesh.creation.icosphere(subdivisions=2)
+    write_mesh(sphere, np.asarray(s.vertices), np.asarray(s.faces))
+    out = tmp_path / "x.ply"
+    assert main(["grow", "--mesh", str(sphere), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "the surface is closed" in err and "picked" in err and "Traceback" not in err
+    assert main(["grow", "--init", "disk", "--set", "sources=picked", "--out", str(out)]) == 2
+    assert "sources = 'picked' and no vertex is picked" in capsys.readouterr().err
+    assert not out.exists()
+    # a scheduled pick will give it sources: not refused
+    scene = tmp_path / "s.toml"
+    scene.write_text(f"[scene]\nmesh = '{sphere}'\nmax_steps = 3\n\n[[schedule]]\nstep = 1\n"
+                     "pick = [0, 1, 2]\n")
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
+
+
+def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
+    """A single triangle splits and loses the new corners as ears, step after step."""
+    tri = tmp_path / "tri.obj"
+    tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    out = tmp_path / "t.ply"
+    assert main(["grow", "--mesh", str(tri), "--max-vertices", "100", "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "growth stalled: no more than" in captured.err and "Traceback" not in captured.err
+    assert read_mesh(out).V.shape[0] >= 3  # the last good state is written
+    # its summary has no dihedral angle to show (no interior edge), and says so
+    assert main(["grow", "--mesh", str(tri), "--max-steps", "1", "--out", str(out)]) == 0
+    assert "no interior edge" in capsys.readouterr().out

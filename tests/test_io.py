@@ -237,3 +237,13 @@ def test_example_assets_are_the_canonical_shapes(kind):
     V, F = make_shape(kind)
     assert np.array_equal(data.F, F)  # regenerate with `python assets/make_assets.py`
     np.testing.assert_allclose(data.V, V, rtol=0, atol=1e-9)
+
+
+def test_a_corrupt_ply_is_refused_as_corrupt_not_with_a_decoding_error(tmp_path):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "junk.ply"
+    path.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000\n"
+                     + bytes([0x96]) + rng.bytes(4000))
+    with pytest.raises(MeshError, match="not a valid PLY file") as info:
+        read_mesh(path)
+    assert "codec" not in str(info.value)

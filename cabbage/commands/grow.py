@@ -75,6 +75,29 @@ def _check_out(path: str) -> Path:
     return out
 
 
+def _check_save_scene(path: str | None) -> None:
+    if path is None:
+        return
+    target = Path(path)
+    if target.suffix.lower() != ".toml":
+        raise ParameterError(f"--save-scene '{path}': a scene file ends in .toml")
+    if target.is_dir():
+        raise ParameterError(f"--save-scene '{path}' is a folder; give a file name ending in "
+                             ".toml")
+    if not target.resolve().parent.is_dir():
+        raise ParameterError(f"--save-scene '{path}': folder {target.resolve().parent} does "
+                             "not exist")
+
+
+#: Steps without a new largest vertex count after which a run aiming at --max-vertices stops
+#: as stalled (growth has settled, or the surface cannot grow further).
+STALL_STEPS = 500
+
+
+class _Stalled(Exception):
+    pass
+
+
 def build_simulation(args: argparse.Namespace):
     """The Simulation the arguments describe (validated)."""
     from cabbage.scene import Scene
@@ -129,7 +152,14 @@ def write_result(sim, out: Path) -> None:
 
 def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
+    _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
+    why = sim.nothing_grows()
+    if why is not None:
+        raise ParameterError(
+            f"{why}; pick sources in a scene file (picked = [vertex ids] or a [[schedule]] "
+            "pick), or in the app (cabbage app), or grow with --set sources=boundary on a "
+            "surface with a boundary")
     if not args.quiet and sim.origin is not None:
         for note in sim.origin.load_notes:
             print(f"cabbage grow: note: {note}", file=sys.stderr)
@@ -142,7 +172,14 @@ def run(args: argparse.Namespace) -> int:
         bar = tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True,
                    initial=sim.n_vertices if max_vertices else 0)
 
+    largest = [sim.n_vertices, sim.step_count]  # the largest vertex count, and its step
+
     def progress(stats) -> None:
+        if stats.n_vertices > largest[0]:
+            largest[:] = [stats.n_vertices, stats.step]
+        elif max_vertices is not None and stats.step - largest[1] >= STALL_STEPS:
+            raise _Stalled(f"growth stalled: no more than {largest[0]:,} vertices in the "
+                           f"last {STALL_STEPS} steps (aiming at {max_vertices:,})")
         if bar is None:
             return
         target = stats.n_vertices if max_vertices is not None else stats.step
@@ -155,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     message = ""
     try:
         sim.run(max_vertices=max_vertices, max_steps=max_steps, callback=progress)
-    except SimulationError as err:
+    except (SimulationError, _Stalled) as err:
         status = 1
         message = str(err)
     except KeyboardInterrupt:
@@ -167,12 +204,25 @@ def run(args: argparse.Namespace) -> int:
     seconds = time.perf_counter() - start
     write_result(sim, out)
     if args.save_scene:
-        sim.scene().save(args.save_scene)
+        save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:
         print(f"cabbage grow: {message}; wrote the last good state to {out}", file=sys.stderr)
     if not args.quiet:
         print(summary(sim, seconds, out))
     return status
+
+
+def save_scene(sim, path: str, max_vertices: int | None, max_steps: int | None) -> None:
+    """Write the scene that reproduces the mesh just written: the run's start, settings and
+    events, with the limits it ran to -- ``max_steps`` its step count when it ended for
+    another reason than reaching ``max_vertices`` (interrupted, stalled, failed, or
+    ``max_steps`` itself)."""
+    import dataclasses
+
+    reached = max_vertices is not None and sim.n_vertices >= max_vertices
+    scene = dataclasses.replace(sim.scene(), max_vertices=max_vertices,
+                                max_steps=max_steps if reached else sim.step_count)
+    scene.save(path)
 
 
 def summary(sim, seconds: float, out: Path) -> str:
@@ -195,7 +245,9 @@ def summary(sim, seconds: float, out: Path) -> str:
         f"  vertices, faces  {m['vertices']:,}, {m['faces']:,}",
         f"  topology         euler {m['euler']}, {m['boundary_loops']} boundary loop(s)",
         f"  face quality     mean {m['face_quality_mean']:.3f}, min {m['face_quality_min']:.3f}",
-        f"  dihedral^2 mean  {m['dihedral_sq_mean']:.4f} rad^2",
+        "  dihedral^2 mean  " + (f"{m['dihedral_sq_mean']:.4f} rad^2"
+                                 if m["dihedral_sq_mean"] is not None
+                                 else "- (no interior edge)"),
         f"  valence mean     {m['valence_mean']:.2f}",
         f"  self-intersecting faces {m['self_intersecting_faces']}",
         "  time per stage   " + ", ".join(

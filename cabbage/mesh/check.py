@@ -30,6 +30,13 @@ from cabbage.mesh.adjacency import boundary_neighbours, edge_table
 DEGENERATE_AREA = 1e-12
 
 CLOSED_NOTE = "closed surface: no boundary, so growth needs picked sources"
+#: Largest coordinate magnitude accepted (mesh units): far beyond any real unit (1e12 mm is a
+#: million kilometres), and small enough that squared distances stay finite in the viewer's
+#: 32-bit floats.
+MAX_COORDINATE = 1e12
+#: Smallest size accepted, as the bounding-box diagonal over the largest coordinate
+#: magnitude: below it the positions carry too few significant digits to describe the shape.
+MIN_RELATIVE_SIZE = 1e-9
 
 
 @dataclass
@@ -187,6 +194,21 @@ def check_mesh(
             f"{int(bad.sum())} vertices have non-finite coordinates (NaN or inf), "
             f"first at index {int(np.argmax(bad))}"
         )
+
+    used = np.zeros(n, dtype=bool)
+    used[F[(F >= 0) & (F < n)]] = True
+    if used.any():
+        U = V[used]
+        big = float(np.abs(U).max())
+        if big > MAX_COORDINATE:
+            raise MeshError(f"coordinates up to {big:.3g} mesh units; allowed within "
+                            f"±{MAX_COORDINATE:.0e}: rescale the mesh")
+        size = float(np.linalg.norm(U.max(axis=0) - U.min(axis=0)))
+        if size <= MIN_RELATIVE_SIZE * big:
+            raise MeshError(f"the mesh is {size:.3g} mesh units across at coordinates up to "
+                            f"{big:.3g}, too small to resolve; allowed: a size above "
+                            f"{MIN_RELATIVE_SIZE:.0e} of the largest coordinate (move it "
+                            "near the origin or scale it up)")
 
     out = (F < 0) | (F >= n)
     if out.any():

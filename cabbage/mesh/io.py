@@ -150,6 +150,9 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             V, F, growth, sources = _load_with_trimesh(path, ext)
     except MeshError as exc:
         raise MeshError(f"cannot read {name!r}: {exc}") from None
+    except UnicodeDecodeError:  # a header or a body that is not what it says
+        raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file (its "
+                        "contents do not match its header; truncated or corrupt?)") from None
     except Exception as exc:  # the loaders raise many kinds; all mean "not a mesh we can read"
         raise MeshError(f"cannot read {name!r}: {_first_line(exc)}") from None
     if F.size == 0:
