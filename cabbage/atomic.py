@@ -14,7 +14,7 @@ import tempfile
 from collections.abc import Callable
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "new_file_mode"]
+__all__ = ["atomic_write", "atomic_write_text", "new_file_mode", "writable_problem"]
 
 
 def new_file_mode() -> int:
@@ -55,3 +55,21 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     data = text.encode("utf-8")
     atomic_write(path, lambda fh: fh.write(data))
+
+
+def writable_problem(path: str | os.PathLike[str]) -> str | None:
+    """Why :func:`atomic_write` could not write ``path``, or None: checked before a long run
+    by creating (and removing) a temporary file where the real one will go."""
+    target = os.path.abspath(os.fspath(path))
+    folder = os.path.dirname(target)
+    if os.path.isdir(target):
+        return "it is a folder"
+    if not os.path.isdir(folder):
+        return f"folder {folder} does not exist"
+    try:
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test.", suffix=".tmp")
+    except OSError as err:
+        return f"folder {folder} is not writable ({err.strerror or err})"
+    os.close(fd)
+    os.unlink(tmp)
+    return None

@@ -991,6 +991,15 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
     status = main(["cad", str(sheet), "--thickness", "0.01", "--out",
                    str(tmp_path / "no" / "leaf.3dm")])
     assert status == 2 and "does not exist" in capsys.readouterr().err
+    # every output is checked before the work: nothing is written when one cannot be
+    (tmp_path / "dir.stl").mkdir()
+    for stl, words in ((tmp_path / "dir.stl", "is a folder"),
+                       ("/proc/cabbage-test.stl", "is not writable")):
+        status = main(["cad", str(sheet), "--thickness", "0.01", "--out",
+                       str(tmp_path / "early.3dm"), "--stl", str(stl)])
+        err = capsys.readouterr().err.strip()
+        assert status == 2 and words in err and len(err.splitlines()) == 1
+        assert not (tmp_path / "early.3dm").exists()
     out = tmp_path / "leaf.3dm"
     step = tmp_path / "leaf.step"
     status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet",

@@ -174,3 +174,23 @@ def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
     # its summary has no dihedral angle to show (no interior edge), and says so
     assert main(["grow", "--mesh", str(tri), "--max-steps", "1", "--out", str(out)]) == 0
     assert "no interior edge" in capsys.readouterr().out
+
+
+def test_a_start_already_at_max_vertices_is_refused_with_what_to_do(tmp_path, capsys):
+    V, F = make_shape("disk")
+    src = tmp_path / "start.ply"
+    write_mesh(src, V, F)
+    out = tmp_path / "g.ply"
+    assert main(["grow", "--mesh", str(src), "--max-vertices", str(V.shape[0]),
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "already has" in err and "cabbage prepare" in err and not out.exists()
+
+
+def test_outputs_that_cannot_be_written_are_refused_before_the_work(tmp_path, capsys):
+    (tmp_path / "dir.ply").mkdir()
+    for out in (tmp_path / "dir.ply", tmp_path / "none" / "x.ply"):
+        assert main(["grow", "--init", "disk", "--max-vertices", "300", "--out",
+                     str(out)]) == 2
+        err = capsys.readouterr().err
+        assert ("is a folder" in err or "does not exist" in err) and "Traceback" not in err

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError
 
 
@@ -69,9 +70,9 @@ def _check_outputs(args: argparse.Namespace) -> None:
                                                                   else ext):
             raise ParameterError(f"{flag} must end in {ext}, got {path}")
     for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
-        if path is not None and not Path(path).resolve().parent.is_dir():
-            raise ParameterError(f"cannot write {path}: folder {Path(path).resolve().parent} "
-                                 "does not exist")
+        problem = None if path is None else writable_problem(path)
+        if problem is not None:
+            raise ParameterError(f"cannot write {path}: {problem}")
 
 
 def _thickness(args: argparse.Namespace, mesh) -> float:
@@ -133,9 +134,13 @@ def run(args: argparse.Namespace) -> int:
                          thickness, side=args.side, subdivide=args.subdivide,
                          smooth=not args.flat, progress=progress, coarse=not args.fine)
         progress("write")
-        written = write_outputs(result, out_3dm=args.out, quads_obj=args.quads,
-                                solid_obj=args.solid_mesh, stl=args.stl, step=args.step,
-                                shell_thickness=mesh.shell_thickness)
+        try:
+            written = write_outputs(result, out_3dm=args.out, quads_obj=args.quads,
+                                    solid_obj=args.solid_mesh, stl=args.stl, step=args.step,
+                                    shell_thickness=mesh.shell_thickness)
+        except OSError as err:  # the disk filled up, or the folder went away meanwhile
+            name = err.filename or args.out
+            raise MeshError(f"cannot write {name}: {err.strerror or err}") from None
     finally:
         progress.close()
     if not args.quiet:

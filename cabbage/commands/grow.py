@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+from cabbage.atomic import writable_problem
 from cabbage.errors import ParameterError, SimulationError
 from cabbage.params import Params, coerce, preset
 
@@ -70,8 +71,9 @@ def _check_out(path: str) -> Path:
     out = Path(path)
     if out.suffix.lower() not in (".ply", ".obj", ".glb"):
         raise ParameterError(f"--out '{path}': unsupported format; allowed: .ply, .obj, .glb")
-    if not out.resolve().parent.is_dir():
-        raise ParameterError(f"--out '{path}': folder {out.resolve().parent} does not exist")
+    problem = writable_problem(out)
+    if problem is not None:
+        raise ParameterError(f"--out '{path}': {problem}")
     return out
 
 
@@ -81,12 +83,9 @@ def _check_save_scene(path: str | None) -> None:
     target = Path(path)
     if target.suffix.lower() != ".toml":
         raise ParameterError(f"--save-scene '{path}': a scene file ends in .toml")
-    if target.is_dir():
-        raise ParameterError(f"--save-scene '{path}' is a folder; give a file name ending in "
-                             ".toml")
-    if not target.resolve().parent.is_dir():
-        raise ParameterError(f"--save-scene '{path}': folder {target.resolve().parent} does "
-                             "not exist")
+    problem = writable_problem(target)
+    if problem is not None:
+        raise ParameterError(f"--save-scene '{path}': {problem}")
 
 
 #: Steps without a new largest vertex count after which a run aiming at --max-vertices stops
@@ -154,6 +153,11 @@ def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
     _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
+    if max_vertices is not None and sim.n_vertices >= max_vertices:
+        raise ParameterError(
+            f"the initial surface already has {sim.n_vertices:,} vertices, at or above "
+            f"--max-vertices {max_vertices:,}: raise --max-vertices, or coarsen the mesh first "
+            "(cabbage prepare IN --vertices 300 --out OUT; growth starts from about 100-300)")
     why = sim.nothing_grows()
     if why is not None:
         raise ParameterError(
