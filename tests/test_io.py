@@ -247,3 +247,23 @@ def test_a_corrupt_ply_is_refused_as_corrupt_not_with_a_decoding_error(tmp_path)
     with pytest.raises(MeshError, match="not a valid PLY file") as info:
         read_mesh(path)
     assert "codec" not in str(info.value)
+
+
+def test_messages_name_what_the_file_says(tmp_path):
+    obj = tmp_path / "bad.obj"
+    obj.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n")
+    with pytest.raises(MeshError, match=r"vertex 7 \(OBJ counts from 1\), but the file has 3"):
+        read_mesh(obj)
+    off = tmp_path / "garbage.off"
+    off.write_bytes(bytes(range(128, 256)) * 3)
+    with pytest.raises(MeshError, match="starts with bytes that are not text") as info:
+        read_mesh(off)
+    assert str(info.value).isprintable()
+    V, F = make_shape("disk")
+    ply = tmp_path / "t.ply"
+    write_mesh(ply, V, F, shell_thickness=0.01)
+    text = ply.read_bytes().replace(b"shell_thickness 0.01", b"shell_thickness -1.0")
+    ply.write_bytes(text)
+    data = read_mesh(ply)
+    assert data.shell_thickness is None
+    assert any("shell_thickness '-1.0': not a positive number" in n for n in data.notes)

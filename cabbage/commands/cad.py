@@ -80,8 +80,11 @@ def _thickness(args: argparse.Namespace, mesh) -> float:
         return float(args.thickness)
     if mesh.shell_thickness is not None:
         return float(mesh.shell_thickness)
+    ignored = [n for n in mesh.notes if "shell_thickness" in n]
+    what = f"records no valid shell_thickness ({ignored[0]})" if ignored else \
+        "records no shell_thickness"
     raise ParameterError(
-        f"no --thickness given and {os.path.basename(args.input)} records no shell_thickness "
+        f"no --thickness given and {os.path.basename(args.input)} {what} "
         "(grow with --set shell_thickness=T, or pass --thickness)"
     )
 

@@ -6,6 +6,10 @@ import argparse
 import json
 from typing import Any
 
+import numpy as np
+
+from cabbage.errors import MeshError
+
 #: Rows of the text table: (key, label, format).  Floats in units of the file's coordinates.
 _ROWS: tuple[tuple[str, str, str], ...] = (
     ("vertices", "vertices", "d"),
@@ -70,6 +74,10 @@ def run(args: argparse.Namespace) -> int:
     from cabbage.metrics import mesh_metrics
 
     data = read_mesh(args.file)
+    bad = int((~np.isfinite(data.V).all(axis=1)).sum())
+    if bad:
+        raise MeshError(f"{args.file}: {bad} vertices have NaN or infinite coordinates; "
+                        "repair it with cabbage prepare")
     metrics = mesh_metrics(data.V, data.F, intersections=not args.no_intersections)
     if args.json:
         print(json.dumps({"file": str(args.file), **metrics}, allow_nan=False))

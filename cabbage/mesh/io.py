@@ -161,9 +161,10 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
     F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
     if F.min() < 0 or F.max() >= V.shape[0]:
         bad = int(F.max()) if F.max() >= V.shape[0] else int(F.min())
+        obj = ext == ".obj" and bad >= 0
         raise MeshError(
-            f"cannot read {name!r}: a face refers to vertex {bad}, but the file has "
-            f"{V.shape[0]} vertices"
+            f"cannot read {name!r}: a face refers to vertex {bad + 1 if obj else bad}"
+            f"{' (OBJ counts from 1)' if obj else ''}, but the file has {V.shape[0]} vertices"
         )
     for values, what in ((growth, "growth"), (sources, "source")):
         if values is not None and values.shape[0] != V.shape[0]:
@@ -188,6 +189,9 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             "normal seams, or stored per triangle)"
         )
     shell = _ply_shell_thickness(path) if ext == ".ply" else None
+    if isinstance(shell, str):
+        notes.append(f"ignored the header's shell_thickness {shell!r}: not a positive number")
+        shell = None
     return MeshData(V, F, growth, sources, welded=welded, triangulated=triangulated,
                     notes=notes, shell_thickness=shell)
 
@@ -218,8 +222,9 @@ def _load_with_trimesh(path: str, ext: str):
     return V, F.reshape(-1, 3), growth, sources
 
 
-def _ply_shell_thickness(path: str) -> float | None:
-    """The value of a ``comment shell_thickness T`` line in a PLY header, if any."""
+def _ply_shell_thickness(path: str) -> float | str | None:
+    """The value of a ``comment shell_thickness T`` line in a PLY header, if any; its text
+    when it is not a positive number."""
     import math
 
     with open(path, "rb") as fh:
@@ -227,11 +232,12 @@ def _ply_shell_thickness(path: str) -> float | None:
     for line in head.split(b"end_header", 1)[0].splitlines():
         parts = line.split()
         if len(parts) == 3 and parts[0] == b"comment" and parts[1] == b"shell_thickness":
+            text = parts[2].decode("utf-8", errors="replace")
             try:
                 value = float(parts[2])
             except ValueError:
-                return None
-            return value if math.isfinite(value) and value > 0 else None
+                return text
+            return value if math.isfinite(value) and value > 0 else text
     return None
 
 
@@ -340,7 +346,9 @@ def _parse_off(text: str) -> tuple[np.ndarray, list[list[int]]]:
     _, first = tokens_by_line[0]
     head = first[0]
     if not head.endswith("OFF"):
-        raise MeshError(f"not an OFF file (it starts with {head!r})")
+        text = head.isprintable() and "\ufffd" not in head  # not undecodable bytes
+        raise MeshError(f"not an OFF file (it starts with {head[:24]!r})" if text
+                        else "not an OFF file (it starts with bytes that are not text)")
     if "BINARY" in (t.upper() for t in first[1:]):
         raise MeshError("binary OFF is not supported; save it as ASCII OFF, PLY or OBJ")
     dims = 4 if "4" in head[:-3] else 3
