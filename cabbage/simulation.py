@@ -355,7 +355,8 @@ class Simulation:
                 raise MeshError(
                     f"the initial surface has {n_bad} crossing faces; the crossing guard keeps a "
                     "surface from crossing itself but cannot undo crossings it starts with: "
-                    "repair the mesh or grow it with crossing_guard = false"
+                    "untangle the mesh in a modelling tool (cabbage prepare does not) or grow "
+                    "it with crossing_guard = false"
                 )
         self._initial_params = self._params
         self._initial_picked = [int(v) for v in picked]

@@ -405,3 +405,40 @@ def test_coordinates_the_viewer_and_the_engine_cannot_resolve_are_refused(scale,
         check_mesh(base * scale + offset, F)
     assert words in str(info.value) and "\n" not in str(info.value)
     check_mesh(base * 1e3 + 1e4, F)  # the same shape in millimetres, off the origin: fine
+
+
+def _crossing_sheet():
+    """A strip along the nodal cubic (t^2 - 1, t (t^2 - 1)), which passes through its own
+    double point at t = -1 and t = 1: a manifold surface that crosses itself along a line."""
+    t = np.linspace(-1.5, 1.5, 24)
+    w = np.linspace(0.0, 0.4, 3)
+    tt, ww = np.meshgrid(t, w, indexing="ij")
+    V = np.column_stack([(tt**2 - 1).ravel(), ww.ravel(), (tt * (tt**2 - 1)).ravel()])
+    idx = np.arange(V.shape[0]).reshape(tt.shape)
+    F = []
+    for i in range(len(t) - 1):
+        for j in range(len(w) - 1):
+            a, b, c, d = idx[i, j], idx[i + 1, j], idx[i + 1, j + 1], idx[i, j + 1]
+            F += [[a, b, c], [a, c, d]]
+    return V, np.array(F)
+
+
+def test_check_and_prepare_say_what_a_self_crossing_surface_cannot_do(tmp_path, capsys):
+    from cabbage.intersect import count_self_intersections
+    from cabbage.mesh.io import write_mesh
+
+    V, F = _crossing_sheet()
+    crossing = count_self_intersections(V, F)
+    assert crossing > 0
+    write_mesh(tmp_path / "x.obj", V, F)
+    status, out, _ = _run_cli(capsys, ["check", str(tmp_path / "x.obj")])
+    assert status == 0 and f"self-intersecting faces: {crossing}" in out
+    assert "cabbage prepare does not undo them" in out and "crossing_guard=false" in out
+    status, out, _ = _run_cli(capsys, ["prepare", str(tmp_path / "x.obj"), "--out",
+                                       str(tmp_path / "y.obj")])
+    assert status == 0 and "faces cross another face" in out and "passes through itself" in out
+    # a surface that does not cross itself says 0 and no note
+    V, F = make_shape("disk")
+    write_mesh(tmp_path / "d.obj", V, F)
+    status, out, _ = _run_cli(capsys, ["check", str(tmp_path / "d.obj")])
+    assert "self-intersecting faces: 0" in out and "passes through itself" not in out

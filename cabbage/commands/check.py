@@ -7,6 +7,13 @@ import json
 
 import numpy as np
 
+#: What a surface that crosses itself can and cannot do here.
+CROSSING_NOTE = ("the surface passes through itself: cabbage grow refuses to start from it with "
+                 "the crossing guard on (it keeps a surface from crossing itself but cannot undo "
+                 "crossings), cabbage prepare does not undo them, and cabbage cad needs a "
+                 "surface that does not cross itself; untangle it in a modelling tool, or grow "
+                 "it with --set crossing_guard=false")
+
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``check`` subcommand to ``sub``."""
@@ -27,11 +34,13 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Read and check ``args.file``; print the summary; exit status 0."""
+    from cabbage.intersect import count_self_intersections
     from cabbage.mesh.check import check_mesh
     from cabbage.mesh.io import read_mesh
 
     data = read_mesh(args.file)
     summary = check_mesh(data.V, data.F)
+    crossing = count_self_intersections(data.V, data.F)
     if args.json:
         out = summary.to_dict()
         out["file"] = args.file
@@ -40,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
         out["notes"] = list(data.notes) + out["notes"]
         out["has_growth"] = data.growth is not None
         out["sources"] = None if data.sources is None else int(np.count_nonzero(data.sources))
+        out["self_intersecting_faces"] = crossing
         print(json.dumps(out))
         return 0
     lengths = summary.loop_lengths
@@ -72,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
         )
     if data.sources is not None:
         lines.append(f"sources: {int(np.count_nonzero(data.sources))} vertices")
+    lines.append(f"self-intersecting faces: {crossing}")
     lines += [f"note: {note}" for note in data.notes + summary.notes]
+    if crossing:
+        lines.append(f"note: {CROSSING_NOTE}")
     print("\n".join(lines))
     return 0

@@ -42,6 +42,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Prepare ``args.input`` into ``args.out``; one printed line per repair."""
+    from cabbage.commands.check import CROSSING_NOTE
+    from cabbage.intersect import count_self_intersections
     from cabbage.mesh.io import WRITE_FORMATS, read_mesh, write_mesh
     from cabbage.mesh.prepare import prepare_mesh
 
@@ -64,8 +66,11 @@ def run(args: argparse.Namespace) -> int:
                           keep_pieces=args.keep_pieces, welded=data.welded, progress=progress)
     for line in result.repairs:
         print(line)
+    crossing = count_self_intersections(result.V, result.F)
     if not result.repairs:
-        print("nothing to repair")
+        print("nothing to repair" if not crossing else "nothing that prepare repairs")
+    if crossing:
+        print(f"note: {crossing} faces cross another face; {CROSSING_NOTE}")
     if args.vertices:
         print(f"Hausdorff distance to the input surface: {result.hausdorff:.4g} "
               f"({100 * result.hausdorff_relative:.2f} % of its bounding-box diagonal)")
