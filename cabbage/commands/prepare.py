@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from cabbage.atomic import writable_problem
 from cabbage.errors import ParameterError
 
 
@@ -51,8 +52,9 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in WRITE_FORMATS:
         raise ParameterError(f"--out '{args.out}': unsupported format; allowed: "
                              f"{', '.join(WRITE_FORMATS)}")
-    if not out.resolve().parent.is_dir():
-        raise ParameterError(f"--out '{args.out}': folder {out.resolve().parent} does not exist")
+    problem = writable_problem(out)
+    if problem is not None:
+        raise ParameterError(f"--out '{args.out}': {problem}")
     data = read_mesh(args.input)
     for note in data.notes:
         if not note.startswith("welded"):  # welding is reported with the repairs

@@ -5,7 +5,10 @@ from __future__ import annotations
 import argparse
 import os
 
-from cabbage.errors import MeshError
+from cabbage.errors import MeshError, ParameterError
+
+#: Largest --seed (the seeds of Params, 64-bit).
+SEED_MAX = 2**63 - 1
 
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -46,6 +49,8 @@ def run(args: argparse.Namespace) -> int:
             f"cannot write {os.path.basename(args.out)!r}: unsupported format "
             f"{ext or '(no extension)'}; allowed: {', '.join(WRITE_FORMATS)}"
         )
+    if args.seed is not None and not 0 <= args.seed <= SEED_MAX:
+        raise ParameterError(f"--seed must be between 0 and {SEED_MAX}, got {args.seed}")
     V, F = make_shape(args.kind, seed=args.seed, vertices=args.vertices)
     write_mesh(args.out, V, F)
     print(f"{args.kind}: {V.shape[0]} vertices, {F.shape[0]} faces -> {args.out}")
