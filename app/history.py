@@ -18,22 +18,64 @@ coarsens as the mesh grows.  Never dropped while anything else can go: the first
 of every branch, the states branches grew from, and the state on show.  If those alone exceed
 the budget, whole branches off the shown lineage go first (oldest first), then the shown
 lineage's oldest states; the newest state always stays.
+
+The memory a dropped state frees goes back to the C allocator, which (glibc's) keeps it in the
+process's heap between the kept states instead of returning it to the system; a run that keeps
+dropping states at the budget would then hold up to a few hundred MB more than the budget.
+:attr:`History.freed_bytes` counts what has been freed since the caller last released it, and
+:func:`release_freed_memory` hands the free pages back (the controller does so every
+:data:`RELEASE_BYTES` freed).
 """
 
 from __future__ import annotations
 
 import bisect
+import ctypes
 import dataclasses
 import heapq
 import itertools
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 from cabbage.simulation import Checkpoint
 
-__all__ = ["Branch", "History", "DEFAULT_BUDGET_BYTES"]
+__all__ = ["Branch", "History", "DEFAULT_BUDGET_BYTES", "RELEASE_BYTES",
+           "release_freed_memory"]
 
 #: Default memory budget of the kept states.
 DEFAULT_BUDGET_BYTES = 1_000_000_000
+#: Bytes of dropped states after which their memory is handed back to the system.
+RELEASE_BYTES = 64_000_000
+
+
+def _load_malloc_trim() -> Callable[[int], int] | None:
+    """glibc's ``malloc_trim``, or None on other C libraries and systems."""
+    try:
+        fn = ctypes.CDLL(None).malloc_trim  # the C library the process already uses
+    except (OSError, AttributeError, TypeError):
+        return None
+    fn.argtypes = [ctypes.c_size_t]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+_malloc_trim = _load_malloc_trim()
+
+
+def release_freed_memory() -> bool:
+    """Return the C heap's free pages to the system (glibc ``malloc_trim(0)``).
+
+    Freed numpy buffers stay resident in glibc's heap until the same sizes are allocated
+    again; trimming gives their whole pages back (a few milliseconds for a 1 GB heap).
+
+    Returns
+    -------
+    bool
+        Whether the allocator could be asked (False where it is not glibc).
+    """
+    if _malloc_trim is None:
+        return False
+    _malloc_trim(0)
+    return True
 
 
 @dataclasses.dataclass
@@ -89,6 +131,8 @@ class History:
         self._seq = itertools.count()
         self._shown: tuple[int, int] | None = None
         self.dropped = 0  # states dropped so far, for the panel
+        #: bytes of states (and shared arrays) forgotten since the caller last set it to 0
+        self.freed_bytes = 0
         self.budget_bytes = int(budget_bytes)
 
     # ------------------------------------------------------------------ budget
@@ -250,12 +294,14 @@ class History:
 
     def _forget(self, cp: Checkpoint) -> None:
         self._bytes -= cp.nbytes
+        self.freed_bytes += cp.nbytes
         for a in cp.shared_arrays():
             entry = self._shared[id(a)]
             entry[1] -= 1
             if entry[1] == 0:
                 del self._shared[id(a)]
                 self._bytes -= a.nbytes
+                self.freed_bytes += a.nbytes
 
     def _drop(self, b: Branch, i: int) -> None:
         step = b.steps.pop(i)
