@@ -24,6 +24,10 @@ sliders) are applied to it as a change at that step.  If the state was the last 
 that branch grows on; otherwise a new branch starts there and the states after it stay in their
 old branch, which the branch list still offers.
 
+The kept states take at most the History's budget; what dropping them frees is handed back
+to the system every :data:`~cabbage.app.history.RELEASE_BYTES` (64 MB), so the process holds
+the budget, the live simulation and its libraries, and at most about that much freed heap.
+
 **Undo.**  Every change the user makes to the settings or the picks is pushed on an undo stack
 (a slider dragged through many values is one change); :meth:`undo` reverts the newest one.
 """
@@ -39,7 +43,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from cabbage.app.history import DEFAULT_BUDGET_BYTES, History
+from cabbage.app.history import (
+    DEFAULT_BUDGET_BYTES,
+    RELEASE_BYTES,
+    History,
+    release_freed_memory,
+)
 from cabbage.app.picking import pick_vertex
 
 from cabbage.errors import CabbageError, ParameterError, SimulationError
@@ -641,6 +650,7 @@ class Controller:
             self.history.add(self.branch, self.sim.checkpoint())
         if changed:
             self._publish()
+        self._release_memory()
         now = time.monotonic()
         state |= self._dirty
         self._dirty = False
@@ -650,6 +660,14 @@ class Controller:
             self._info_time = now
             self._emit(Event("state"))
         return changed
+
+    def _release_memory(self) -> None:
+        """Hand the memory of dropped states back to the system once :data:`RELEASE_BYTES`
+        have been freed, so that the process holds the budget plus at most about that much
+        of freed heap (see :mod:`cabbage.app.history`)."""
+        if self.history.freed_bytes >= RELEASE_BYTES:
+            self.history.freed_bytes = 0
+            release_freed_memory()
 
     def _stop(self, text: str) -> None:
         self._dirty = True
