@@ -21,7 +21,8 @@ lineage's oldest states; the newest state always stays.
 
 The memory a dropped state frees goes back to the C allocator, which (glibc's) keeps it in the
 process's heap between the kept states instead of returning it to the system; a run that keeps
-dropping states at the budget would then hold up to a few hundred MB more than the budget.
+dropping states at the budget then holds about 70-150 MB of freed heap more than the budget
+(measured at 1 GB and 30,000 vertices).
 :attr:`History.freed_bytes` counts what has been freed since the caller last released it, and
 :func:`release_freed_memory` hands the free pages back (the controller does so every
 :data:`RELEASE_BYTES` freed).
