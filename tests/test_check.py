@@ -442,3 +442,14 @@ def test_check_and_prepare_say_what_a_self_crossing_surface_cannot_do(tmp_path, 
     write_mesh(tmp_path / "d.obj", V, F)
     status, out, _ = _run_cli(capsys, ["check", str(tmp_path / "d.obj")])
     assert "self-intersecting faces: 0" in out and "passes through itself" not in out
+
+
+def test_check_json_answers_for_a_refused_mesh_too(tmp_path, capsys):
+    import json
+
+    path = tmp_path / "bad.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 7\n")
+    status, out, err = _run_cli(capsys, ["check", str(path), "--json"])
+    info = json.loads(out)
+    assert status == 2 and info["valid"] is False and "vertex 7" in info["error"]
+    assert "vertex 7" in err

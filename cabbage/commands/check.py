@@ -34,16 +34,23 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Read and check ``args.file``; print the summary; exit status 0."""
+    from cabbage.errors import CabbageError
     from cabbage.intersect import count_self_intersections
     from cabbage.mesh.check import check_mesh
     from cabbage.mesh.io import read_mesh
 
-    data = read_mesh(args.file)
-    summary = check_mesh(data.V, data.F)
+    try:
+        data = read_mesh(args.file)
+        summary = check_mesh(data.V, data.F)
+    except CabbageError as err:
+        if args.json:  # scripts get an answer on stdout too (and the exit status 2)
+            print(json.dumps({"file": args.file, "valid": False, "error": str(err)}))
+        raise
     crossing = count_self_intersections(data.V, data.F)
     if args.json:
         out = summary.to_dict()
         out["file"] = args.file
+        out["valid"] = True
         out["welded"] = data.welded
         out["triangulated"] = data.triangulated
         out["notes"] = list(data.notes) + out["notes"]
