@@ -380,7 +380,8 @@ class Controller:
         if why is not None:
             self._message("warning", why)
             return
-        if not self._playing:
+        if not self._playing:  # says so, so that an old "paused at ..." does not stay up
+            self._message("info", f"growing on from step {self._shown.step:,}")
             self._playing = True
             self._emit(Event("playing"))
         self._wake()

@@ -1056,3 +1056,17 @@ def test_the_same_library_scene_can_be_chosen_again(app):
     g.scene.value = "petal"  # the same again: a fresh run of it
     c.advance()
     assert c.label == "petal.toml" and len(c.history.branches) == runs + 1
+
+
+def test_play_replaces_a_stale_pause_message(app):
+    c, g = app.controller, app.gui
+    c.set_max_vertices(150)
+    c.play()
+    for _ in range(40):
+        c.advance()
+        if not c.playing:
+            break
+    assert not c.playing and "paused at" in g.message.content
+    c.set_max_vertices(400)
+    c.play()
+    assert "growing on from step" in g.message.content and "paused at" not in g.message.content
