@@ -62,6 +62,7 @@ from cabbage.app.view import (
 )
 
 from cabbage.errors import CabbageError, MeshError, ParameterError
+from cabbage.mesh.check import FINE_START
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
@@ -213,7 +214,7 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
 
 #: An upload with more vertices than this is remeshed to ``prepare``'s default size: the growth
 #: refines about sevenfold in its first steps.
-UPLOAD_PREPARE_ABOVE = 20_000
+UPLOAD_PREPARE_ABOVE = FINE_START
 
 
 def load_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray, list[str]]:

@@ -453,3 +453,19 @@ def test_check_json_answers_for_a_refused_mesh_too(tmp_path, capsys):
     info = json.loads(out)
     assert status == 2 and info["valid"] is False and "vertex 7" in info["error"]
     assert "vertex 7" in err
+
+
+def test_a_start_far_too_fine_to_grow_gets_a_note():
+    from cabbage.mesh.check import FINE_START
+
+    k = int(np.ceil(np.sqrt(FINE_START))) + 2
+    x, y = np.meshgrid(np.arange(k, dtype=float), np.arange(k, dtype=float), indexing="ij")
+    V = np.column_stack([x.ravel(), y.ravel(), np.zeros(k * k)])
+    idx = np.arange(k * k).reshape(k, k)
+    a, b = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel()
+    c, d = idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    F = np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+    notes = check_mesh(V, F).notes
+    assert any("far more than growth starts from" in n and "--vertices 300" in n for n in notes)
+    small = make_shape("disk")
+    assert not any("far more" in n for n in check_mesh(*small).notes)

@@ -30,6 +30,9 @@ from cabbage.mesh.adjacency import boundary_neighbours, edge_table
 DEGENERATE_AREA = 1e-12
 
 CLOSED_NOTE = "closed surface: no boundary, so growth needs picked sources"
+#: A start with more vertices than this is far finer than growth starts from (it refines
+#: about sevenfold in its first steps): check notes it, the app's upload remeshes it.
+FINE_START = 20_000
 #: Largest coordinate magnitude accepted (mesh units): far beyond any real unit (1e12 mm is a
 #: million kilometres), and small enough that squared distances stay finite in the viewer's
 #: 32-bit floats.
@@ -311,6 +314,10 @@ def check_mesh(
                 "give an open surface"
             )
         notes.append(CLOSED_NOTE)
+    if n - unreferenced > FINE_START:
+        notes.append(f"{n - unreferenced:,} vertices is far more than growth starts from (it "
+                     "refines about sevenfold in its first steps): coarsen it with cabbage "
+                     "prepare --vertices 300")
     if unreferenced:
         notes.append(
             f"{unreferenced} unreferenced vertices (first at index {int(np.argmax(~used))}) "
