@@ -198,7 +198,7 @@ def test_outputs_that_cannot_be_written_are_refused_before_the_work(tmp_path, ca
 
 def test_shape_and_prepare_refuse_what_grow_refuses(tmp_path, capsys):
     assert main(["shape", "disk", "--seed", str(2**64), "--out", str(tmp_path / "s.obj")]) == 2
-    assert "--seed must be between 0 and" in capsys.readouterr().err
+    assert "--seed must be a non-negative integer up to" in capsys.readouterr().err
     V, F = make_shape("disk")
     write_mesh(tmp_path / "d.obj", V, F)
     (tmp_path / "out.ply").mkdir()

@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
             f"{ext or '(no extension)'}; allowed: {', '.join(WRITE_FORMATS)}"
         )
     if args.seed is not None and not 0 <= args.seed <= SEED_MAX:
-        raise ParameterError(f"--seed must be between 0 and {SEED_MAX}, got {args.seed}")
+        raise ParameterError(f"--seed must be a non-negative integer up to {SEED_MAX}, got "
+                             f"{args.seed}")
     V, F = make_shape(args.kind, seed=args.seed, vertices=args.vertices)
     write_mesh(args.out, V, F)
     print(f"{args.kind}: {V.shape[0]} vertices, {F.shape[0]} faces -> {args.out}")
