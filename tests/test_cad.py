@@ -707,14 +707,15 @@ def test_tight_curl_refused_with_a_thickness_that_works():
     assert not fam.fit(2.0 * pitch).ok and fam.thinned == (0, 1.0)
 
 
-@pytest.mark.parametrize("limit", [0.0, 0.3, 0.999])
-def test_largest_safe_against_a_known_limit(limit):
-    """With a fit that passes exactly below ``limit``, the bisection returns a checked value
-    within the resolution below it, and 0 at once (one fit) when nothing passes."""
-    from cabbage.cad.shell import BISECTION_STEPS, ShellCheck
+def _known_limit_family(limit, unit=1.0):
+    """A ShellFamily whose fit passes exactly below ``limit``, recording the values fitted."""
+    from types import SimpleNamespace
+
+    from cabbage.cad.shell import ShellCheck
 
     calls = []
     fam = object.__new__(ShellFamily)
+    fam.sheet = SimpleNamespace(mean_edge=unit)
 
     def fit(t):
         calls.append(t)
@@ -722,12 +723,41 @@ def test_largest_safe_against_a_known_limit(limit):
         return ShellCheck(t, 0 if ok else 1, 0)
 
     fam.fit = fit
-    safe = fam.largest_safe(1.0)
-    if limit == 0.0:
-        assert safe == 0.0 and len(calls) == 1
+    return fam, calls
+
+
+@pytest.mark.parametrize("limit", [0.0, 1e-4, 0.003, 0.3, 0.999, 3.7])
+def test_largest_safe_against_a_known_limit(limit):
+    """With a fit that passes exactly below ``limit``, the search returns a checked value just
+    below it (within its logarithmic resolution and the rounding to 4 digits), or 0 when
+    nothing down to the floor passes; it never fits a value at or above the one asked."""
+    from cabbage.cad.shell import BISECTION_STEPS, SEARCH_FLOOR
+
+    fam, calls = _known_limit_family(limit, unit=0.5)
+    asked = 10.0
+    safe = fam.largest_safe(asked)
+    assert max(calls) < asked
+    if limit <= 0.5 * SEARCH_FLOOR:
+        assert safe == 0.0 and min(calls) >= 0.5 * 0.5 * SEARCH_FLOOR
+        assert len(calls) <= 12
     else:
-        assert 0.0 < safe < limit and limit - safe <= 2.0 ** -BISECTION_STEPS + 1e-3
-        assert fit(safe).ok and calls[-2] == safe  # the value returned was checked
+        assert 0.0 < safe < limit
+        assert limit / safe <= 2.0 ** (2.0 ** -BISECTION_STEPS) * (1 + 1e-3)
+        assert fam.fit(safe).ok and calls[-2] == safe  # the value returned was checked
+        assert len(calls) <= 20
+
+
+@pytest.mark.parametrize("limit", [0.0213, 0.25, 0.999])
+def test_largest_safe_does_not_depend_on_the_thickness_asked(limit):
+    """The search runs on a ladder fixed by the form: any thickness asked above the limit
+    gives the same answer, bit for bit, and about the same number of fits."""
+    answers, counts = set(), []
+    for asked in (limit * 1.0001, limit * 1.5, 1.0, 5.0, 1000.0, 1e9):
+        fam, calls = _known_limit_family(limit, unit=0.07)
+        answers.add(fam.largest_safe(asked))
+        counts.append(len(calls))
+    assert len(answers) == 1 and 0.0 < answers.pop() < limit
+    assert max(counts) <= 20
 
 
 def test_refusal_after_subdivision_says_to_convert_without_it():

@@ -229,8 +229,10 @@ def convert(
 
         hint = (f" (after --subdivide {subdivide}: Loop subdivision crumples tight folds "
                 "further; convert without it)" if subdivide else "")
-        raise refusal(result, side, family.largest_safe(float(thickness), progress=bisect),
-                      hint)
+        safe = family.largest_safe(float(thickness), progress=bisect)
+        unfit = 0 if safe > 0.0 else int(np.count_nonzero(family.sheet_defects()))
+        raise refusal(result, side, safe, hint, floor=min(family.search_floor(), thickness),
+                      unfit=unfit)
     timings["shell"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     stage("nurbs")

@@ -20,7 +20,8 @@ The same welded mesh is the STL the CAD stage writes.
 
 ``ShellFamily.fit`` may make the shell thinner where it fails at a crumpled point
 (``QuadMesh.crumpled``: the relieved regions and the rim quads), never elsewhere;
-``largest_safe`` bisects for the largest thickness ``fit`` passes.
+``largest_safe`` searches for the largest thickness ``fit`` passes, on a ladder of thicknesses
+fixed by the form's mean edge length (not by the thickness asked).
 """
 
 from __future__ import annotations
@@ -44,13 +45,22 @@ from cabbage.errors import MeshError
 
 #: Samples per patch side for the check (and the STL): 2 gives 8 triangles per patch.
 CHECK_RES = 2
-#: Bisection steps when a thickness is refused (the answer is within thickness / 2**steps).
+#: Bisection steps when a thickness is refused, on a logarithmic scale between two rungs of
+#: the search's ladder (a factor 2 apart): the answer is within a factor 2**(1/256) (0.27 %).
 BISECTION_STEPS = 8
+#: Where the search for the largest thickness starts, in mean edge lengths of the sheet.
+SEARCH_START = 0.125
+#: The thinnest thickness the search tries, in mean edge lengths (2**-10).
+SEARCH_FLOOR = 2.0**-10
 #: Rounds of halving the offsets at crumpled points before a thickness is refused (3: the
 #: shell keeps at least an eighth of the thickness there).
 THIN_ROUNDS = 3
 #: At most this share of the sheet's vertices (plus ten) may be thinned.
 THIN_SHARE = 0.01
+#: ``ShellFamily.sheet_defects`` marks a patch where the cosine between a sample's offset
+#: direction and the normal of a sampled sheet triangle at it is at most this: where the
+#: direction turns against the triangle, the shell crosses itself at any thickness.
+TRANSVERSE_MIN = 0.0
 
 
 @dataclass(frozen=True)
@@ -168,6 +178,43 @@ class ShellFamily:
         return flat[first], label[T].astype(np.int64)
 
     # ----------------------------------------------------------------------------- checks
+    def sheet_defects(self) -> np.ndarray:
+        """(q,) bool: the sheet's quads whose patches no thickness can offset.
+
+        A quad is marked when, on its sampled sheet patch, the offset direction at a sample
+        (the blend of its corners' normals, along which the sample moves with the thickness)
+        makes no acute angle (cosine at most ``TRANSVERSE_MIN``) with the normal of a sampled
+        triangle there: such a patch is twisted (a quad folded sharply across both diagonals),
+        and its two faces cross each other from the thinnest shell on.  A quad is also marked
+        when its sampled patch crosses another one at zero thickness (the quad leaves the grown
+        surface by more than the gap to a sheet close by).  The refusal names their number when
+        no thickness works.
+        """
+        from cabbage.intersect import self_intersecting_pairs
+
+        m = self._unit.n_front
+        r1 = CHECK_RES + 1
+        idx = np.arange(m)[:, None]
+        T = self.T_local[:m]
+        nt = self._sheet_normals[:m]
+        nt = nt / np.maximum(np.linalg.norm(nt, axis=2, keepdims=True), 1e-300)
+        # a sample's offset direction: front minus back displacement per unit thickness (the
+        # same for every side); the back patch's samples run the other way along j
+        back = self.P1[m : 2 * m].reshape(m, r1, r1, 3)[:, :, ::-1].reshape(m, r1 * r1, 3)
+        D = self.P1[:m] - back
+        D = D / np.maximum(np.linalg.norm(D, axis=2, keepdims=True), 1e-300)
+        bad = np.zeros(m, dtype=bool)
+        for c in range(3):
+            bad |= (np.einsum("ijk,ijk->ij", D[idx, T[..., c]], nt) <= TRANSVERSE_MIN).any(axis=1)
+        flat = self.P0[:m].reshape(-1, 3)
+        label = _weld_labels(flat)
+        first = np.full(label.max() + 1, -1, dtype=np.int64)
+        first[label[::-1]] = np.arange(flat.shape[0])[::-1]
+        tri = label[(T + (np.arange(m) * r1 * r1)[:, None, None]).reshape(-1, 3)]
+        pairs = np.asarray(self_intersecting_pairs(flat[first], tri), dtype=np.int64)
+        bad[pairs.reshape(-1) // T.shape[1]] = True
+        return bad
+
     def _defects(self, thickness: float) -> tuple[np.ndarray, np.ndarray]:
         """Crossing patch pairs (p, 2) and patches with an inverted triangle (q,)."""
         from cabbage.intersect import self_intersecting_pairs
@@ -228,34 +275,70 @@ class ShellFamily:
 
     def largest_safe(
         self, thickness: float, steps: int = BISECTION_STEPS,
-        progress: Callable[[int, int], None] | None = None,
+        progress: Callable[[int, int], None] | None = None, unit: float | None = None,
     ) -> float:
-        """The largest thickness in ``(0, thickness]`` that ``fit`` passes, to 4 digits (0: none).
+        """The largest thickness below ``thickness`` that ``fit`` passes, to 4 digits (0: none).
 
-        Bisects ``steps`` times, then rounds the best passing value down to 4 significant
-        digits and checks that value too (halving again if it should fail), so the number it
-        returns is one that was checked and passed.
+        The search does not scale with the value asked: it runs on a ladder fixed by the form,
+        ``unit * 2**k`` (``unit`` the sheet's mean edge length by default).  It starts at
+        ``SEARCH_START`` of ``unit`` (or the highest rung below ``thickness``, if that is
+        lower), climbs the ladder while the rungs pass, or walks down it until one passes (down
+        to ``SEARCH_FLOOR`` of ``unit``: below that, 0 is returned), then bisects between the
+        highest passing rung and the next one up ``steps`` times on a logarithmic scale (the
+        answer is within a factor ``2**(1 / 2**steps)`` of the limit: 0.27 % for 8 steps).  A
+        value not below ``thickness`` counts as failing without being checked, so the answer is
+        the same for any ``thickness`` above the limit (when passing is monotone in the
+        thickness).  The best passing value is rounded down to 4 significant digits and checked
+        again (the unrounded value is returned if the rounded one should fail), so the number
+        returned is one that was checked and passed.
         """
-        lo, hi = 0.0, float(thickness)
-        floor = _round_down(hi / 2.0**steps)
-        if floor > 0.0 and not self.fit(floor).ok:
-            return 0.0  # the thinnest candidate fails: no need to bisect down to it
-        for i in range(steps):
+        thickness = float(thickness)
+        unit = float(self.sheet.mean_edge if unit is None else unit)
+        if not (unit > 0.0 and np.isfinite(unit) and thickness > 0.0):
+            return 0.0
+        calls = [0, 0]  # fits run, rungs of the ladder tried
+
+        def ok(t: float, rung: bool = False) -> bool:
+            if t >= thickness:
+                return False
+            calls[0] += 1
+            calls[1] += rung
+            if progress is not None:  # the total is known once the ladder is climbed
+                progress(calls[0], max(calls[0], calls[1] + (0 if not rung else 1) + steps + 1))
+            return bool(self.fit(t).ok)
+
+        k_floor = int(np.floor(np.log2(SEARCH_FLOOR)))
+        k = int(np.floor(np.log2(SEARCH_START)))
+        top = int(np.ceil(np.log2(thickness / unit))) - 1  # the highest rung below thickness
+        while unit * 2.0**top >= thickness:
+            top -= 1
+        k = min(k, top)
+        if ok(unit * 2.0**k, True):
+            while ok(unit * 2.0 ** (k + 1), True):
+                k += 1
+        else:
+            while True:
+                k -= 1
+                if k < k_floor:
+                    return 0.0
+                if ok(unit * 2.0**k, True):
+                    break
+        lo, hi = float(k), float(k + 1)  # exponents: unit * 2**lo passes, unit * 2**hi fails
+        for _ in range(steps):
             mid = 0.5 * (lo + hi)
-            if self.fit(mid).ok:
+            if ok(unit * 2.0**mid):
                 lo = mid
             else:
                 hi = mid
-            if progress is not None:
-                progress(i + 1, steps)
-        while lo > 0.0:
-            shown = _round_down(lo)
-            if shown > 0.0 and self.fit(shown).ok:
-                return shown
-            lo = 0.5 * lo if shown <= 0.0 else 0.5 * shown
-            if lo < thickness / 2.0 ** (steps + 6):
-                return 0.0
-        return 0.0
+        best = unit * 2.0**lo
+        shown = _round_down(best)
+        if shown > 0.0 and ok(shown):
+            return shown
+        return best
+
+    def search_floor(self, unit: float | None = None) -> float:
+        """The thinnest thickness ``largest_safe`` tries (``SEARCH_FLOOR`` of ``unit``)."""
+        return float(self.sheet.mean_edge if unit is None else unit) * SEARCH_FLOOR
 
     @property
     def thinned(self) -> tuple[int, float]:
@@ -286,9 +369,15 @@ def _weld_labels(flat: np.ndarray) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
-def refusal(check: ShellCheck, side: str, safe: float, hint: str = "") -> MeshError:
-    """The one-line error for a shell that failed ``check`` (``safe``: largest that passed;
-    ``hint``: what to try instead, added when no thickness works)."""
+def refusal(check: ShellCheck, side: str, safe: float, hint: str = "",
+            floor: float | None = None, unfit: int = 0) -> MeshError:
+    """The one-line error for a shell that failed ``check``.
+
+    ``safe``: the largest thickness that passed (0: none); ``hint``: what to try instead, added
+    when no thickness works; ``floor``: the thinnest thickness the search tried (default: the
+    thickness checked / 2**BISECTION_STEPS); ``unfit``: quads of the sheet whose patches no
+    thickness can offset (``ShellFamily.sheet_defects``), named when no thickness works.
+    """
     what = []
     if check.crossing:
         what.append(f"{check.crossing} crossing faces")
@@ -298,5 +387,9 @@ def refusal(check: ShellCheck, side: str, safe: float, hint: str = "") -> MeshEr
              f"({' and '.join(what)}) where sheets come close or the sheet curls tightly")
     if safe > 0.0:
         return MeshError(f"{where}; the largest thickness that works is {safe:g}")
-    return MeshError(f"{where}; no thickness down to {check.thickness / 2 ** BISECTION_STEPS:.3g}"
-                     f" works: the sheet is folded too sharply somewhere{hint}")
+    if floor is None:
+        floor = check.thickness / 2**BISECTION_STEPS
+    why = (f" ({unfit} quads of the quad sheet are folded so sharply, or leave the grown "
+           "surface by so much, that their patches cross at any thickness)" if unfit else "")
+    return MeshError(f"{where}; no thickness down to {floor:.3g} works: the sheet is folded "
+                     f"too sharply somewhere{why}{hint}")
