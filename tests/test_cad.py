@@ -760,6 +760,19 @@ def test_largest_safe_does_not_depend_on_the_thickness_asked(limit):
     assert max(counts) <= 20
 
 
+def test_refusal_names_the_search_floor_and_the_quads_no_thickness_can_offset():
+    from cabbage.cad.shell import ShellCheck, refusal
+
+    one = str(refusal(ShellCheck(0.02, 5, 0), "both", 0.0, floor=7.1e-5, unfit=1))
+    assert "no thickness down to 7.1e-05 works" in one
+    assert "(1 quad of the quad sheet is folded so sharply" in one and "its patches" in one
+    many = str(refusal(ShellCheck(0.02, 5, 0), "both", 0.0, floor=7.1e-5, unfit=3))
+    assert "(3 quads of the quad sheet are folded" in many
+    assert "quad sheet" not in str(refusal(ShellCheck(0.02, 5, 0), "both", 0.0))
+    assert str(refusal(ShellCheck(0.02, 5, 0), "both", 0.011, unfit=3)).endswith(
+        "the largest thickness that works is 0.011")
+
+
 def test_refusal_after_subdivision_says_to_convert_without_it():
     from cabbage.cad.shell import ShellCheck, refusal
 

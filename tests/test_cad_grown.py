@@ -146,3 +146,62 @@ def test_form_grown_for_a_shell_thickness_converts_at_it(tmp_path, capsys):
     assert solid.Geometry.IsValid and solid.Geometry.IsSolid
     assert float(solid.Attributes.GetUserString("cabbage.thickness")) == T
     assert float(solid.Attributes.GetUserString("cabbage.shell_thickness")) == T
+
+
+def _grown_torus(tmp_path: Path, vertices: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+    out = tmp_path / "torus.ply"
+    assert main(["grow", "--init", "punctured-torus", "--max-vertices", str(vertices),
+                 "--out", str(out), "--quiet"]) == 0
+    mesh = read_mesh(out)
+    V, F, _ = check_input(mesh.V, mesh.F)
+    assert not self_intersecting_faces(V, F).any()
+    return V, F
+
+
+def test_offset_normals_are_fitted_where_a_patch_turns_against_them(tmp_path, monkeypatch):
+    """A grown punctured torus has quads folded across both diagonals at its creases, whose
+    patches turn against the blend of their corners' normals (the shell's faces cross at any
+    thickness there); fitting the normals to the sampled patches leaves fewer such quads, and
+    changes nothing on a form that has none."""
+    import cabbage.cad.shell as shell
+
+    V, F = _grown_torus(tmp_path)
+    sheet = quad_remesh(V, F)
+    monkeypatch.setattr(shell, "NORMAL_ROUNDS", 0)
+    bare = ShellFamily(sheet, "both")
+    before = int(np.count_nonzero(bare._turned()))
+    monkeypatch.undo()
+    fitted = ShellFamily(sheet, "both")
+    assert before > 0 and fitted.refitted > 0
+    assert int(np.count_nonzero(fitted._turned())) < before
+    assert int(np.count_nonzero(fitted.sheet_defects())) <= int(
+        np.count_nonzero(bare.sheet_defects()))
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation (docs/cad.md): a grown punctured "
+                   "torus has crumpled points where no offset direction keeps every sampled "
+                   "patch on its side, so it is refused at every thickness")
+def test_grown_punctured_torus_converts(tmp_path):
+    V, F = _grown_torus(tmp_path, 1500)
+    result = convert(V, F, 0.05 * _mean_edge(V, F))
+    assert result.brep.IsValid and result.brep.IsSolid
+
+
+def test_refusal_limit_works_a_bit_more_does_not_and_it_does_not_depend_on_the_ask(grow):
+    """The largest thickness the refusal names is the same whatever thickness was asked above
+    it (0.06 to 1000 here), converts, and 1 % more is refused."""
+    mesh = read_mesh(grow("scene default"))
+    V, F = mesh.V, mesh.F
+    L = _mean_edge(V, F)
+    named = set()
+    for asked in (1.5 * L, 5.0, 1000.0):
+        with pytest.raises(MeshError, match="largest thickness that works is") as info:
+            convert(V, F, asked)
+        named.add(float(str(info.value).rsplit(" ", 1)[1]))
+    assert len(named) == 1
+    safe = named.pop()
+    assert 0.1 * L < safe < 1.5 * L
+    assert convert(V, F, safe).thickness == safe
+    with pytest.raises(MeshError, match="largest thickness that works is") as info:
+        convert(V, F, 1.01 * safe)
+    assert float(str(info.value).rsplit(" ", 1)[1]) == safe

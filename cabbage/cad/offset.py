@@ -202,7 +202,8 @@ def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no co
 
 
 def offset_normals(
-    V: np.ndarray, P: np.ndarray, good: float = 0.5, start: np.ndarray | None = None
+    V: np.ndarray, P: np.ndarray, good: float = 0.5, start: np.ndarray | None = None,
+    keep: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vertex normals for offsetting a polygon sheet, and how well they fit its corners.
 
@@ -214,6 +215,8 @@ def offset_normals(
     folds over in the offset at any thickness.  ``start`` (n, 3) gives the normals to begin
     with instead of the area-weighted ones (any sign: each is turned to the side of its
     area-weighted one), e.g. the grown surface's normals at the vertices of its quad sheet.
+    ``keep`` (n,) bool marks vertices whose ``start`` normals are used as they are (turned to
+    the winding's side only), e.g. ones already fitted to the patches (``transverse_normals``).
 
     Returns
     -------
@@ -234,11 +237,108 @@ def offset_normals(
     n = V.shape[0]
     P = np.ascontiguousarray(P, dtype=np.int64)
     fptr, fidx = _vertex_face_csr(P, n)
+    given = N.copy()
     worst = _minimax_normals(
         np.ascontiguousarray(V, dtype=np.float64), P, S.astype(np.float64), N, fptr, fidx,
         float(good), 200,
     )
+    if keep is not None and start is not None:
+        keep = np.asarray(keep, dtype=bool)
+        N[keep] = given[keep]
     return N, S, worst
+
+
+@njit(cache=True)
+def _cap_centres(N, C, Q, S, fptr, fidx, todo, iterations):  # pragma: no cover - compiled
+    # for each vertex v in todo: the centre of the smallest spherical cap holding the unit
+    # normals C[q, t] (times the umbrella sign of v's corner in q) of every sampled triangle t
+    # of every patch q around v (Badoiu-Clarkson, from N[v]), put into N[v] when it makes a
+    # larger smallest dot than N[v] did; returns the smallest dot per vertex of todo
+    out = np.empty(todo.shape[0])
+    per = C.shape[1]
+    buf = np.empty((64 * per, 3))
+    for i in range(todo.shape[0]):
+        v = todo[i]
+        cnt = (fptr[v + 1] - fptr[v]) * per
+        if cnt > buf.shape[0]:
+            buf = np.empty((2 * cnt, 3))
+        k = 0
+        for e in range(fptr[v], fptr[v + 1]):
+            q = fidx[e]
+            sign = 1.0
+            for c in range(Q.shape[1]):
+                if Q[q, c] == v:
+                    sign = S[q, c]
+            for t in range(per):
+                buf[k] = sign * C[q, t]
+                k += 1
+        if k == 0:
+            out[i] = 1.0
+            continue
+        nv = N[v]
+        d0 = 2.0
+        for t in range(k):
+            d0 = min(d0, buf[t] @ nv)
+        c = nv.copy()
+        for it in range(iterations):
+            j = 0
+            dm = 2.0
+            for t in range(k):
+                d = buf[t] @ c
+                if d < dm:
+                    dm = d
+                    j = t
+            c = c + (buf[j] - c) / (it + 2.0)
+            c /= np.sqrt(c @ c)
+        d1 = 2.0
+        for t in range(k):
+            d1 = min(d1, buf[t] @ c)
+        if d1 > d0:
+            N[v] = c
+            d0 = d1
+        out[i] = d0
+    return out
+
+
+def transverse_normals(
+    V: np.ndarray, Q: np.ndarray, N: np.ndarray, C: np.ndarray, todo: np.ndarray,
+    iterations: int = 400,
+) -> np.ndarray:
+    """Offset normals fitted to the sampled patches at the vertices ``todo``.
+
+    Each sample of a patch moves with the thickness along the blend of its corners' normals,
+    so a patch is offset without turning over (no crossing of the shell's two faces at small
+    thicknesses) when every corner's normal makes an acute angle with every sampled triangle
+    of the patch (a convex blend of such normals does too).  At each vertex of ``todo`` the
+    normal becomes the centre of the smallest spherical cap holding the normals of the
+    sampled triangles of its patches, when that is better than the normal it has.
+
+    Parameters
+    ----------
+    V : (n, 3) float64
+    Q : (m, 4) int64
+        The sheet.
+    N : (n, 3) float64
+        Its unit offset normals (changed copy returned).
+    C : (m, k, 3) float64
+        Unit normals of the ``k`` sampled triangles of each sheet patch, wound like ``Q``.
+    todo : (t,) int64
+        The vertices to fit.
+
+    Returns
+    -------
+    (n, 3) float64
+        The normals, changed at (some of) ``todo``.
+    """
+    Q = np.ascontiguousarray(Q, dtype=np.int64)
+    n = V.shape[0]
+    _, S = sheet_normals(V, Q)
+    fptr, fidx = _vertex_face_csr(Q, n)
+    # the same sign convention as thicken: S relative to the normals' side
+    out = np.ascontiguousarray(N, dtype=np.float64).copy()
+    _cap_centres(out, np.ascontiguousarray(C, dtype=np.float64), Q, S.astype(np.float64),
+                 fptr, fidx, np.ascontiguousarray(todo, dtype=np.int64), int(iterations))
+    return out
 
 
 def thicken(
@@ -248,6 +348,7 @@ def thicken(
     side: str = "both",
     orientable: bool = True,
     normals: np.ndarray | None = None,
+    keep: np.ndarray | None = None,
 ) -> Solid:
     """Offset the quad sheet ``(V, Q)`` into a closed solid.
 
@@ -265,6 +366,8 @@ def thicken(
         Whether ``Q`` is consistently wound; one-sided offsets need it.
     normals : (n, 3) float64, optional
         Normals to start ``offset_normals`` from (any sign), e.g. ``QuadMesh.normals``.
+    keep : (n,) bool, optional
+        Vertices whose ``normals`` are used as they are (``offset_normals``).
 
     Returns
     -------
@@ -289,7 +392,7 @@ def thicken(
     V = np.ascontiguousarray(V, dtype=np.float64)
     Q = np.ascontiguousarray(Q, dtype=np.int64)
     n, m = V.shape[0], Q.shape[0]
-    N, S, _ = offset_normals(V, Q, start=normals)
+    N, S, _ = offset_normals(V, Q, start=normals, keep=keep)
     d_plus, d_minus = {
         "outer": (thickness, 0.0),
         "inner": (0.0, -thickness),

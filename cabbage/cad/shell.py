@@ -39,7 +39,7 @@ from cabbage.cad.bezier import (
     sample_patches,
     solid_nets,
 )
-from cabbage.cad.offset import Solid, thicken
+from cabbage.cad.offset import Solid, thicken, transverse_normals
 from cabbage.cad.quads import QuadMesh
 from cabbage.errors import MeshError
 
@@ -57,6 +57,12 @@ SEARCH_FLOOR = 2.0**-10
 THIN_ROUNDS = 3
 #: At most this share of the sheet's vertices (plus ten) may be thinned.
 THIN_SHARE = 0.01
+#: Rounds of fitting the offset normals to the sampled patches where a patch turns against
+#: its offset direction (``ShellFamily``, ``offset.transverse_normals``).
+NORMAL_ROUNDS = 3
+#: Steps and target cosine of ``ShellFamily._nudge``.
+NUDGE_STEPS = 60
+NUDGE_MARGIN = 0.1
 #: ``ShellFamily.sheet_defects`` marks a patch where the cosine between a sample's offset
 #: direction and the normal of a sampled sheet triangle at it is at most this: where the
 #: direction turns against the triangle, the shell crosses itself at any thickness.
@@ -107,7 +113,49 @@ class ShellFamily:
         self.sheet = sheet
         self.side = side
         self.smooth = bool(smooth)
-        unit = thicken(sheet.V, sheet.Q, 1.0, side, sheet.orientable, normals=sheet.normals)
+        n = sheet.V.shape[0]
+        self._build(sheet.normals, None)
+        # where a patch turns against its offset direction, fit the normals of its corners to
+        # the sampled patches around them (``offset.transverse_normals``), a few rounds (the
+        # bicubic patches follow their corners' tangent planes)
+        keep = np.zeros(n, dtype=bool)
+        turned = self._turned()
+        best = (int(np.count_nonzero(turned)), self._unit.normals, None)
+        for _ in range(NORMAL_ROUNDS):
+            if not turned.any():
+                break
+            todo = np.unique(self.sheet.Q[turned])
+            keep[todo] = True
+            m = self._unit.n_front
+            nt = self._sheet_normals[:m]
+            nt = nt / np.maximum(np.linalg.norm(nt, axis=2, keepdims=True), 1e-300)
+            N = transverse_normals(sheet.V, sheet.Q, self._unit.normals, nt, todo)
+            N = self._nudge(N, np.flatnonzero(turned), nt)
+            self._build(N, keep.copy())
+            turned = self._turned()
+            if np.count_nonzero(turned) < best[0]:
+                best = (int(np.count_nonzero(turned)), self._unit.normals, keep.copy())
+        if best[2] is None:
+            keep[:] = False
+            if NORMAL_ROUNDS and self._unit.normals is not best[1]:
+                self._build(sheet.normals, None)  # no round did better: as it was
+        elif self._unit.normals is not best[1]:
+            keep = best[2]
+            self._build(best[1], keep.copy())
+        #: Sheet vertices whose offset normals were fitted to the patches around them.
+        self.refitted = int(np.count_nonzero(keep))
+        n = sheet.V.shape[0]
+        self.crumpled = (np.zeros(n, dtype=bool) if sheet.crumpled is None
+                         else np.asarray(sheet.crumpled, dtype=bool))
+        self.scale = np.ones(n)
+        self._set_scale(self.scale)
+
+    # ----------------------------------------------------------------------------- geometry
+    def _build(self, normals: np.ndarray, keep: np.ndarray | None) -> None:
+        """The unit-thickness solid with these normals, and its sheet patches and samples."""
+        sheet = self.sheet
+        unit = thicken(sheet.V, sheet.Q, 1.0, self.side, sheet.orientable, normals=normals,
+                       keep=keep)
         zero = dataclasses.replace(
             unit, V=np.concatenate([unit.base, unit.base]),
             displacement=np.zeros_like(unit.displacement), thickness=0.0,
@@ -120,13 +168,71 @@ class ShellFamily:
         m2 = 2 * unit.n_front
         self._sheet_normals = self._triangle_normals(self.P0[:m2], self.T_local[:m2])
         self._labels: np.ndarray | None = None
-        n = sheet.V.shape[0]
-        self.crumpled = (np.zeros(n, dtype=bool) if sheet.crumpled is None
-                         else np.asarray(sheet.crumpled, dtype=bool))
-        self.scale = np.ones(n)
-        self._set_scale(self.scale)
+        self.P1 = sample_patches(self._nets(unit) - self.nets0, CHECK_RES)
 
-    # ----------------------------------------------------------------------------- geometry
+    def _nudge(self, N: np.ndarray, quads: np.ndarray, nt: np.ndarray,
+               steps: int = NUDGE_STEPS) -> np.ndarray:
+        """Normals turned so that the blended offset directions of ``quads`` make an acute
+        angle with their sampled triangles (patch geometry held fixed).
+
+        A sample's offset direction is the bilinear blend of its corners' (umbrella-signed)
+        normals; where it makes less than ``NUDGE_MARGIN`` with a sampled triangle at it, each
+        corner's normal is turned towards that triangle's normal in proportion to its weight
+        in the blend, ``steps`` times (the cap centres of ``transverse_normals`` cannot do
+        this where a vertex's patches spread over more than a hemisphere).
+        """
+        N = N.copy()
+        Qf = self._unit.Q[quads]
+        n = self.sheet.V.shape[0]
+        corner = Qf % n
+        sign = np.where(Qf >= n, -1.0, 1.0)  # the front uses a vertex's minus copy where its
+        r1 = CHECK_RES + 1                    # umbrella sign is negative
+        g = np.linspace(0.0, 1.0, r1)
+        u, v = np.meshgrid(g, g, indexing="ij")
+        u, v = u.ravel(), v.ravel()
+        W = np.stack([(1 - u) * (1 - v), u * (1 - v), u * v, (1 - u) * v], axis=1)  # (k, 4)
+        T = self.T_local[quads]  # (q, 8, 3) local sample indices
+        nq = nt[quads]  # (q, 8, 3)
+        for _ in range(steps):
+            C = N[corner] * sign[..., None]  # (q, 4, 3)
+            D = np.einsum("kc,qcx->qkx", W, C)  # (q, k, 3) blended directions
+            D /= np.maximum(np.linalg.norm(D, axis=2, keepdims=True), 1e-300)
+            push = np.zeros_like(N)
+            worst = 1.0
+            for c in range(3):
+                s_idx = T[..., c]  # (q, 8)
+                d = np.einsum("qtx,qtx->qt", np.take_along_axis(D, s_idx[..., None], 1), nq)
+                worst = min(worst, float(d.min()))
+                short = np.maximum(NUDGE_MARGIN - d, 0.0)  # (q, 8)
+                w = W[s_idx] * short[..., None]  # (q, 8, 4)
+                contrib = np.einsum("qtc,qtx->qcx", w, nq) * sign[..., None]
+                np.add.at(push, corner.ravel(), contrib.reshape(-1, 3))
+            if worst >= NUDGE_MARGIN:
+                break
+            N += 0.5 * push
+            N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+        return N
+
+    def _turned(self) -> np.ndarray:
+        """(q,) bool: sheet quads where a sample's offset direction makes no acute angle with a
+        sampled triangle at it (``sheet_defects``)."""
+        m = self._unit.n_front
+        r1 = CHECK_RES + 1
+        idx = np.arange(m)[:, None]
+        T = self.T_local[:m]
+        nt = self._sheet_normals[:m]
+        nt = nt / np.maximum(np.linalg.norm(nt, axis=2, keepdims=True), 1e-300)
+        # a sample's offset direction: front minus back displacement per unit thickness (the
+        # same for every side); the back patch's samples run the other way along j
+        back = self.P1[m : 2 * m].reshape(m, r1, r1, 3)[:, :, ::-1].reshape(m, r1 * r1, 3)
+        D = self.P1[:m] - back
+        D = D / np.maximum(np.linalg.norm(D, axis=2, keepdims=True), 1e-300)
+        bad = np.zeros(m, dtype=bool)
+        for c in range(3):
+            dots = np.einsum("ijk,ijk->ij", D[idx, T[..., c]], nt)
+            bad |= (dots <= TRANSVERSE_MIN).any(axis=1)
+        return bad
+
     def _nets(self, solid: Solid) -> np.ndarray:
         return solid_nets(solid) if self.smooth else bilinear_nets(solid.V, solid.Q)
 
@@ -194,18 +300,8 @@ class ShellFamily:
 
         m = self._unit.n_front
         r1 = CHECK_RES + 1
-        idx = np.arange(m)[:, None]
         T = self.T_local[:m]
-        nt = self._sheet_normals[:m]
-        nt = nt / np.maximum(np.linalg.norm(nt, axis=2, keepdims=True), 1e-300)
-        # a sample's offset direction: front minus back displacement per unit thickness (the
-        # same for every side); the back patch's samples run the other way along j
-        back = self.P1[m : 2 * m].reshape(m, r1, r1, 3)[:, :, ::-1].reshape(m, r1 * r1, 3)
-        D = self.P1[:m] - back
-        D = D / np.maximum(np.linalg.norm(D, axis=2, keepdims=True), 1e-300)
-        bad = np.zeros(m, dtype=bool)
-        for c in range(3):
-            bad |= (np.einsum("ijk,ijk->ij", D[idx, T[..., c]], nt) <= TRANSVERSE_MIN).any(axis=1)
+        bad = self._turned()
         flat = self.P0[:m].reshape(-1, 3)
         label = _weld_labels(flat)
         first = np.full(label.max() + 1, -1, dtype=np.int64)
@@ -389,7 +485,9 @@ def refusal(check: ShellCheck, side: str, safe: float, hint: str = "",
         return MeshError(f"{where}; the largest thickness that works is {safe:g}")
     if floor is None:
         floor = check.thickness / 2**BISECTION_STEPS
-    why = (f" ({unfit} quads of the quad sheet are folded so sharply, or leave the grown "
-           "surface by so much, that their patches cross at any thickness)" if unfit else "")
+    one = unfit == 1
+    why = (f" ({unfit} quad{'' if one else 's'} of the quad sheet {'is' if one else 'are'} "
+           f"folded so sharply, or {'leaves' if one else 'leave'} the grown surface by so much, "
+           f"that {'its' if one else 'their'} patches cross at any thickness)" if unfit else "")
     return MeshError(f"{where}; no thickness down to {floor:.3g} works: the sheet is folded "
                      f"too sharply somewhere{why}{hint}")
