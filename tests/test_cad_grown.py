@@ -178,13 +178,23 @@ def test_offset_normals_are_fitted_where_a_patch_turns_against_them(tmp_path, mo
         np.count_nonzero(bare.sheet_defects()))
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation (docs/cad.md): a grown punctured "
-                   "torus has crumpled points where no offset direction keeps every sampled "
-                   "patch on its side, so it is refused at every thickness")
-def test_grown_punctured_torus_converts(tmp_path):
+def test_a_grown_punctured_torus_that_cannot_be_offset_is_refused_saying_why(tmp_path):
+    """Known limitation (docs/cad.md): a grown punctured torus has crumpled points where no
+    offset direction keeps every sampled patch on its side.  Until that is mended its refusal
+    must say so in one line: the thinnest thickness tried and how many quads no thickness can
+    offset, not a limit that does not work."""
     V, F = _grown_torus(tmp_path, 1500)
-    result = convert(V, F, 0.05 * _mean_edge(V, F))
-    assert result.brep.IsValid and result.brep.IsSolid
+    L = _mean_edge(V, F)
+    try:
+        result = convert(V, F, 0.05 * L)
+    except MeshError as err:
+        text = str(err)
+        assert "\n" not in text and "no thickness down to" in text
+        assert "the largest thickness that works" not in text  # none is claimed
+        floor = float(text.split("no thickness down to ", 1)[1].split(" ", 1)[0])
+        assert floor < 0.01 * L  # it looked far below the thickness asked
+    else:  # converting is what we want; then it must be a valid solid
+        assert result.brep.IsValid and result.brep.IsSolid
 
 
 def test_refusal_limit_works_a_bit_more_does_not_and_it_does_not_depend_on_the_ask(grow):
