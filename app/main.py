@@ -98,9 +98,12 @@ UPLOAD_MAX_BYTES = 200_000_000
 #: A number typed into a box applies once it has stayed unchanged this long (seconds): the
 #: browser reports every keystroke, and "2000" typed into *memory (MB)* must not first apply
 #: 2 and 20 (which would thin the History out for good) or "50000" into *stop at* 5 (which
-#: pauses the run).  A slider's refused value (a keystroke on the way to a valid one) is
-#: reported and undone only after the same wait, if no other value came in the meantime.
-TYPING_SETTLE = 1.0
+#: pauses the run).  A browser busy drawing can hold a keystroke back for about a second, so
+#: the wait is longer than that; and a *stop at* that is not above the vertex count while the
+#: run grows is not applied at all (Pause stops a run).  A slider's refused value (a keystroke
+#: on the way to a valid one) is reported and undone only after the same wait, if no other
+#: value came in the meantime.
+TYPING_SETTLE = 1.5
 
 
 class Settler:
@@ -134,6 +137,11 @@ class Settler:
                 return  # replaced or flushed meanwhile
             del self._waiting[key]
         entry[1]()
+
+    def waiting_for(self, key: Any) -> bool:
+        """Whether a call under ``key`` waits to run (the panel then leaves its box alone)."""
+        with self._lock:
+            return key in self._waiting
 
     def drop(self, key: Any) -> None:
         """Forget the call waiting under ``key``, if any."""
@@ -904,7 +912,7 @@ class App:
         with self._programmatic():
             for name, slider in self.gui.params.items():
                 value = float(getattr(p, name))
-                if slider.value != value:
+                if slider.value != value and not self._settle.waiting_for(("refused", name)):
                     slider.min = min(slider.min, value)
                     slider.max = max(slider.max, value)
                     slider.value = value
@@ -916,7 +924,8 @@ class App:
             mode = quality_of(p)
             if mode is not None and self.gui.quality.value != mode:
                 self.gui.quality.value = mode
-            if float(self.gui.cad_thickness.value) != (p.shell_thickness or 0.0):
+            if (float(self.gui.cad_thickness.value) != (p.shell_thickness or 0.0)
+                    and not self._settle.waiting_for("shell thickness")):
                 self.gui.cad_thickness.value = p.shell_thickness or 0.0
 
     def _show_method_sliders(self, method: str) -> None:
@@ -952,7 +961,8 @@ class App:
             current = next((t for b, t in info["branches"] if b == info["branch"]), None)
             if current is not None and g.branch.value != current:
                 g.branch.value = current
-            if int(g.max_vertices.value) != c.max_vertices:
+            if (int(g.max_vertices.value) != c.max_vertices
+                    and not self._settle.waiting_for("stop at")):
                 g.max_vertices.value = c.max_vertices
         g.history_info.content = self._history_text(info)
 
@@ -997,7 +1007,8 @@ class App:
         @g.max_vertices.on_update
         def _(ev) -> None:
             if self._by_user():
-                self._typed("stop at", ev, lambda: self._apply_max_vertices(ev))
+                value = g.max_vertices.value
+                self._typed("stop at", ev, lambda: self._apply_max_vertices(value, ev))
 
         for name, slider in g.params.items():
             slider.on_update(self._param_callback(name, slider))
@@ -1038,7 +1049,8 @@ class App:
         @g.history_mb.on_update
         def _(ev) -> None:
             if self._by_user():
-                self._typed("memory", ev, lambda: self._apply_history_mb(ev))
+                value = g.history_mb.value
+                self._typed("memory", ev, lambda: self._apply_history_mb(value, ev))
 
         @g.colouring.on_update
         def _(_ev) -> None:
@@ -1084,7 +1096,8 @@ class App:
         @g.cad_thickness.on_update
         def _(ev) -> None:
             if self._by_user():
-                self._typed("shell thickness", ev, lambda: self._apply_thickness(ev))
+                value = g.cad_thickness.value
+                self._typed("shell thickness", ev, lambda: self._apply_thickness(value, ev))
 
         @g.record.on_update
         def _(_ev) -> None:
@@ -1102,24 +1115,31 @@ class App:
         """Apply the numbers typed into boxes now, without waiting for the typing to settle."""
         self._settle.flush()
 
-    def _apply_max_vertices(self, ev: Any) -> None:
+    def _apply_max_vertices(self, typed: Any, ev: Any) -> None:
         g, c = self.gui, self.controller
-        if not self._guarded(lambda: c.set_max_vertices(int(g.max_vertices.value)), ev):
+        now = c.snapshot.n_vertices
+        if c.playing and int(typed) <= now:
+            # most likely a keystroke on its way to a larger number (a busy browser can hold
+            # the next one back for a while): pausing now would stop the growth the user is
+            # raising the limit for; Pause is the way to stop it
+            self._show_message("info", f"stop at {int(typed):,} is not above the {now:,} "
+                               "vertices the mesh has; growth goes on (Pause stops it)")
+            return
+        if not self._guarded(lambda: c.set_max_vertices(int(typed)), ev):
             with self._programmatic():  # refused: the box shows the limit in force
                 g.max_vertices.value = c.max_vertices
 
-    def _apply_history_mb(self, ev: Any) -> None:
+    def _apply_history_mb(self, typed: Any, ev: Any) -> None:
         g, c = self.gui, self.controller
-        if not self._guarded(lambda: c.set_history_bytes(int(float(g.history_mb.value) * 1e6)),
-                             ev):
+        if not self._guarded(lambda: c.set_history_bytes(int(float(typed) * 1e6)), ev):
             info = c.history_info()
             if info:
                 with self._programmatic():
                     g.history_mb.value = round(info["budget"] / 1e6)
 
-    def _apply_thickness(self, ev: Any) -> None:
+    def _apply_thickness(self, typed: Any, ev: Any) -> None:
         g, c = self.gui, self.controller
-        value = float(g.cad_thickness.value) or None
+        value = float(typed) or None
         if c.params.shell_thickness != value:
             # a value too thick for the mesh is refused by the engine with a warning
             if not self._guarded(lambda: c.set_params(shell_thickness=value), ev):

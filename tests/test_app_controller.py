@@ -988,6 +988,10 @@ def test_numbers_typed_into_boxes_apply_only_once_the_typing_settles(app):
         g.max_vertices.value = typed
     c.advance()
     assert c.history_info()["budget"] == budget and c.max_vertices == 30_000  # nothing yet
+    snap, version, shown = c.latest()
+    app._display(snap, version, shown)  # the panel refreshes meanwhile: it leaves them alone
+    app._sync_params()
+    assert g.max_vertices.value == 50000 and g.history_mb.value == 2000
     app.settle_typing()
     c.advance()
     info = c.history_info()
@@ -1006,6 +1010,8 @@ def test_a_slider_refuses_only_the_value_the_typing_ends_on(app):
     slider = g.params["cutoff"]
     for typed in (0.0, 0.4, 0.45):  # "0", "0.4", "0.45": the first is out of range
         slider.value = typed
+        app._sync_params()  # a panel refresh while typing does not undo the keystroke
+        assert slider.value == typed
     app.settle_typing()
     assert c.params.cutoff == 0.45 and slider.value == 0.45
     assert "⚠️" not in g.message.content
@@ -1070,3 +1076,19 @@ def test_play_replaces_a_stale_pause_message(app):
     c.set_max_vertices(400)
     c.play()
     assert "growing on from step" in g.message.content and "paused at" not in g.message.content
+
+
+def test_a_stop_at_below_the_mesh_does_not_pause_a_growing_run(app):
+    """A keystroke held back by a busy browser can make "50" of "50000" look final."""
+    c, g = app.controller, app.gui
+    c.play()
+    c.advance()
+    n = c.snapshot.n_vertices
+    g.max_vertices.value = 50
+    app.settle_typing()
+    c.advance()
+    assert c.playing and c.max_vertices == 30_000 and "not above the" in g.message.content
+    assert c.snapshot.n_vertices > n  # it grew on
+    g.max_vertices.value = 50_000
+    app.settle_typing()
+    assert c.max_vertices == 50_000
