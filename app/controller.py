@@ -52,6 +52,7 @@ from cabbage.app.history import (
 from cabbage.app.picking import pick_vertex
 
 from cabbage.errors import CabbageError, ParameterError, SimulationError
+from cabbage.mesh.check import CLOSED_NOTE
 from cabbage.params import Params
 from cabbage.scene import Scene
 from cabbage.simulation import Simulation, Snapshot
@@ -793,8 +794,10 @@ class Controller:
         self._step_times.clear()
         self._emit(Event("reset"))
         self._emit(Event("params"))
-        text = f"started from {label}" + (f"; {note}" if note else "")
         why = sim.nothing_grows()
+        if why is not None:  # said in full below
+            note = "; ".join(part for part in note.split("; ") if part != CLOSED_NOTE)
+        text = f"started from {label}" + (f"; {note}" if note else "")
         if why is not None:
             if self._playing:
                 self._playing = False

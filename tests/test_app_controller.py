@@ -1035,6 +1035,7 @@ def test_a_surface_that_cannot_grow_is_not_played_and_says_what_to_do(app, tmp_p
     text = g.message.content
     assert "started from sphere.ply" in text and "the surface is closed" in text
     assert "Box pick" in text and not c.playing
+    assert "growth needs picked sources" not in text  # said once, in full
     c.play()  # refused: nothing would grow
     c.advance()
     assert not c.playing and "nothing can grow" in g.message.content
