@@ -96,12 +96,21 @@ def test_rewind_grow_on_box_pick_undo_and_a_library_scene_in_two_tabs(app, brows
         _agree(app, page, other, "the box pick")
         picked = c.snapshot.picked
         assert picked.sum() == boxed[3] and c.engine_params.sources == "both"
-        # the click ray of the browser and the box's projection agree: a click in the middle
-        # of the box lands on a vertex the box picked, so the click unpicks it
+        # a click in the middle of the box toggles the vertex it lands on: one the box picked
+        # is unpicked.  (The click takes the nearest vertex of the face it hits; on a ruffled
+        # form that vertex can lie behind another ruffle at its own pixel, so the box, which
+        # takes only what is visible at each vertex, may have left it out: then it is picked.)
+        boxed_ids = set(c.snapshot.ids[c.snapshot.picked].tolist())
         page.mouse.click(cx, cy)
-        _wait(lambda: (s := _status(page)) and s[3] == boxed[3] - 1, 30,
-              "the click to unpick a boxed vertex")
+        clicked = _wait(lambda: (s := _status(page)) and abs(s[3] - boxed[3]) == 1 and s, 30,
+                        "the click to toggle one vertex")
         _agree(app, page, other, "the click")
+        toggled = boxed_ids ^ set(c.snapshot.ids[c.snapshot.picked].tolist())
+        assert len(toggled) == 1
+        assert (toggled <= boxed_ids) == (clicked[3] == boxed[3] - 1)
+        page.mouse.click(cx, cy)  # the same place again toggles it back
+        _wait(lambda: (s := _status(page)) and s[3] == boxed[3], 30, "the click to toggle back")
+        _agree(app, page, other, "the second click")
 
         # undo restores a slider's value, in the engine and in both tabs' sliders
         assert _focus_slider(other, "cutoff") == "0.5"
