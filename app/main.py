@@ -152,20 +152,20 @@ class Settler:
 
     def flush(self) -> None:
         """Run every waiting call now, in this thread, in the order they were made."""
-        with self._lock:
-            entries = list(self._waiting.values())
-            self._waiting.clear()
-        for timer, fn in entries:
-            timer.cancel()
+        for fn in self._take_all():
             fn()
 
     def cancel(self) -> None:
         """Drop every waiting call."""
+        self._take_all()
+
+    def _take_all(self) -> list[Callable[[], None]]:
         with self._lock:
             entries = list(self._waiting.values())
             self._waiting.clear()
         for timer, _ in entries:
             timer.cancel()
+        return [fn for _, fn in entries]
 
     @property
     def waiting(self) -> int:

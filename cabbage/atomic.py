@@ -14,7 +14,8 @@ import tempfile
 from collections.abc import Callable
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "new_file_mode", "writable_problem"]
+__all__ = ["atomic_write", "atomic_write_text", "new_file_mode", "probe_folder",
+           "writable_problem"]
 
 
 def new_file_mode() -> int:
@@ -67,9 +68,15 @@ def writable_problem(path: str | os.PathLike[str]) -> str | None:
     if not os.path.isdir(folder):
         return f"folder {folder} does not exist"
     try:
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test.", suffix=".tmp")
+        probe_folder(folder)
     except OSError as err:
         return f"folder {folder} is not writable ({err.strerror or err})"
+    return None
+
+
+def probe_folder(folder: str | os.PathLike[str]) -> None:
+    """Create and remove a temporary file in ``folder``; raises :class:`OSError` when that
+    cannot be done (what :func:`atomic_write` needs there)."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".write-test.", suffix=".tmp")
     os.close(fd)
     os.unlink(tmp)
-    return None

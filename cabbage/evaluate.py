@@ -36,7 +36,6 @@ import os
 import re
 import socket
 import statistics
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -45,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from cabbage.atomic import atomic_write_text
+from cabbage.atomic import atomic_write_text, probe_folder
 from cabbage.errors import ParameterError
 from cabbage.mesh.shapes import SHAPES
 from cabbage.params import Params
@@ -581,9 +580,7 @@ def prepare_out_dir(out: str | os.PathLike[str]) -> Path:
     path = Path(out)
     try:
         path.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".write-test.", dir=path)
-        os.close(fd)
-        os.unlink(tmp)
+        probe_folder(path)
     except OSError as err:
         raise ParameterError(f"cannot write to output directory {str(path)!r}: "
                              f"{err.strerror or err}") from None

@@ -157,6 +157,33 @@ def _corner_normals(V, P, S, fptr, fidx, v, out):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _min_dot(buf, k, c):  # pragma: no cover - compiled
+    # the smallest dot of c with buf[:k] (2 when k == 0)
+    d = 2.0
+    for t in range(k):
+        d = min(d, buf[t] @ c)
+    return d
+
+
+@njit(cache=True)
+def _cap_centre(buf, k, start, iterations):  # pragma: no cover - compiled
+    # the centre of the smallest spherical cap holding the unit vectors buf[:k], by the
+    # Badoiu-Clarkson iteration from the unit vector start
+    c = start.copy()
+    for it in range(iterations):
+        j = 0
+        dm = 2.0
+        for t in range(k):
+            d = buf[t] @ c
+            if d < dm:
+                dm = d
+                j = t
+        c = c + (buf[j] - c) / (it + 2.0)
+        c /= np.sqrt(c @ c)
+    return c
+
+
+@njit(cache=True)
 def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no cover - compiled
     # where the smallest dot of N[v] with its corner normals is below `good`, replace N[v] by
     # the centre of the smallest spherical cap holding the corner normals (Badoiu-Clarkson
@@ -174,26 +201,12 @@ def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no co
         if k == 0:
             continue
         nv = N[v]
-        d0 = 2.0
-        for t in range(k):
-            d0 = min(d0, buf[t] @ nv)
+        d0 = _min_dot(buf, k, nv)
         if d0 >= good:
             worst[v] = d0
             continue
-        c = nv.copy()
-        for it in range(iterations):
-            j = 0
-            dm = 2.0
-            for t in range(k):
-                d = buf[t] @ c
-                if d < dm:
-                    dm = d
-                    j = t
-            c = c + (buf[j] - c) / (it + 2.0)
-            c /= np.sqrt(c @ c)
-        d1 = 2.0
-        for t in range(k):
-            d1 = min(d1, buf[t] @ c)
+        c = _cap_centre(buf, k, nv, iterations)
+        d1 = _min_dot(buf, k, c)
         if d1 > d0:
             N[v] = c
             d0 = d1
@@ -276,23 +289,9 @@ def _cap_centres(N, C, Q, S, fptr, fidx, todo, iterations):  # pragma: no cover 
             out[i] = 1.0
             continue
         nv = N[v]
-        d0 = 2.0
-        for t in range(k):
-            d0 = min(d0, buf[t] @ nv)
-        c = nv.copy()
-        for it in range(iterations):
-            j = 0
-            dm = 2.0
-            for t in range(k):
-                d = buf[t] @ c
-                if d < dm:
-                    dm = d
-                    j = t
-            c = c + (buf[j] - c) / (it + 2.0)
-            c /= np.sqrt(c @ c)
-        d1 = 2.0
-        for t in range(k):
-            d1 = min(d1, buf[t] @ c)
+        d0 = _min_dot(buf, k, nv)
+        c = _cap_centre(buf, k, nv, iterations)
+        d1 = _min_dot(buf, k, c)
         if d1 > d0:
             N[v] = c
             d0 = d1
