@@ -952,6 +952,9 @@ class App:
             top = max(hi, lo + 1)
             if g.history.min != lo or g.history.max != top:
                 g.history.min, g.history.max = lo, top
+            single = hi <= lo  # one state kept: nothing to slide to (the range is lo..lo+1)
+            if g.history.disabled != single:
+                g.history.disabled = single
             step = min(max(int(info["step"]), lo), top)
             if g.history.value != step:
                 g.history.value = step

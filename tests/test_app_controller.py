@@ -1093,3 +1093,14 @@ def test_a_stop_at_below_the_mesh_does_not_pause_a_growing_run(app):
     g.max_vertices.value = 50_000
     app.settle_typing()
     assert c.max_vertices == 50_000
+
+
+def test_history_slider_is_disabled_while_one_state_is_kept(app):
+    c, g = app.controller, app.gui
+    c.advance()
+    app._display(*c.latest())
+    assert g.history.disabled and (g.history.min, g.history.max) == (0, 1)
+    c.request_step()
+    c.advance()
+    app._display(*c.latest())
+    assert not g.history.disabled and (g.history.min, g.history.max) == (0, 1)
