@@ -13,6 +13,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from cabbage.errors import CabbageError, RepairableMeshError
 
@@ -22,9 +23,20 @@ COMMANDS: tuple[str, ...] = (
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose refusals are one line (and a pointer to ``--help``), status 2.
+
+    argparse prints the whole usage block before its error; for a mistyped option that buries
+    the line that says what is wrong.  Subparsers are made with the same class.
+    """
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand registered."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="cabbage",
         description="Grow curled, ruffled open surfaces by differential growth.",
     )

@@ -204,3 +204,22 @@ def test_shape_and_prepare_refuse_what_grow_refuses(tmp_path, capsys):
     (tmp_path / "out.ply").mkdir()
     assert main(["prepare", str(tmp_path / "d.obj"), "--out", str(tmp_path / "out.ply")]) == 2
     assert "is a folder" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["grow", "--init", "disk", "--out", "x.ply", "--max-vertices", "abc"],
+         "invalid int value: 'abc'"),
+        (["cad", "x.ply"], "required: --out"),
+        (["grow", "--init", "disk", "--mesh", "a.obj", "--out", "x.ply"], "not allowed with"),
+        (["frob"], "invalid choice: 'frob'"),
+        ([], "required: COMMAND"),
+    ],
+)
+def test_argument_mistakes_are_one_line_with_status_2(capsys, argv, needle):
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert exit_info.value.code == 2
+    assert needle in err and "\n" not in err and "--help" in err and "usage:" not in err
