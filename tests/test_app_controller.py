@@ -909,6 +909,19 @@ def test_cli_refuses_a_history_budget_below_10_mb(capsys):
         len(err) == 1 and "--history-mb must be in 10..1000000, got 5" in err[0])
 
 
+@pytest.mark.parametrize("host, needle", [
+    ("999.1.1.1", "is not a valid IP address"),
+    ("192.0.2.1", "is not an address of this machine"),  # TEST-NET-1: no machine has it
+    ("no-such-host.invalid", "is not a name this machine knows"),
+])
+def test_cli_refuses_a_host_it_cannot_listen_on_at_once(capsys, host, needle):
+    from cabbage.cli import main
+
+    assert main(["app", "--host", host, "--paused"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "127.0.0.1" in err and "\n" not in err
+
+
 def test_scene_uploads_are_validated_and_library_scenes_start_with_their_limits(app):
     c = app.controller
     bad = {

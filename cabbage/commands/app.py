@@ -73,8 +73,48 @@ def check_args(args: argparse.Namespace) -> None:
         raise ParameterError(f"--steps-per-frame must be in 1..20, got {args.steps_per_frame}")
     if not args.host.strip():
         raise ParameterError("--host must not be empty")
+    check_host(args.host)
     if not 10 <= args.history_mb <= 1_000_000:
         raise ParameterError(f"--history-mb must be in 10..1000000, got {args.history_mb:g}")
+
+
+_HOST_ADVICE = "use 127.0.0.1 (this machine only) or 0.0.0.0 (every interface of this machine)"
+
+
+def check_host(host: str) -> None:
+    """Refuse a ``--host`` this machine cannot listen on, before the server starts.
+
+    The web server would otherwise wait silently (a name that does not resolve) or try port
+    after port (an address of another machine).
+    """
+    import ipaddress
+    import re
+    import socket
+
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        if re.fullmatch(r"[0-9.]+", host):
+            raise ParameterError(
+                f"--host {host!r} is not a valid IP address; {_HOST_ADVICE}"
+            ) from None
+        try:  # a name: resolve it (only this machine's own names are of use)
+            infos = socket.getaddrinfo(host, None, type=socket.SOCK_STREAM)
+        except (socket.gaierror, UnicodeError):
+            raise ParameterError(
+                f"--host {host!r} is not a name this machine knows; {_HOST_ADVICE}"
+            ) from None
+    else:
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        infos = [(family, socket.SOCK_STREAM, 0, "", (host, 0))]
+    for family, kind, proto, _, address in infos:
+        try:
+            with socket.socket(family, kind, proto) as probe:
+                probe.bind((address[0], 0))
+            return
+        except OSError:
+            continue
+    raise ParameterError(f"--host {host!r} is not an address of this machine; {_HOST_ADVICE}")
 
 
 def run(args: argparse.Namespace) -> int:
