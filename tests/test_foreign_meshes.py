@@ -332,7 +332,9 @@ def test_mobius_band_survives_prepare():
         ("v 0 0 0\nv 1 0 0\nv 2 0 0\nf 1 2 3\nf 1 1 2\n", [], "nothing usable is left: every "
          "face is degenerate"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--vertices", "10"], "--vertices must be 0 "
-         "(no remeshing) or at least 50, got 10"),
+         "(no remeshing) or between 50 and 200000, got 10"),
+        ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--vertices", "10000000"], "--vertices must "
+         "be 0 (no remeshing) or between 50 and 200000, got 10000000"),
         ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ["--fill-holes", "2"], "--fill-holes must be at "
          "least 3 boundary edges, got 2"),
         ("v 0 0 0\n", [], "cannot read 'in.obj': it holds no triangles"),

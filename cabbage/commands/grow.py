@@ -123,8 +123,6 @@ def build_simulation(args: argparse.Namespace):
 
         if args.init not in SHAPES:
             raise ParameterError(f"--init {args.init!r}: allowed shapes {', '.join(SHAPES)}")
-        if args.vertices is not None and args.vertices < 20:
-            raise ParameterError(f"--vertices must be at least 20, got {args.vertices}")
         scene = Scene(shape=args.init, shape_seed=args.seed, vertices=args.vertices)
         if args.seed is not None:
             changes.setdefault("seed", args.seed)

@@ -13,7 +13,7 @@ from cabbage.errors import ParameterError
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``prepare`` subcommand to ``sub``."""
     from cabbage.mesh.io import READ_FORMATS, WRITE_FORMATS
-    from cabbage.mesh.prepare import DEFAULT_VERTICES, MIN_VERTICES
+    from cabbage.mesh.prepare import DEFAULT_VERTICES, MAX_VERTICES, MIN_VERTICES
 
     p = sub.add_parser(
         "prepare",
@@ -30,8 +30,8 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="repaired mesh (" + " ".join(WRITE_FORMATS) + "), written atomically")
     p.add_argument("--vertices", type=int, default=DEFAULT_VERTICES, metavar="N",
                    help=f"remesh to about N nearly equilateral triangles' vertices (default "
-                        f"{DEFAULT_VERTICES}, at least {MIN_VERTICES}; 0 keeps the triangles "
-                        "as they are)")
+                        f"{DEFAULT_VERTICES}, {MIN_VERTICES} to {MAX_VERTICES}; 0 keeps the "
+                        "triangles as they are)")
     p.add_argument("--fill-holes", type=int, default=None, metavar="SIZE",
                    help="fill holes bounded by at most SIZE edges (default: fill none; the "
                         "boundary is where growth starts)")

@@ -35,6 +35,9 @@ from cabbage.mesh.check import CLOSED_NOTE, check_mesh
 DEFAULT_VERTICES = 3000
 #: Fewest target vertices accepted (0 means: do not remesh).
 MIN_VERTICES = 50
+#: Most target vertices accepted: a growth start is coarse (the first steps refine it about
+#: sevenfold), and the shapes stop at the same count.
+MAX_VERTICES = 200_000
 #: The remesher may move the surface by at most this fraction of the bounding-box diagonal.
 MAX_SURFACE_DISTANCE = 0.005
 #: A remeshed count within this fraction of the target is accepted.
@@ -310,9 +313,9 @@ def prepare_mesh(
         When nothing usable is left (every face degenerate, nothing but pieces too small, ...),
         or the result still fails ``check_mesh``.
     """
-    if vertices != 0 and vertices < MIN_VERTICES:
-        raise ParameterError(f"--vertices must be 0 (no remeshing) or at least {MIN_VERTICES}, "
-                             f"got {vertices}")
+    if vertices != 0 and not MIN_VERTICES <= vertices <= MAX_VERTICES:
+        raise ParameterError(f"--vertices must be 0 (no remeshing) or between {MIN_VERTICES} "
+                             f"and {MAX_VERTICES}, got {vertices}")
     if fill_holes is not None and fill_holes < 3:
         raise ParameterError(f"--fill-holes must be at least 3 boundary edges, got {fill_holes}")
     V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
