@@ -1043,6 +1043,15 @@ def test_cli_refuses_with_one_line(tmp_path, capsys, monkeypatch):
         err = capsys.readouterr().err.strip()
         assert status == 2 and words in err and len(err.splitlines()) == 1
         assert not (tmp_path / "early.3dm").exists()
+    # two outputs on one file, or an output over the input, would lose one of them
+    for extra, words in ((["--quads", str(tmp_path / "s.obj"), "--solid-mesh",
+                           str(tmp_path / "s.obj")], "--quads and --solid-mesh name the same"),
+                         (["--quads", str(sheet)], "--quads would overwrite the input mesh")):
+        status = main(["cad", str(sheet), "--thickness", "0.01", "--out",
+                       str(tmp_path / "early.3dm"), *extra])
+        err = capsys.readouterr().err.strip()
+        assert status == 2 and words in err and len(err.splitlines()) == 1
+        assert not (tmp_path / "early.3dm").exists() and not (tmp_path / "s.obj").exists()
     out = tmp_path / "leaf.3dm"
     step = tmp_path / "leaf.step"
     status = main(["cad", str(sheet), "--thickness", "0.04", "--out", str(out), "--quiet",

@@ -35,7 +35,7 @@ def test_grow_from_mesh_file_with_sets(tmp_path):
     V, F = make_shape("annulus", seed=2)
     src = tmp_path / "ring.obj"
     write_mesh(src, V, F)
-    out = tmp_path / "ring.obj"
+    out = tmp_path / "ring-grown.obj"
     assert main(["grow", "--mesh", str(src), "--set", "bending_stiffness=0.02",
                  "--set", "cutoff=0.6", "--max-steps", "20", "--out", str(out), "--quiet"]) == 0
     assert read_mesh(out).V.shape[0] > V.shape[0]
@@ -223,3 +223,16 @@ def test_argument_mistakes_are_one_line_with_status_2(capsys, argv, needle):
     err = capsys.readouterr().err.strip()
     assert exit_info.value.code == 2
     assert needle in err and "\n" not in err and "--help" in err and "usage:" not in err
+
+
+def test_an_output_over_the_start_mesh_is_refused_and_the_file_kept(tmp_path, capsys):
+    start = tmp_path / "start.ply"
+    V, F = make_shape("disk", vertices=200)
+    write_mesh(start, V, F)
+    before = start.read_bytes()
+    for argv in (["grow", "--mesh", str(start), "--out", str(start), "--quiet"],
+                 ["prepare", str(start), "--out", str(tmp_path / "." / "start.ply")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "which it would overwrite" in err and "\n" not in err
+        assert start.read_bytes() == before

@@ -69,6 +69,19 @@ def _check_outputs(args: argparse.Namespace) -> None:
         if path is not None and Path(path).suffix.lower() not in (ext, ".stp" if ext == ".step"
                                                                   else ext):
             raise ParameterError(f"{flag} must end in {ext}, got {path}")
+    named = [(flag, path) for flag, path in (("--out", args.out), ("--quads", args.quads),
+             ("--solid-mesh", args.solid_mesh), ("--stl", args.stl), ("--step", args.step))
+             if path is not None]
+    seen: dict[str, str] = {}
+    for flag, path in named + [("INPUT", args.input)]:
+        key = os.path.realpath(path)
+        if key in seen and flag == "INPUT":
+            raise ParameterError(f"{seen[key]} would overwrite the input mesh ({path}); "
+                                 "write the outputs to other files")
+        if key in seen:
+            raise ParameterError(f"{seen[key]} and {flag} name the same file ({path}); "
+                                 "give each output its own file")
+        seen[key] = flag
     for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
         problem = None if path is None else writable_problem(path)
         if problem is not None:

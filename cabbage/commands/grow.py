@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -151,6 +152,10 @@ def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
     _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
+    source = getattr(sim.origin, "mesh", None)
+    if source is not None and os.path.realpath(source) == os.path.realpath(out):
+        raise ParameterError(f"--out {args.out} is the mesh the run starts from, which it would "
+                             "overwrite: write the grown mesh to another file")
     if max_vertices is not None and sim.n_vertices >= max_vertices:
         raise ParameterError(
             f"the initial surface already has {sim.n_vertices:,} vertices, at or above "

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -52,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in WRITE_FORMATS:
         raise ParameterError(f"--out '{args.out}': unsupported format; allowed: "
                              f"{', '.join(WRITE_FORMATS)}")
+    if os.path.realpath(args.input) == os.path.realpath(out):
+        raise ParameterError(f"--out '{args.out}' is the input mesh, which it would overwrite: "
+                             "write the prepared mesh to another file")
     problem = writable_problem(out)
     if problem is not None:
         raise ParameterError(f"--out '{args.out}': {problem}")
