@@ -147,8 +147,8 @@ class Params:
                        "reason to buckle out of its plane")
     # guards and monitoring
     max_edge: float = _f(8.0, 2.0, 1000.0, "L0", "an edge longer than this is an explosion")
-    min_face_quality: float = _f(1e-4, 0.0, 0.5, "", "a face of quality (2r/R) below this is "
-                                 "degenerate")
+    min_face_quality: float = _f(1e-4, 0.0, 0.1, "", "a face of quality (2r/R) below this is "
+                                 "degenerate (growth makes faces of 0.2-0.3 in passing)")
     monitor_interval: int = _f(0, 0, 1_000_000, "steps", "check self-intersection every N steps "
                                "and record the first step it happens (0 = off)")
     crossing_guard: bool = _f(True, None, None, "", "never accept a state with crossing "
@@ -216,13 +216,14 @@ class Params:
                     raise ParameterError(f"{name} must be true or false, got {value!r}")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParameterError(f"{name} must be a number, got {value!r}")
+                raise ParameterError(f"{name} must be a number {allowed_values(name)}, "
+                                     f"got {value!r}")
             if not math.isfinite(value):
-                raise ParameterError(
-                    f"{name} must be a finite number in [{spec.low}, {spec.high}], got {value}"
-                )
+                raise ParameterError(f"{name} must be a finite number {allowed_values(name)}, "
+                                     f"got {value}")
             if isinstance(spec.default, int) and int(value) != value:
-                raise ParameterError(f"{name} must be a whole number, got {value}")
+                raise ParameterError(f"{name} must be a whole number {allowed_values(name)}, "
+                                     f"got {value}")
             if (spec.low is not None and value < spec.low) or (
                 spec.high is not None and value > spec.high
             ):
@@ -342,6 +343,18 @@ def unused_fields(method: str) -> tuple[str, ...]:
                  for name in names)
 
 
+def allowed_values(name: str) -> str:
+    """The values field ``name`` takes, as words for a message: ``in [0.0, 1.0] L0``."""
+    spec = Params.field_specs()[name]
+    unit = f" {spec.unit}" if spec.unit else ""
+    if spec.low is None and spec.high is None:
+        return (f"(a positive length in {spec.unit or 'mesh units'}, or none)"
+                if spec.default is None else "")
+    low = "-inf" if spec.low is None else spec.low
+    high = "inf" if spec.high is None else spec.high
+    return f"in [{low}, {high}]{unit}"
+
+
 def coerce(name: str, value: Any) -> Any:
     """Convert a value (possibly a command-line string) to the type of field ``name``."""
     spec = Params.field_specs().get(name)
@@ -367,13 +380,23 @@ def coerce(name: str, value: Any) -> Any:
                 raise ParameterError(f"{name} must be three numbers like 0,0,1") from None
         if text.lower() == "none" and d is None:
             return None
+        whole = isinstance(d, int) and not isinstance(d, bool)
+        if whole:
+            try:
+                return int(text)  # exact, however large (a float would round above 2**53)
+            except ValueError:
+                pass
         try:
             num = float(text)
         except ValueError:
-            raise ParameterError(f"{name} must be a number, got {value!r}") from None
-        if isinstance(d, int) and not isinstance(d, bool):
+            kind = "a whole number" if whole else "a number"
+            raise ParameterError(
+                f"{name} must be {kind} {allowed_values(name)}, got {value!r}"
+            ) from None
+        if whole:
             if not num.is_integer():
-                raise ParameterError(f"{name} must be a whole number, got {value!r}")
+                raise ParameterError(f"{name} must be a whole number {allowed_values(name)}, "
+                                     f"got {value!r}")
             return int(num)
         return num
     if isinstance(d, tuple) and isinstance(value, list):

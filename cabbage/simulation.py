@@ -811,7 +811,8 @@ class Simulation:
                 self._refresh_snapshot_flags()
                 raise SimulationError(
                     f"step {step_no} failed the {check} check ({detail}); rolled back to step "
-                    f"{saved[5]}; likely cause: {cause} = {getattr(params, cause)}",
+                    f"{saved[5]}; likely cause: {cause} = {getattr(params, cause)}"
+                    f"{_changed_note(params, cause)}",
                     step=step_no, check=check, cause=cause,
                 )
             assert stats is not None
@@ -824,7 +825,8 @@ class Simulation:
                 raise SimulationError(
                     f"step {step_no}: the surface cannot move without crossing itself (the "
                     f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
-                    f"row); rolled back to step {saved[5]}; likely cause: dt = {params.dt}",
+                    f"row); rolled back to step {saved[5]}; likely cause: dt = {params.dt}"
+                    f"{_changed_note(params, 'dt')}",
                     step=step_no, check="crossing-guard", cause="dt",
                 )
             if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
@@ -1126,7 +1128,10 @@ class Simulation:
             return ("vanishing-edge", f"an edge is {shortest:.2g} L0 long",
                     "collision_stiffness")
         if not worst >= p.min_face_quality:
-            return ("degenerate-face", f"a face has quality {worst:.2g} (2r/R)", "dt")
+            # faces of quality 0.2-0.3 are ordinary in growth: a threshold raised above the
+            # default is then the likelier cause than the time step
+            cause = "min_face_quality" if p.min_face_quality > _DEFAULTS.min_face_quality else "dt"
+            return ("degenerate-face", f"a face has quality {worst:.2g} (2r/R)", cause)
         self._guard_seconds = time.perf_counter() - t0
         return None
 
@@ -1135,6 +1140,24 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+_DEFAULTS = Params()
+#: Most changed parameters a failure message lists.
+_CHANGED_SHOWN = 6
+
+
+def _changed_note(params: Params, cause: str) -> str:
+    """``" (changed from the defaults: k_split = 0.5, ...)"``: the growth parameters of the
+    run that differ from the defaults, other than the ``cause`` named and the seed; empty when
+    there are none."""
+    changed = [f"{name} = {getattr(params, name)}" for name in Params.names()
+               if name not in (cause, "seed") and getattr(params, name) != getattr(_DEFAULTS, name)]
+    if not changed:
+        return ""
+    more = len(changed) - _CHANGED_SHOWN
+    shown = ", ".join(changed[:_CHANGED_SHOWN]) + (f" and {more} more" if more > 0 else "")
+    return f" (changed from the defaults: {shown})"
 
 
 class _Blown(Exception):

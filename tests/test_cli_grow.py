@@ -236,3 +236,35 @@ def test_an_output_over_the_start_mesh_is_refused_and_the_file_kept(tmp_path, ca
         err = capsys.readouterr().err.strip()
         assert "which it would overwrite" in err and "\n" not in err
         assert start.read_bytes() == before
+
+
+def test_set_keeps_whole_numbers_exact_and_names_the_range(tmp_path, capsys):
+    from cabbage.params import Params, coerce
+
+    top = Params.field_specs()["seed"].high
+    assert coerce("seed", str(top)) == top  # through a float it became top + 1, refused
+    assert coerce("seed", "9007199254740993") == 2**53 + 1  # a float rounds it to 2**53
+    assert coerce("seed", "1e3") == 1000
+    out = tmp_path / "x.ply"
+    for setting, words in (("seed=abc", "seed must be a whole number in [0, "),
+                           ("seed=nan", "seed must be a whole number in [0, "),
+                           ("dt=abc", "dt must be a number in [1e-05, 0.05]"),
+                           ("shell_thickness=nan", "a positive length in mesh units, or none")):
+        assert main(["grow", "--init", "disk", "--out", str(out), "--quiet", "--set",
+                     setting]) == 2
+        err = capsys.readouterr().err.strip()
+        assert words in err and "\n" not in err
+
+
+def test_shape_names_a_folder_output_and_prepare_says_when_no_hole_is_small(tmp_path, capsys):
+    assert main(["shape", "disk", "--out", str(tmp_path)]) == 2
+    assert "it is a folder" in capsys.readouterr().err
+    assert main(["shape", "disk", "--out", str(tmp_path / "no" / "s.obj")]) == 2
+    assert f"folder {tmp_path / 'no'} does not exist" in capsys.readouterr().err
+    start = tmp_path / "disk.ply"
+    assert main(["shape", "disk", "--out", str(start)]) == 0
+    capsys.readouterr()
+    assert main(["prepare", str(start), "--out", str(tmp_path / "p.ply"), "--vertices", "0",
+                 "--fill-holes", "5"]) == 0
+    out = capsys.readouterr().out
+    assert "note: no hole of at most 5 edges to fill (the smallest of 1 boundary loop has" in out

@@ -136,10 +136,16 @@ def test_dask_local_cluster_gives_the_same_rows(tmp_path, small_eval):
             assert_same_value(r[key], want[key], key)
 
 
-def test_failed_runs_are_rows_not_crashes(tmp_path):
-    # min_face_quality = 0.5 makes the degenerate-face guard trip on the first step's
-    # freshly split faces (their quality is far below 0.5): a SimulationError, recorded.
-    bad_guard = RunSpec(0, "disk", 5, max_vertices=TARGET, params=(("min_face_quality", 0.5),))
+def test_failed_runs_are_rows_not_crashes(tmp_path, monkeypatch):
+    # a degenerate-face guard that trips on the first step (no allowed parameter makes it
+    # trip for sure): a SimulationError, recorded
+    from cabbage.simulation import Simulation
+
+    real = Simulation._guard
+    monkeypatch.setattr(Simulation, "_guard", lambda self, p, catastrophic_only=False: (
+        real(self, p, True) if catastrophic_only else
+        ("degenerate-face", "a face has quality 0.01 (2r/R)", "dt")))
+    bad_guard = RunSpec(0, "disk", 5, max_vertices=TARGET)
     bad_param = RunSpec(1, "annulus", 6, max_vertices=TARGET, params=(("dt", 1.0),))
     bad_shape = RunSpec(2, "klein-bottle", 7, max_vertices=TARGET)
     rows = run_specs([bad_guard, bad_param, bad_shape], in_process=True, progress=False)

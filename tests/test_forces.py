@@ -408,6 +408,23 @@ def test_gravity_scales_with_one_minus_g():
     np.testing.assert_allclose(out, [[0, 0, -0.5], [0, 0, -0.375], [0, 0, 0]])
 
 
+@pytest.mark.parametrize("scale", [1e-320, 1e-200, 1e200])
+def test_a_direction_of_any_length_is_normalised(scale):
+    # a direction is any non-zero vector (the parameters accept 1e-200,0,0): its length must
+    # neither underflow to zero nor overflow when it is normalised
+    g = np.array([0.0, 0.5])
+    want = np.zeros((2, 3))
+    add_gravity(g, 1.0, np.array([0.0, 3.0, -4.0]), want)
+    out = np.zeros((2, 3))
+    add_gravity(g, 1.0, np.array([0.0, 3.0, -4.0]) * scale, out)
+    np.testing.assert_allclose(out, want, rtol=1e-12 if scale > 1e-300 else 1e-3)
+    V = np.array([[1.0, 0.0, 0.0]])
+    ref, got = np.zeros((1, 3)), np.zeros((1, 3))
+    add_torque(V, np.ones(1), 1.0, np.zeros(3), np.array([0.0, 0.0, 1.0]), ref)
+    add_torque(V, np.ones(1), 1.0, np.zeros(3), np.array([0.0, 0.0, scale]), got)
+    np.testing.assert_allclose(got, ref, atol=1e-14)
+
+
 def test_torque_is_unit_tangential_right_handed_and_scaled_by_g():
     rng = np.random.default_rng(2)
     V = rng.normal(size=(40, 3)) * 3

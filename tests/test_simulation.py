@@ -407,3 +407,19 @@ def test_a_pick_made_between_steps_survives_a_rollback():
     sim._force_params(good)
     sim.step()
     assert vid in sim.picked_ids
+
+
+def test_a_failure_names_the_threshold_raised_and_what_else_was_changed():
+    from cabbage.simulation import _changed_note
+
+    assert _changed_note(Params(), "dt") == ""
+    note = _changed_note(Params(k_split=0.5, dt=0.02, seed=3), "dt")
+    assert note == " (changed from the defaults: k_split = 0.5)"  # not the cause, not the seed
+    V, F = make_shape("disk")
+    for quality, cause in ((0.1, "min_face_quality"), (Params().min_face_quality, "dt")):
+        sim = Simulation.from_arrays(V, F, params=Params(min_face_quality=quality))
+        m = sim.mesh
+        f = m.F[0]
+        m.V[f[2]] = 0.5 * (m.V[f[0]] + m.V[f[1]]) + 1e-7 * (m.V[f[2]] - m.V[f[0]])  # a sliver
+        check, _, named = sim._guard(sim.params)
+        assert (check, named) == ("degenerate-face", cause)

@@ -165,8 +165,8 @@ def run(args: argparse.Namespace) -> int:
     if why is not None:
         raise ParameterError(
             f"{why}; pick sources in a scene file (picked = [vertex ids] or a [[schedule]] "
-            "pick), or in the app (cabbage app), or grow with --set sources=boundary on a "
-            "surface with a boundary")
+            "pick) or in the app (cabbage app); on a surface with a boundary, --set "
+            "sources=boundary grows from its rim")
     if not args.quiet and sim.origin is not None:
         for note in sim.origin.load_notes:
             print(f"cabbage grow: note: {note}", file=sys.stderr)

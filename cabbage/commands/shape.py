@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError
 
 #: Largest --seed (the seeds of Params, 64-bit).
@@ -43,6 +44,9 @@ def run(args: argparse.Namespace) -> int:
     from cabbage.mesh.io import WRITE_FORMATS, write_mesh
     from cabbage.mesh.shapes import make_shape
 
+    problem = writable_problem(args.out)
+    if problem is not None:
+        raise ParameterError(f"cannot write {args.out}: {problem}")
     ext = os.path.splitext(args.out)[1].lower()
     if ext not in WRITE_FORMATS:
         raise MeshError(

@@ -67,10 +67,11 @@ def _unit(x: np.ndarray, name: str) -> np.ndarray:
     x = np.asarray(x, dtype=np.float64).reshape(-1)
     if x.shape != (3,) or not np.all(np.isfinite(x)):
         raise ParameterError(f"{name} must be 3 finite numbers, got {x.tolist()}")
-    length = float(np.linalg.norm(x))
-    if length == 0.0:
+    biggest = float(np.abs(x).max())
+    if biggest == 0.0:
         raise ParameterError(f"{name} must be a non-zero vector")
-    return np.ascontiguousarray(x / length)
+    x = x / biggest  # scaled first, so that neither 1e-200 nor 1e200 under- or overflows
+    return np.ascontiguousarray(x / float(np.linalg.norm(x)))
 
 
 def _strength(value: float, name: str) -> float:

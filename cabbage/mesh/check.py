@@ -317,7 +317,7 @@ def check_mesh(
     if n - unreferenced > FINE_START:
         notes.append(f"{n - unreferenced:,} vertices is far more than growth starts from (it "
                      "refines about sevenfold in its first steps): coarsen it with cabbage "
-                     "prepare --vertices 300")
+                     "prepare IN --vertices 300 --out OUT")
     if unreferenced:
         notes.append(
             f"{unreferenced} unreferenced vertices (first at index {int(np.argmax(~used))}) "

@@ -359,9 +359,14 @@ def prepare_mesh(
         raise MeshError("nothing usable is left after removing non-manifold faces")
     if not keep_pieces:
         V, F = _largest_piece(V, F, repairs)
+    unfilled = None
     if fill_holes is not None:
         before = _hole_sizes(V, F)
         small = sum(1 for k in before if k <= fill_holes)
+        if not small:
+            unfilled = (f"no hole of at most {fill_holes} edges to fill ("
+                        + (f"the smallest of {_plural(len(before), 'boundary loop')} has "
+                           f"{min(before)}" if before else "the surface has no boundary") + ")")
         if small:
             ms = _meshset(V, F)
             ms.meshing_close_holes(maxholesize=int(fill_holes), newfaceselected=False,
@@ -406,7 +411,7 @@ def prepare_mesh(
             V, F = _largest_piece(V, F, [])
     V = _separate_coincident(V, F)
     summary = check_mesh(V, F, single_component=not keep_pieces)
-    notes = [n for n in summary.notes if n == CLOSED_NOTE]
+    notes = [n for n in summary.notes if n == CLOSED_NOTE] + ([unfilled] if unfilled else [])
     if keep_pieces and summary.components > 1:
         notes.append(f"{summary.components} pieces kept: growth needs one connected surface "
                      "(leave out --keep-pieces to keep only the largest)")
