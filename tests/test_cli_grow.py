@@ -169,7 +169,8 @@ def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
     out = tmp_path / "t.ply"
     assert main(["grow", "--mesh", str(tri), "--max-vertices", "100", "--out", str(out)]) == 1
     captured = capsys.readouterr()
-    assert "growth stalled: no more than" in captured.err and "Traceback" not in captured.err
+    assert "growth stalled: the vertex count has not passed" in captured.err
+    assert "Traceback" not in captured.err
     assert read_mesh(out).V.shape[0] >= 3  # the last good state is written
     # its summary has no dihedral angle to show (no interior edge), and says so
     assert main(["grow", "--mesh", str(tri), "--max-steps", "1", "--out", str(out)]) == 0
@@ -268,3 +269,13 @@ def test_shape_names_a_folder_output_and_prepare_says_when_no_hole_is_small(tmp_
                  "--fill-holes", "5"]) == 0
     out = capsys.readouterr().out
     assert "note: no hole of at most 5 edges to fill (the smallest of 1 boundary loop has" in out
+
+
+def test_a_start_near_max_vertices_is_told_it_may_overshoot(tmp_path, capsys):
+    out = tmp_path / "x.ply"
+    assert main(["grow", "--init", "disk", "--vertices", "1000", "--max-vertices", "3000",
+                 "--max-steps", "1", "--out", str(out)]) == 0
+    assert "may end well above --max-vertices 3,000" in capsys.readouterr().err
+    assert main(["grow", "--init", "disk", "--max-vertices", "3000", "--max-steps", "1",
+                 "--out", str(out)]) == 0
+    assert "well above" not in capsys.readouterr().err

@@ -92,6 +92,9 @@ def _check_save_scene(path: str | None) -> None:
 #: Steps without a new largest vertex count after which a run aiming at --max-vertices stops
 #: as stalled (growth has settled, or the surface cannot grow further).
 STALL_STEPS = 500
+#: Below this many times the start's vertex count, --max-vertices may be overshot in the first
+#: steps (they refine about sevenfold), which grow notes.
+FIRST_REFINEMENT = 4
 
 
 class _Stalled(Exception):
@@ -170,6 +173,12 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet and sim.origin is not None:
         for note in sim.origin.load_notes:
             print(f"cabbage grow: note: {note}", file=sys.stderr)
+    if not args.quiet and max_vertices is not None and FIRST_REFINEMENT * sim.n_vertices > \
+            max_vertices and sim.step_count == 0:
+        print(f"cabbage grow: note: the first steps refine a start about sevenfold, so "
+              f"{sim.n_vertices:,} vertices may end well above --max-vertices "
+              f"{max_vertices:,} (the run stops after the step that reaches it)",
+              file=sys.stderr)
     bar = None
     if not args.quiet and sys.stderr.isatty():
         from tqdm import tqdm
@@ -185,8 +194,12 @@ def run(args: argparse.Namespace) -> int:
         if stats.n_vertices > largest[0]:
             largest[:] = [stats.n_vertices, stats.step]
         elif max_vertices is not None and stats.step - largest[1] >= STALL_STEPS:
-            raise _Stalled(f"growth stalled: no more than {largest[0]:,} vertices in the "
-                           f"last {STALL_STEPS} steps (aiming at {max_vertices:,})")
+            now = stats.n_vertices
+            shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth adds"
+                         if now < 0.9 * largest[0] else f"; {now:,} now")
+            raise _Stalled(f"growth stalled: the vertex count has not passed {largest[0]:,} "
+                           f"(step {largest[1]}) in {STALL_STEPS} steps, aiming at "
+                           f"{max_vertices:,}{shrinking}")
         if bar is None:
             return
         target = stats.n_vertices if max_vertices is not None else stats.step
