@@ -134,8 +134,10 @@ class Scene:
         head = dict(head)
         bad = sorted(set(head) - set(SCENE_KEYS) - {"mesh_vertices", "mesh_faces"})
         if bad:
+            top = (f" ({bad[0]!r} goes at the top of the file, before [scene])"
+                   if bad[0] in ("picked", "params", "schedule") else "")
             raise ParameterError(
-                f"unknown key {bad[0]!r} in [scene]; allowed: {', '.join(SCENE_KEYS)}"
+                f"unknown key {bad[0]!r} in [scene]; allowed: {', '.join(SCENE_KEYS)}{top}"
             )
         scene = cls(base_dir=base_dir)
         if "mesh_vertices" in head or "mesh_faces" in head:

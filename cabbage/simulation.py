@@ -526,7 +526,9 @@ class Simulation:
         """A :class:`~cabbage.scene.Scene` that reproduces this run up to now.
 
         The initial surface, parameters and picks, plus every scheduled event and every
-        command received (:attr:`events`) at the step it took effect.
+        command received (:attr:`events`) at the step it took effect, with ``max_steps`` the
+        current step count (and no ``max_vertices``), so that ``cabbage grow --scene`` stops
+        where this run is now.
         """
         from cabbage.scene import Scene
 
@@ -540,8 +542,7 @@ class Simulation:
                 shape=base.shape, shape_seed=base.shape_seed, vertices=base.vertices,
                 mesh=base.mesh, mesh_data=base.mesh_data, params=self._initial_params,
                 picked=list(self._initial_picked), schedule=merged,
-                max_vertices=base.max_vertices, max_steps=base.max_steps,
-                base_dir=base.base_dir,
+                max_vertices=None, max_steps=self.step_count, base_dir=base.base_dir,
             )
 
     @property

@@ -279,3 +279,22 @@ def test_a_start_near_max_vertices_is_told_it_may_overshoot(tmp_path, capsys):
     assert main(["grow", "--init", "disk", "--max-vertices", "3000", "--max-steps", "1",
                  "--out", str(out)]) == 0
     assert "well above" not in capsys.readouterr().err
+
+
+def test_a_scripted_runs_scene_regrows_it_on_the_command_line(tmp_path):
+    # the tutorial's "Script it": Simulation.scene() of a run stopped by max_vertices
+    V, F = make_shape("disk", seed=7)
+    from cabbage.params import Params
+    from cabbage.simulation import Simulation
+
+    sim = Simulation.from_arrays(V, F, params=Params(bending_stiffness=0.005, cutoff=0.7))
+    sim.run(max_vertices=800)
+    sim.set_params(bending_stiffness=0.02)
+    sim.run(max_vertices=1500)
+    snap = sim.snapshot()
+    sim.scene().save(tmp_path / "mine.toml")
+    out = tmp_path / "mine.ply"
+    assert main(["grow", "--scene", str(tmp_path / "mine.toml"), "--out", str(out),
+                 "--quiet"]) == 0
+    back = read_mesh(out)
+    assert back.V.shape == snap.V.shape and np.allclose(back.V, snap.V, rtol=0, atol=1e-6)

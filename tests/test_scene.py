@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from cabbage.errors import CabbageError
+from cabbage.errors import CabbageError, ParameterError
 from cabbage.scene import Scene
 
 
@@ -53,3 +53,11 @@ def test_the_cli_refuses_a_malformed_scene_with_status_2(tmp_path, capsys):
     assert main(["grow", "--scene", str(path), "--out", str(tmp_path / "o.ply")]) == 2
     err = capsys.readouterr().err
     assert "[scene] must be a table" in err and "Traceback" not in err
+
+
+def test_a_top_level_key_put_in_the_scene_table_is_pointed_to_the_top():
+    with pytest.raises(ParameterError, match=r"'picked' goes at the top of the file"):
+        Scene.from_toml('[scene]\nshape = "disk"\npicked = [1]\n')
+    with pytest.raises(ParameterError, match=r"unknown key 'colour' in \[scene\]; allowed: ") as e:
+        Scene.from_toml('[scene]\nshape = "disk"\ncolour = 1\n')
+    assert "goes at the top" not in str(e.value)
