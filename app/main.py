@@ -106,6 +106,16 @@ UPLOAD_MAX_BYTES = 200_000_000
 TYPING_SETTLE = 1.5
 
 
+def browser_url(host: str, port: int) -> str:
+    """The address a browser opens for a server listening on ``host``: every interface
+    (``0.0.0.0``, ``::``) is reached through this machine's own address, and an IPv6 address
+    goes in brackets."""
+    host = {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "::1"}.get(host, host)
+    if ":" in host:
+        host = f"[{host}]"
+    return f"http://{host}:{port}"
+
+
 class Settler:
     """Runs the last of a burst of calls under one key, once none came for ``delay`` seconds.
 
@@ -632,9 +642,7 @@ class App:
     @property
     def url(self) -> str:
         """The address to open in a browser."""
-        host = self.server.get_host()
-        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        return f"http://{host}:{self.port}"
+        return browser_url(self.server.get_host(), self.port)
 
     @property
     def tabs(self) -> list[Tab]:

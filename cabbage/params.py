@@ -9,6 +9,7 @@ outside its range with a :class:`~cabbage.errors.ParameterError` naming the fiel
 from __future__ import annotations
 
 import dataclasses
+import decimal
 import math
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -352,7 +353,7 @@ def allowed_values(name: str) -> str:
                 if spec.default is None else "")
     low = "-inf" if spec.low is None else spec.low
     high = "inf" if spec.high is None else spec.high
-    return f"in [{low}, {high}]{unit}"
+    return f"in [{low}, {high}]{unit}" + (" or none" if spec.default is None else "")
 
 
 def coerce(name: str, value: Any) -> Any:
@@ -397,7 +398,8 @@ def coerce(name: str, value: Any) -> Any:
             if not num.is_integer():
                 raise ParameterError(f"{name} must be a whole number {allowed_values(name)}, "
                                      f"got {value!r}")
-            return int(num)
+            exact = decimal.Decimal(text.replace("_", ""))  # "9007199254740993.0" exactly
+            return int(exact) if exact == exact.to_integral_value() else int(num)
         return num
     if isinstance(d, tuple) and isinstance(value, list):
         return tuple(value)

@@ -528,7 +528,7 @@ class Simulation:
         The initial surface, parameters and picks, plus every scheduled event and every
         command received (:attr:`events`) at the step it took effect, with ``max_steps`` the
         current step count (and no ``max_vertices``), so that ``cabbage grow --scene`` stops
-        where this run is now.
+        where this run is now.  Before the first step it keeps the start's limits.
         """
         from cabbage.scene import Scene
 
@@ -542,7 +542,10 @@ class Simulation:
                 shape=base.shape, shape_seed=base.shape_seed, vertices=base.vertices,
                 mesh=base.mesh, mesh_data=base.mesh_data, params=self._initial_params,
                 picked=list(self._initial_picked), schedule=merged,
-                max_vertices=None, max_steps=self.step_count, base_dir=base.base_dir,
+                # a run that has not stepped keeps its start's limits
+                max_vertices=base.max_vertices if not self.step_count else None,
+                max_steps=base.max_steps if not self.step_count else self.step_count,
+                base_dir=base.base_dir,
             )
 
     @property
@@ -1152,8 +1155,14 @@ def _changed_note(params: Params, cause: str) -> str:
     """``" (changed from the defaults: k_split = 0.5, ...)"``: the growth parameters of the
     run that differ from the defaults, other than the ``cause`` named and the seed; empty when
     there are none."""
-    changed = [f"{name} = {getattr(params, name)}" for name in Params.names()
-               if name not in (cause, "seed") and getattr(params, name) != getattr(_DEFAULTS, name)]
+    def plain(value: Any) -> Any:  # a direction may be a tuple, a list or an array
+        if isinstance(value, (tuple, list, np.ndarray)):
+            return tuple(float(x) for x in value)
+        return value
+
+    changed = [f"{name} = {plain(getattr(params, name))}" for name in Params.names()
+               if name not in (cause, "seed")
+               and plain(getattr(params, name)) != plain(getattr(_DEFAULTS, name))]
     if not changed:
         return ""
     more = len(changed) - _CHANGED_SHOWN

@@ -909,8 +909,18 @@ def test_cli_refuses_a_history_budget_below_10_mb(capsys):
         len(err) == 1 and "--history-mb must be in 10..1000000, got 5" in err[0])
 
 
+def test_the_printed_address_opens_in_a_browser_for_every_host():
+    from cabbage.app.main import browser_url
+
+    assert browser_url("0.0.0.0", 8080) == "http://127.0.0.1:8080"
+    assert browser_url("::", 8080) == "http://[::1]:8080"
+    assert browser_url("::1", 81) == "http://[::1]:81"
+    assert browser_url("localhost", 81) == "http://localhost:81"
+
+
 @pytest.mark.parametrize("host, needle", [
     ("999.1.1.1", "is not a valid IP address"),
+    (" 127.0.0.1", "has spaces around it"),
     ("192.0.2.1", "is not an address of this machine"),  # TEST-NET-1: no machine has it
     ("no-such-host.invalid", "is not a name this machine knows"),
 ])

@@ -215,6 +215,8 @@ def test_shape_and_prepare_refuse_what_grow_refuses(tmp_path, capsys):
         (["cad", "x.ply"], "required: --out"),
         (["grow", "--init", "disk", "--mesh", "a.obj", "--out", "x.ply"], "not allowed with"),
         (["frob"], "invalid choice: 'frob'"),
+        (["grow", "--init", "disk", "--out", "x.ply", "--maxvertices", "5"],
+         "cabbage grow: error: unrecognized arguments: --maxvertices 5 (see 'cabbage grow"),
         ([], "required: COMMAND"),
     ],
 )
@@ -237,6 +239,12 @@ def test_an_output_over_the_start_mesh_is_refused_and_the_file_kept(tmp_path, ca
         err = capsys.readouterr().err.strip()
         assert "which it would overwrite" in err and "\n" not in err
         assert start.read_bytes() == before
+    # a scene names its mesh relative to its own folder, whatever folder grow runs in
+    (tmp_path / "run.toml").write_text('[scene]\nmesh = "start.ply"\nmax_steps = 2\n')
+    assert main(["grow", "--scene", str(tmp_path / "run.toml"), "--out", str(start),
+                 "--quiet"]) == 2
+    assert "which it would overwrite" in capsys.readouterr().err
+    assert start.read_bytes() == before
 
 
 def test_set_keeps_whole_numbers_exact_and_names_the_range(tmp_path, capsys):
@@ -246,6 +254,7 @@ def test_set_keeps_whole_numbers_exact_and_names_the_range(tmp_path, capsys):
     assert coerce("seed", str(top)) == top  # through a float it became top + 1, refused
     assert coerce("seed", "9007199254740993") == 2**53 + 1  # a float rounds it to 2**53
     assert coerce("seed", "1e3") == 1000
+    assert coerce("seed", "9007199254740993.0") == 2**53 + 1
     out = tmp_path / "x.ply"
     for setting, words in (("seed=abc", "seed must be a whole number in [0, "),
                            ("seed=nan", "seed must be a whole number in [0, "),
@@ -268,17 +277,17 @@ def test_shape_names_a_folder_output_and_prepare_says_when_no_hole_is_small(tmp_
     assert main(["prepare", str(start), "--out", str(tmp_path / "p.ply"), "--vertices", "0",
                  "--fill-holes", "5"]) == 0
     out = capsys.readouterr().out
-    assert "note: no hole of at most 5 edges to fill (the smallest of 1 boundary loop has" in out
+    assert "note: no hole of at most 5 edges to fill (its only boundary loop has " in out
 
 
 def test_a_start_near_max_vertices_is_told_it_may_overshoot(tmp_path, capsys):
     out = tmp_path / "x.ply"
     assert main(["grow", "--init", "disk", "--vertices", "1000", "--max-vertices", "3000",
                  "--max-steps", "1", "--out", str(out)]) == 0
-    assert "may end well above --max-vertices 3,000" in capsys.readouterr().err
+    assert "may end above --max-vertices 3,000" in capsys.readouterr().err
     assert main(["grow", "--init", "disk", "--max-vertices", "3000", "--max-steps", "1",
                  "--out", str(out)]) == 0
-    assert "well above" not in capsys.readouterr().err
+    assert "may end above" not in capsys.readouterr().err
 
 
 def test_a_scripted_runs_scene_regrows_it_on_the_command_line(tmp_path):
@@ -298,3 +307,20 @@ def test_a_scripted_runs_scene_regrows_it_on_the_command_line(tmp_path):
                  "--quiet"]) == 0
     back = read_mesh(out)
     assert back.V.shape == snap.V.shape and np.allclose(back.V, snap.V, rtol=0, atol=1e-6)
+
+
+def test_a_saved_scene_grows_bigger_with_max_vertices_alone(tmp_path):
+    from cabbage.scene import Scene
+
+    sim = Scene(shape="disk").build()
+    assert sim.scene().max_vertices is None and sim.scene().max_steps is None  # not stepped
+    sim.run(max_vertices=800)
+    scene = sim.scene()
+    assert scene.max_steps == sim.step_count and scene.max_vertices is None
+    scene.save(tmp_path / "s.toml")
+    out = tmp_path / "big.ply"
+    assert main(["grow", "--scene", str(tmp_path / "s.toml"), "--max-vertices", "2500",
+                 "--out", str(out), "--quiet"]) == 0
+    assert read_mesh(out).V.shape[0] >= 2500  # the scene's max_steps did not stop it
+    kale = Scene.load("assets/scenes/kale.toml")
+    assert kale.build().scene().max_vertices == kale.max_vertices  # a start keeps its limits

@@ -415,6 +415,10 @@ def test_a_failure_names_the_threshold_raised_and_what_else_was_changed():
     assert _changed_note(Params(), "dt") == ""
     note = _changed_note(Params(k_split=0.5, dt=0.02, seed=3), "dt")
     assert note == " (changed from the defaults: k_split = 0.5)"  # not the cause, not the seed
+    default = Params().gravity_direction
+    assert _changed_note(Params(gravity_direction=list(default)), "dt") == ""
+    assert "gravity_direction = (0.0, 1.0, 0.0)" in _changed_note(
+        Params(gravity_direction=np.array([0.0, 1.0, 0.0])), "dt")
     V, F = make_shape("disk")
     for quality, cause in ((0.1, "min_face_quality"), (Params().min_face_quality, "dt")):
         sim = Simulation.from_arrays(V, F, params=Params(min_face_quality=quality))

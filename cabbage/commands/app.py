@@ -91,6 +91,8 @@ def check_host(host: str) -> None:
     import re
     import socket
 
+    if host != host.strip():
+        raise ParameterError(f"--host {host!r} has spaces around it; {_HOST_ADVICE}")
     try:
         ipaddress.ip_address(host)
     except ValueError:

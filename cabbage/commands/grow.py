@@ -93,8 +93,9 @@ def _check_save_scene(path: str | None) -> None:
 #: as stalled (growth has settled, or the surface cannot grow further).
 STALL_STEPS = 500
 #: Below this many times the start's vertex count, --max-vertices may be overshot in the first
-#: steps (they refine about sevenfold), which grow notes.
-FIRST_REFINEMENT = 4
+#: steps (they refine about sevenfold: 3.6-3.8 times in the first, 6.3 in two), which grow
+#: notes.
+FIRST_REFINEMENT = 7
 
 
 class _Stalled(Exception):
@@ -133,6 +134,8 @@ def build_simulation(args: argparse.Namespace):
         scene.params = Params().replace(**changes)
     max_vertices = args.max_vertices if args.max_vertices is not None else scene.max_vertices
     max_steps = args.max_steps if args.max_steps is not None else scene.max_steps
+    if args.max_vertices is not None and args.max_steps is None:
+        max_steps = None  # growing a saved scene bigger: its step limit would stop it at once
     if max_vertices is None and max_steps is None:
         max_vertices = 3000
     if max_vertices is not None and max_vertices < 4:
@@ -156,6 +159,8 @@ def run(args: argparse.Namespace) -> int:
     _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
     source = getattr(sim.origin, "mesh", None)
+    if source is not None and not os.path.isabs(source) and sim.origin.base_dir is not None:
+        source = os.path.join(sim.origin.base_dir, source)  # a scene's mesh: from its folder
     if source is not None and os.path.realpath(source) == os.path.realpath(out):
         raise ParameterError(f"--out {args.out} is the mesh the run starts from, which it would "
                              "overwrite: write the grown mesh to another file")
@@ -176,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet and max_vertices is not None and FIRST_REFINEMENT * sim.n_vertices > \
             max_vertices and sim.step_count == 0:
         print(f"cabbage grow: note: the first steps refine a start about sevenfold, so "
-              f"{sim.n_vertices:,} vertices may end well above --max-vertices "
+              f"{sim.n_vertices:,} vertices may end above --max-vertices "
               f"{max_vertices:,} (the run stops after the step that reaches it)",
               file=sys.stderr)
     bar = None

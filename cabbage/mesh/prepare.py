@@ -364,9 +364,10 @@ def prepare_mesh(
         before = _hole_sizes(V, F)
         small = sum(1 for k in before if k <= fill_holes)
         if not small:
-            unfilled = (f"no hole of at most {fill_holes} edges to fill ("
-                        + (f"the smallest of {_plural(len(before), 'boundary loop')} has "
-                           f"{min(before)}" if before else "the surface has no boundary") + ")")
+            unfilled = f"no hole of at most {fill_holes} edges to fill (" + (
+                "the surface has no boundary" if not before else
+                f"its only boundary loop has {before[0]} edges" if len(before) == 1 else
+                f"the smallest of its {len(before)} boundary loops has {min(before)} edges") + ")"
         if small:
             ms = _meshset(V, F)
             ms.meshing_close_holes(maxholesize=int(fill_holes), newfaceselected=False,

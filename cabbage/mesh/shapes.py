@@ -109,8 +109,8 @@ def make_shape(
             raise ParameterError(f"vertices must be an integer, got {vertices!r}")
         if not MIN_VERTICES[kind] <= vertices <= MAX_VERTICES:
             raise ParameterError(
-                f"vertices must be between {MIN_VERTICES[kind]} and {MAX_VERTICES} for a "
-                f"{kind}, got {vertices}"
+                f"vertices must be between {MIN_VERTICES[kind]} and {MAX_VERTICES} for the "
+                f"{kind} shape, got {vertices}"
             )
     if seed is None:
         V, F, _ = _BUILDERS[kind](_DEFAULT_VERTICES[kind] if vertices is None else vertices, None)
