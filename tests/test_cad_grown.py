@@ -20,6 +20,7 @@ from cabbage.cad.shell import ShellFamily
 from cabbage.cli import main
 from cabbage.errors import MeshError
 from cabbage.mesh.io import read_mesh
+from cabbage.mesh.shapes import make_shape
 
 pytestmark = pytest.mark.slow
 
@@ -129,7 +130,6 @@ def test_form_grown_for_a_shell_thickness_converts_at_it(tmp_path, capsys):
     import rhino3dm
 
     from cabbage.collision.corrective import SHELL_MAX
-    from cabbage.mesh.shapes import make_shape
 
     V0, F0 = make_shape("disk")
     T = round(0.99 * SHELL_MAX * _mean_edge(V0, F0), 4)  # the thickest it allows
@@ -148,10 +148,12 @@ def test_form_grown_for_a_shell_thickness_converts_at_it(tmp_path, capsys):
     assert float(solid.Attributes.GetUserString("cabbage.shell_thickness")) == T
 
 
-def _grown_torus(tmp_path: Path, vertices: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+def _grown_torus(tmp_path: Path, vertices: int = 3000,
+                 sets: tuple[str, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
     out = tmp_path / "torus.ply"
+    extra = [arg for s in sets for arg in ("--set", s)]
     assert main(["grow", "--init", "punctured-torus", "--max-vertices", str(vertices),
-                 "--out", str(out), "--quiet"]) == 0
+                 *extra, "--out", str(out), "--quiet"]) == 0
     mesh = read_mesh(out)
     V, F, _ = check_input(mesh.V, mesh.F)
     assert not self_intersecting_faces(V, F).any()
@@ -193,8 +195,26 @@ def test_a_grown_punctured_torus_that_cannot_be_offset_is_refused_saying_why(tmp
         assert "the largest thickness that works" not in text  # none is claimed
         floor = float(text.split("no thickness down to ", 1)[1].split(" ", 1)[0])
         assert floor < 0.01 * L  # it looked far below the thickness asked
+        assert "--set method=collision --set growth_collision_threshold=0" in text  # what to do
     else:  # converting is what we want; then it must be a valid solid
         assert result.brep.IsValid and result.brep.IsSolid
+
+
+def test_a_torus_grown_as_the_refusal_advises_converts(tmp_path):
+    """The torus refusal's advice (the savoy scene's settings) works: such a torus converts at
+    0.1 of its mean edge into a valid closed solid."""
+    V, F = _grown_torus(tmp_path, 3000, ("method=collision", "growth_collision_threshold=0"))
+    result = convert(V, F, 0.1 * _mean_edge(V, F))
+    assert result.brep.IsValid and result.brep.IsSolid
+
+
+def test_the_torus_advice_is_given_to_tori_only():
+    from cabbage.cad.pipeline import _punctured_torus
+
+    for kind, expected in (("punctured-torus", True), ("disk", False), ("annulus", False),
+                           ("mobius", False)):
+        V, F = make_shape(kind)
+        assert _punctured_torus(F, V.shape[0]) is expected
 
 
 def test_refusal_limit_works_a_bit_more_does_not_and_it_does_not_depend_on_the_ask(grow):

@@ -136,6 +136,22 @@ def check_input(
     return V, F, orientable
 
 
+#: Added to the refusal of a punctured torus that no thickness can offset: measured on
+#: tori grown to 5,000 and 10,000 vertices (docs/cad.md), those grown with the shell method or
+#: the collision method's defaults crumple so, those grown as the savoy scene is convert.
+TORUS_HINT = ("; grown punctured tori often crumple like this: grow one with the collision "
+              "method and growth_collision_threshold = 0, as the savoy scene is (--set "
+              "method=collision --set growth_collision_threshold=0), which converted in every "
+              "trial")
+
+
+def _punctured_torus(P: np.ndarray, n: int) -> bool:
+    """Whether the sheet ``P`` is a punctured torus (Euler characteristic -1, one rim)."""
+    from cabbage.cad.quads import euler_characteristic
+
+    return euler_characteristic(P, n) == -1 and len(boundary_loops(P, n)) == 1
+
+
 #: Names of the stages ``convert`` reports to its ``progress`` callback, in order.
 STAGES = ("check", "subdivide", "quads", "shell", "nurbs")
 
@@ -229,6 +245,8 @@ def convert(
 
         hint = (f" (after --subdivide {subdivide}: Loop subdivision crumples tight folds "
                 "further; convert without it)" if subdivide else "")
+        if not hint and _punctured_torus(sheet.Q, sheet.V.shape[0]):
+            hint = TORUS_HINT
         safe = family.largest_safe(float(thickness), progress=bisect)
         unfit = 0 if safe > 0.0 else int(np.count_nonzero(family.sheet_defects()))
         raise refusal(result, side, safe, hint, floor=min(family.search_floor(), thickness),
