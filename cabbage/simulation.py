@@ -352,8 +352,16 @@ class Simulation:
         if self._params.crossing_guard:
             n_bad = self._count_intersections()
             if n_bad:
+                from cabbage.intersect import self_intersecting_faces
+
+                # counted on the mesh as given, as `cabbage check` counts (the start's jitter
+                # can add a few where faces touch); only the jitter's if it alone crosses
+                given = int(self_intersecting_faces(*self._initial_arrays).sum())
+                what = (f"{given} crossing faces" if given else
+                        f"{n_bad} crossing faces once jittered by {self._params.jitter} L0 (its "
+                        "sheets touch)")
                 raise MeshError(
-                    f"the initial surface has {n_bad} crossing faces; the crossing guard keeps a "
+                    f"the initial surface has {what}; the crossing guard keeps a "
                     "surface from crossing itself but cannot undo crossings it starts with: "
                     "untangle the mesh in a modelling tool (cabbage prepare does not) or grow "
                     "it with crossing_guard = false"

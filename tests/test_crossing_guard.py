@@ -238,6 +238,8 @@ def test_a_start_that_already_crosses_is_refused():
     with pytest.raises(MeshError, match="crossing faces") as info:
         Simulation.from_arrays(V, F)
     assert "crossing_guard" in str(info.value) and "\n" not in str(info.value)
+    given = int(self_intersecting_faces(V, F).sum())  # what `cabbage check` counts
+    assert f"the initial surface has {given} crossing faces;" in str(info.value)
     sim = Simulation.from_arrays(V, F, params=Params(crossing_guard=False))  # allowed off
     with pytest.raises(ParameterError, match="crossing faces"):
         sim.set_params(crossing_guard=True)
