@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for name in COMMANDS:
         module = importlib.import_module(f"cabbage.commands.{name.replace('-', '_')}")
-        module.register(sub)
+        command = module.register(sub)
+        command.set_defaults(command_parser=command)  # what refuses its mistyped options
     return parser
 
 
@@ -63,8 +64,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # a mistyped option: refused by the command's own parser, pointing to its help
-        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-        sub.choices[args.command].error(f"unrecognized arguments: {' '.join(extra)}")
+        args.command_parser.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         status = args.func(args)
     except CabbageError as exc:

@@ -228,10 +228,8 @@ class Params:
             if (spec.low is not None and value < spec.low) or (
                 spec.high is not None and value > spec.high
             ):
-                unit = f" {spec.unit}" if spec.unit else ""
                 raise ParameterError(
-                    f"{name} = {value} is outside the allowed range "
-                    f"[{spec.low}, {spec.high}]{unit}"
+                    f"{name} = {value} is outside the allowed range {_range_text(spec)}"
                 )
         if self.shell_thickness is not None and not self.shell_thickness > 0.0:
             raise ParameterError(
@@ -347,13 +345,18 @@ def unused_fields(method: str) -> tuple[str, ...]:
 def allowed_values(name: str) -> str:
     """The values field ``name`` takes, as words for a message: ``in [0.0, 1.0] L0``."""
     spec = Params.field_specs()[name]
-    unit = f" {spec.unit}" if spec.unit else ""
     if spec.low is None and spec.high is None:
         return (f"(a positive length in {spec.unit or 'mesh units'}, or none)"
                 if spec.default is None else "")
+    return f"in {_range_text(spec)}" + (" or none" if spec.default is None else "")
+
+
+def _range_text(spec: FieldSpec) -> str:
+    """``[low, high] unit`` of a field with a range."""
+    unit = f" {spec.unit}" if spec.unit else ""
     low = "-inf" if spec.low is None else spec.low
     high = "inf" if spec.high is None else spec.high
-    return f"in [{low}, {high}]{unit}" + (" or none" if spec.default is None else "")
+    return f"[{low}, {high}]{unit}"
 
 
 def coerce(name: str, value: Any) -> Any:

@@ -203,6 +203,14 @@ class Scene:
         write_text_atomic(Path(path), self.to_toml())
 
     # ------------------------------------------------------------------ building
+    def mesh_path(self) -> Path | None:
+        """The mesh file the scene starts from (a relative ``mesh`` is read from the scene's
+        folder), or None for a built-in shape or inline mesh data."""
+        if self.mesh is None or self.mesh_data is not None:
+            return None
+        p = Path(self.mesh)
+        return self.base_dir / p if not p.is_absolute() and self.base_dir is not None else p
+
     def initial_arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """The initial surface ``(V, F)`` the scene describes."""
         if self.mesh_data is not None:
@@ -211,13 +219,11 @@ class Scene:
             V, F = self.mesh_data
             self.load_notes = list(check_mesh(V, F).notes)
             return np.asarray(V, dtype=float), np.asarray(F, dtype=np.int64)
-        if self.mesh is not None:
+        p = self.mesh_path()
+        if p is not None:
             from cabbage.mesh.check import check_mesh
             from cabbage.mesh.io import read_mesh
 
-            p = Path(self.mesh)
-            if not p.is_absolute() and self.base_dir is not None:
-                p = self.base_dir / p
             data = read_mesh(p)
             summary = check_mesh(data.V, data.F)
             self.load_notes = list(data.notes) + list(summary.notes)

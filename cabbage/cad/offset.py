@@ -184,6 +184,18 @@ def _cap_centre(buf, k, start, iterations):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
+def _take_cap_centre(buf, k, N, v, d0, iterations):  # pragma: no cover - compiled
+    # N[v] becomes the centre of the smallest cap holding buf[:k] when that makes a larger
+    # smallest dot than d0 (N[v]'s); returns the smallest dot of the normal kept
+    c = _cap_centre(buf, k, N[v], iterations)
+    d1 = _min_dot(buf, k, c)
+    if d1 > d0:
+        N[v] = c
+        return d1
+    return d0
+
+
+@njit(cache=True)
 def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no cover - compiled
     # where the smallest dot of N[v] with its corner normals is below `good`, replace N[v] by
     # the centre of the smallest spherical cap holding the corner normals (Badoiu-Clarkson
@@ -200,17 +212,8 @@ def _minimax_normals(V, P, S, N, fptr, fidx, good, iterations):  # pragma: no co
         k = _corner_normals(V, P, S, fptr, fidx, v, buf)
         if k == 0:
             continue
-        nv = N[v]
-        d0 = _min_dot(buf, k, nv)
-        if d0 >= good:
-            worst[v] = d0
-            continue
-        c = _cap_centre(buf, k, nv, iterations)
-        d1 = _min_dot(buf, k, c)
-        if d1 > d0:
-            N[v] = c
-            d0 = d1
-        worst[v] = d0
+        d0 = _min_dot(buf, k, N[v])
+        worst[v] = d0 if d0 >= good else _take_cap_centre(buf, k, N, v, d0, iterations)
     return worst
 
 
@@ -288,14 +291,7 @@ def _cap_centres(N, C, Q, S, fptr, fidx, todo, iterations):  # pragma: no cover 
         if k == 0:
             out[i] = 1.0
             continue
-        nv = N[v]
-        d0 = _min_dot(buf, k, nv)
-        c = _cap_centre(buf, k, nv, iterations)
-        d1 = _min_dot(buf, k, c)
-        if d1 > d0:
-            N[v] = c
-            d0 = d1
-        out[i] = d0
+        out[i] = _take_cap_centre(buf, k, N, v, _min_dot(buf, k, N[v]), iterations)
     return out
 
 

@@ -158,9 +158,7 @@ def run(args: argparse.Namespace) -> int:
     out = _check_out(args.out)
     _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
-    source = getattr(sim.origin, "mesh", None)
-    if source is not None and not os.path.isabs(source) and sim.origin.base_dir is not None:
-        source = os.path.join(sim.origin.base_dir, source)  # a scene's mesh: from its folder
+    source = sim.origin.mesh_path() if sim.origin is not None else None
     if source is not None and os.path.realpath(source) == os.path.realpath(out):
         raise ParameterError(f"--out {args.out} is the mesh the run starts from, which it would "
                              "overwrite: write the grown mesh to another file")
@@ -178,8 +176,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet and sim.origin is not None:
         for note in sim.origin.load_notes:
             print(f"cabbage grow: note: {note}", file=sys.stderr)
-    if not args.quiet and max_vertices is not None and FIRST_REFINEMENT * sim.n_vertices > \
-            max_vertices and sim.step_count == 0:
+    if not args.quiet and max_vertices is not None and \
+            FIRST_REFINEMENT * sim.n_vertices > max_vertices:
         print(f"cabbage grow: note: the first steps refine a start about sevenfold, so "
               f"{sim.n_vertices:,} vertices may end above --max-vertices "
               f"{max_vertices:,} (the run stops after the step that reaches it)",
