@@ -830,6 +830,24 @@ def test_3dm_reads_back_as_valid_closed_solid(converted):
     assert report.volume == pytest.approx(result.area * 0.05, rel=0.02)
 
 
+def test_a_form_far_from_the_origin_converts_like_one_at_it(disk, converted, tmp_path):
+    # openNURBS keeps a mesh's vertices in single precision: built where it lies, the Brep of
+    # a form 1e5 from the origin lost its shape (the Brep's vertices missed the quads')
+    result, _ = converted
+    V, F = disk
+    shift = np.array([1e5, -2e5, 3e4])
+    far = convert(V + shift, F, thickness=0.05, side="outer")
+    write_outputs(far, out_3dm=tmp_path / "far.3dm")
+    report = read_3dm(tmp_path / "far.3dm")
+    assert report.n_breps == 1 and report.valid and report.solid
+    assert far.volume == pytest.approx(result.volume, rel=1e-6)
+    assert report.volume == pytest.approx(read_3dm(converted[1]["3dm"]).volume, rel=1e-6)
+    box = far.brep.GetBoundingBox()
+    near = result.brep.GetBoundingBox()
+    for a, b, c in ((box.Min, near.Min, shift), (box.Max, near.Max, shift)):
+        assert np.allclose([a.X - b.X, a.Y - b.Y, a.Z - b.Z], c, rtol=0, atol=1e-6)
+
+
 def test_3dm_patches_close_the_solid(converted):
     import rhino3dm
     import trimesh

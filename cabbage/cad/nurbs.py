@@ -66,10 +66,33 @@ def quads_to_brep(V: np.ndarray, Q: np.ndarray):
     MeshError
         If openNURBS cannot make a valid closed Brep of it.
     """
-
+    V, centre = _centred(V)
     enc, raw = _bilinear_archive(V, Q)
     enc["data"] = base64.b64encode(bytes(raw)).decode("ascii")
-    return _decoded_solid(enc, "")
+    return _moved_back(_decoded_solid(enc, ""), centre)
+
+
+def _centred(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``V`` moved so that its bounding box is centred on the origin, and the centre.
+
+    openNURBS makes the Brep of a mesh whose vertices it stores in single precision: a form far
+    from the origin (a leaf 1.4 wide at 1e5) would lose its shape there, so the Brep is built
+    about the origin and moved back in double precision.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    centre = 0.5 * (V.min(axis=0) + V.max(axis=0)) if V.size else np.zeros(3)
+    return V - centre, centre
+
+
+def _moved_back(brep, centre: np.ndarray):
+    """``brep`` translated by ``centre`` (in double precision), still valid and closed."""
+    import rhino3dm
+
+    if np.any(centre != 0.0):
+        brep.Translate(rhino3dm.Vector3d(*(float(c) for c in centre)))
+        if not (brep.IsValid and brep.IsSolid):  # pragma: no cover - a translation keeps both
+            raise MeshError("the NURBS polysurface is not valid after moving it into place")
+    return brep
 
 
 def _bilinear_archive(V: np.ndarray, Q: np.ndarray) -> tuple[dict, bytearray]:
@@ -258,6 +281,10 @@ def read_3dm(path: str) -> BrepReport:
     n_faces = 0
     degree = 0
     for brep in breps:
+        # the flux about the Brep's own centre: the same volume, without the cancellation a
+        # solid far from the origin would suffer
+        box = brep.GetBoundingBox()
+        centre = 0.5 * (np.array(_xyz(box.Min)) + np.array(_xyz(box.Max)))
         for face in brep.Faces:
             s = face.UnderlyingSurface().ToNurbsSurface()
             p, q = s.Degree(0), s.Degree(1)
@@ -267,7 +294,7 @@ def read_3dm(path: str) -> BrepReport:
             P = np.array(
                 [[_xyz(s.Points[i, j]) for j in range(nv)] for i in range(nu)], dtype=np.float64
             )
-            flux = bezier_flux(P)
+            flux = bezier_flux(P - centre)
             volume += -flux if face.OrientationIsReversed else flux
             n_faces += 1
             degree = max(degree, p, q)
@@ -483,6 +510,8 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     """
     from scipy.spatial import cKDTree
 
+    V, centre = _centred(V)
+    B = np.asarray(B, dtype=np.float64) - centre
     enc, raw = _bilinear_archive(V, Q)
     data_start, data_end, arrays_end, arrays = _brep_layout(raw)
     tree = cKDTree(V)
@@ -588,4 +617,5 @@ def smooth_brep(V: np.ndarray, Q: np.ndarray, B: np.ndarray):
     data_chunk = struct.pack("<Iq", _TCODE_CLASS_DATA, len(content)) + content
     inner = bytes(raw[12:data_start]) + data_chunk + bytes(raw[data_end:])
     out = struct.pack("<Iq", _TCODE_CLASS, len(inner)) + inner
-    return _decoded_solid({**enc, "data": base64.b64encode(out).decode()}, "smooth ")
+    solid = _decoded_solid({**enc, "data": base64.b64encode(out).decode()}, "smooth ")
+    return _moved_back(solid, centre)

@@ -416,7 +416,14 @@ def thicken(
 
 
 def signed_volume(V: np.ndarray, T: np.ndarray) -> float:
-    """Signed volume of a closed triangle mesh ``(V (n,3), T (m,3))`` (positive if outward)."""
+    """Signed volume of a closed triangle mesh ``(V (n,3), T (m,3))`` (positive if outward).
+
+    Summed about the centre of the bounding box, not the origin: the sum is the same, but a
+    solid far from the origin would lose it to cancellation.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    if V.size:
+        V = V - 0.5 * (V.min(axis=0) + V.max(axis=0))
     a, b, c = V[T[:, 0]], V[T[:, 1]], V[T[:, 2]]
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
