@@ -22,6 +22,9 @@ from cabbage.app.view import (
     srgb_to_linear,
 )
 
+from cabbage.errors import MeshError
+from cabbage.mesh.io import single_precision_problem
+
 __all__ = ["cad_3dm_bytes", "default_thickness", "glb_bytes", "obj_bytes", "ply_bytes",
            "png_bytes"]
 
@@ -84,8 +87,15 @@ def obj_bytes(snapshot) -> bytes:
 
 
 def glb_bytes(snapshot, colouring: str = "growth factor") -> bytes:
-    """A GLB of the snapshot coloured like the browser's view (``colouring``: see COLOURINGS)."""
+    """A GLB of the snapshot coloured like the browser's view (``colouring``: see COLOURINGS).
+
+    Raises MeshError when its 32-bit coordinates cannot hold the shape (a mesh far from the
+    origin; see :func:`cabbage.mesh.io.single_precision_problem`).
+    """
     V = np.asarray(snapshot.V, dtype=np.float64)
+    problem = single_precision_problem(V, snapshot.F, ".glb")
+    if problem:
+        raise MeshError(problem)
     boundary = np.zeros(len(V), dtype=bool)
     boundary[np.asarray(snapshot.boundary_edges, dtype=np.int64).ravel()] = True
     values, lo, hi = colour_values(V, snapshot.F, snapshot.growth, boundary, colouring)

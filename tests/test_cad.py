@@ -837,6 +837,10 @@ def test_a_form_far_from_the_origin_converts_like_one_at_it(disk, converted, tmp
     V, F = disk
     shift = np.array([1e5, -2e5, 3e4])
     far = convert(V + shift, F, thickness=0.05, side="outer")
+    # an STL (32-bit) of it would be wrecked: refused before any file is written
+    with pytest.raises(MeshError, match=r"cannot write 'far.stl': \.stl stores coordinates"):
+        write_outputs(far, out_3dm=tmp_path / "far.3dm", stl=tmp_path / "far.stl")
+    assert list(tmp_path.iterdir()) == []
     write_outputs(far, out_3dm=tmp_path / "far.3dm")
     report = read_3dm(tmp_path / "far.3dm")
     assert report.n_breps == 1 and report.valid and report.solid

@@ -324,3 +324,17 @@ def test_a_saved_scene_grows_bigger_with_max_vertices_alone(tmp_path):
     assert read_mesh(out).V.shape[0] >= 2500  # the scene's max_steps did not stop it
     kale = Scene.load("assets/scenes/kale.toml")
     assert kale.build().scene().max_vertices == kale.max_vertices  # a start keeps its limits
+
+
+def test_a_32_bit_output_that_cannot_hold_the_start_is_refused_before_growing(tmp_path, capsys):
+    V, F = make_shape("disk", vertices=300)
+    start = tmp_path / "far.ply"
+    write_mesh(start, V + 1e5, F)
+    out = tmp_path / "grown.glb"
+    status = main(["grow", "--mesh", str(start), "--out", str(out), "--max-vertices", "2000"])
+    err = capsys.readouterr().err.strip()
+    assert status == 2 and "\n" not in err
+    assert ".glb stores coordinates in 32 bits" in err and "write .ply or .obj" in err
+    assert not out.exists()
+    assert main(["grow", "--mesh", str(start), "--out", str(tmp_path / "grown.ply"),
+                 "--max-vertices", "2000", "--quiet"]) == 0

@@ -267,3 +267,31 @@ def test_messages_name_what_the_file_says(tmp_path):
     data = read_mesh(ply)
     assert data.shell_thickness is None
     assert any("shell_thickness '-1.0': not a positive number" in n for n in data.notes)
+
+
+@pytest.mark.parametrize("ext", [".glb", ".stl"])
+def test_32_bit_formats_refuse_a_mesh_they_would_wreck(tmp_path, ext):
+    # a disk with edges about 0.1 moved 1e5 from the origin: 32-bit floats there are 0.008
+    # apart, so a .glb or .stl of it would fold and collapse its faces
+    V, F = make_shape("disk", vertices=300)
+    far = V + np.array([1e5, 0.0, 0.0])
+    with pytest.raises(MeshError, match=rf"cannot write 'f{ext}': \{ext} stores coordinates "
+                                        r"in 32 bits.*write \.ply or \.obj"):
+        write_mesh(tmp_path / f"f{ext}", far, F)
+    assert os.listdir(tmp_path) == []
+    write_mesh(tmp_path / "f.ply", far, F)  # 64-bit: kept exactly
+    assert np.array_equal(read_mesh(tmp_path / "f.ply").V, far)
+    near = V + np.array([10.0, 0.0, 0.0])  # 32-bit spacing 1e-6 there: written
+    write_mesh(tmp_path / f"n{ext}", near, F)
+    back = read_mesh(tmp_path / f"n{ext}").V  # (an STL is welded back, in another order)
+    from scipy.spatial import cKDTree
+
+    assert back.shape == near.shape and cKDTree(near).query(back)[0].max() < 1e-5
+
+
+def test_non_finite_positions_are_not_written(tmp_path):
+    V, F = make_shape("disk", vertices=300)
+    V[7, 1] = np.nan
+    with pytest.raises(MeshError, match="1 vertices have NaN or infinite coordinates"):
+        write_mesh(tmp_path / "x.ply", V, F)
+    assert os.listdir(tmp_path) == []

@@ -19,6 +19,7 @@ from cabbage.cad.quads import QuadMesh, quad_remesh
 from cabbage.cad.subdivide import loop_subdivide_clean
 from cabbage.cad.topology import boundary_loops, orient_polygons, polygon_edges
 from cabbage.errors import MeshError, ParameterError
+from cabbage.mesh.io import single_precision_problem
 
 #: Fewest vertices an input may have (a coarser sheet cannot be quad-remeshed usefully).
 MIN_VERTICES = 100
@@ -300,7 +301,7 @@ def write_obj(path: str | Path, V: np.ndarray, P: np.ndarray) -> None:
     def write(target: str) -> None:
         with open(target, "w", encoding="ascii") as fh:
             fh.write("# written by cabbage cad\n")
-            np.savetxt(fh, V, fmt="v %.9g %.9g %.9g")
+            np.savetxt(fh, V, fmt="v %.17g %.17g %.17g")
             np.savetxt(fh, np.asarray(P, dtype=np.int64) + 1, fmt="f" + " %d" * P.shape[1])
 
     _atomic(path, write)
@@ -334,6 +335,10 @@ def write_outputs(
     """
     from cabbage.cad.nurbs import write_3dm
 
+    if stl is not None:  # refused before anything is written
+        problem = single_precision_problem(*result.tessellation, ".stl")
+        if problem:
+            raise MeshError(f"cannot write {Path(stl).name!r}: {problem}")
     timings: dict[str, float] = {}
     if out_3dm is not None:
         t0 = time.perf_counter()

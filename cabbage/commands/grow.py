@@ -9,7 +9,8 @@ import time
 from pathlib import Path
 
 from cabbage.atomic import writable_problem
-from cabbage.errors import ParameterError, SimulationError
+from cabbage.errors import MeshError, ParameterError, SimulationError
+from cabbage.mesh.io import SINGLE_PRECISION_FORMATS
 from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
@@ -76,6 +77,18 @@ def _check_out(path: str) -> Path:
     if problem is not None:
         raise ParameterError(f"--out '{path}': {problem}")
     return out
+
+
+def _check_precision(sim, out: Path, given: str) -> None:
+    """Refuse, before the run, a 32-bit output format that cannot hold the start's shape."""
+    from cabbage.mesh.io import single_precision_problem
+
+    ext = out.suffix.lower()
+    if ext in SINGLE_PRECISION_FORMATS:
+        snap = sim.snapshot()  # in the input's units
+        problem = single_precision_problem(snap.V, snap.F, ext)
+        if problem:
+            raise ParameterError(f"--out '{given}': {problem}")
 
 
 def _check_save_scene(path: str | None) -> None:
@@ -162,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
     if source is not None and os.path.realpath(source) == os.path.realpath(out):
         raise ParameterError(f"--out {args.out} is the mesh the run starts from, which it would "
                              "overwrite: write the grown mesh to another file")
+    _check_precision(sim, out, args.out)
     if max_vertices is not None and sim.n_vertices >= max_vertices:
         raise ParameterError(
             f"the initial surface already has {sim.n_vertices:,} vertices, at or above "
@@ -225,7 +239,18 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - start
-    write_result(sim, out)
+    try:
+        write_result(sim, out)
+    except MeshError as err:
+        if out.suffix.lower() not in SINGLE_PRECISION_FORMATS or "32 bits" not in str(err):
+            raise
+        # the grown mesh needs more precision than the start did: keep it as a .ply
+        fallback = out.with_suffix(".ply")
+        if fallback.exists():
+            fallback = out.with_name(out.stem + ".grown.ply")
+        write_result(sim, fallback)
+        print(f"cabbage grow: {err}; wrote {fallback} instead", file=sys.stderr)
+        out, status = fallback, max(status, 1)
     if args.save_scene:
         save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:

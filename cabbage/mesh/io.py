@@ -573,6 +573,40 @@ _WRITERS: dict[str, Callable] = {
 }
 
 
+#: Formats that store coordinates as 32-bit floats.
+SINGLE_PRECISION_FORMATS: tuple[str, ...] = (".glb", ".stl")
+#: The most a 32-bit copy may move a vertex, as a fraction of the mesh's shortest edge.
+_SINGLE_TOL = 0.01
+
+
+def single_precision_problem(V: np.ndarray, F: np.ndarray, ext: str) -> str | None:
+    """Why the mesh cannot be stored with 32-bit coordinates (a clause), or None when it can.
+
+    A 32-bit float keeps about 7 significant digits: a leaf 1.4 units across placed 1e5 from
+    the origin would have its vertices moved by up to 0.004, a tenth of its edges, and faces
+    folded or collapsed.  Refused when a vertex would move by more than ``_SINGLE_TOL`` of the
+    shortest edge.
+    """
+    V = np.asarray(V, dtype=np.float64)
+    F = np.asarray(F, dtype=np.int64)
+    if not V.size or not F.size:
+        return None
+    err = float(np.abs(V.astype(np.float32).astype(np.float64) - V).max())
+    if err == 0.0:
+        return None
+    lengths = np.linalg.norm(V[F] - V[np.roll(F, -1, axis=1)], axis=2).ravel()
+    lengths = lengths[lengths > 0.0]
+    if not lengths.size:
+        return None
+    shortest = float(lengths.min())
+    if err <= _SINGLE_TOL * shortest:
+        return None
+    return (f"{ext} stores coordinates in 32 bits, which would move vertices by up to "
+            f"{err:.2g} ({err / shortest:.2g} of the shortest edge) at coordinates up to "
+            f"{float(np.abs(V).max()):.3g}; write .ply or .obj, or move the mesh nearer the "
+            "origin")
+
+
 def write_mesh(
     path: str | os.PathLike,
     V: np.ndarray,
@@ -605,7 +639,9 @@ def write_mesh(
     Raises
     ------
     MeshError
-        Unsupported extension, missing directory, arrays of the wrong shape, or a failed write
+        Unsupported extension, missing directory, arrays of the wrong shape, non-finite
+        positions, a ``.glb`` or ``.stl`` whose 32-bit coordinates would move vertices by more
+        than a hundredth of the shortest edge (a mesh far from the origin), or a failed write
         (the existing file, if any, is then left as it was).
     """
     path = os.fspath(path)
@@ -624,6 +660,14 @@ def write_mesh(
     n = V.shape[0]
     if F.size and (F.min() < 0 or F.max() >= n):
         raise MeshError(f"cannot write {name!r}: face indices must be in 0..{n - 1}")
+    bad = int(np.count_nonzero(~np.isfinite(V).all(axis=1)))
+    if bad:
+        raise MeshError(f"cannot write {name!r}: {bad} vertices have NaN or infinite "
+                        "coordinates")
+    if ext in SINGLE_PRECISION_FORMATS:
+        problem = single_precision_problem(V, F, ext)
+        if problem:
+            raise MeshError(f"cannot write {name!r}: {problem}")
     if growth is not None:
         growth = np.asarray(growth, dtype=np.float64).reshape(-1)
         if growth.shape[0] != n:
