@@ -375,15 +375,24 @@ class Simulation:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_arrays(
-        cls, V: np.ndarray, F: np.ndarray, params: Params | None = None, picked: Any = ()
+        cls, V: np.ndarray, F: np.ndarray, params: Params | None = None, picked: Any = (),
+        check: bool = True,
     ) -> Simulation:
         """Start from plain arrays ``V`` (n, 3) and ``F`` (m, 3).
 
         Vertices that no face uses are left out; the others keep their index in ``V`` as their
-        persistent id, so ``picked`` ids refer to rows of ``V`` either way.
+        persistent id, so ``picked`` ids refer to rows of ``V`` either way.  ``check``: refuse
+        what ``cabbage check`` refuses (:func:`cabbage.mesh.check.check_mesh`: non-finite
+        positions, degenerate or repeated faces, non-manifold edges and vertices, several
+        connected pieces such as an unwelded STL's loose triangles), with the same one-line
+        :class:`MeshError`; False skips it for arrays already checked.
         """
         V = np.asarray(V, dtype=np.float64)
         F = np.asarray(F, dtype=np.int64)
+        if check:
+            from cabbage.mesh.check import check_mesh
+
+            check_mesh(V, F)
         used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
         if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
             used[F.ravel()] = True
@@ -738,7 +747,7 @@ class Simulation:
     def from_checkpoint(cls, checkpoint: Checkpoint) -> Simulation:
         """A new simulation at ``checkpoint`` (built from its run's start, then restored)."""
         V0, F0 = checkpoint.initial_arrays
-        sim = cls.from_arrays(V0, F0, params=checkpoint.initial_params,
+        sim = cls.from_arrays(V0, F0, check=False, params=checkpoint.initial_params,
                               picked=checkpoint.initial_picked)
         sim.restore(checkpoint)
         return sim
@@ -874,6 +883,15 @@ class Simulation:
         """Step until ``max_vertices`` is reached or ``max_steps`` steps ran.
 
         ``callback(stats)`` is called after every step; returning ``False`` stops the run.
+
+        Raises
+        ------
+        ParameterError
+            ``max_vertices`` without ``max_steps`` where nothing can grow (``nothing_grows``).
+        SimulationError
+            A step failed (the state is the last good one), or, aiming at ``max_vertices``,
+            the vertex count has not passed its largest in ``STALL_STEPS`` steps (growth has
+            settled or the surface shrinks), so that such a run always ends.
         """
         if max_vertices is None and max_steps is None:
             raise ParameterError("run needs max_vertices or max_steps")
@@ -881,6 +899,13 @@ class Simulation:
             raise ParameterError(f"max_vertices must be at least 4, got {max_vertices}")
         if max_steps is not None and max_steps < 0:
             raise ParameterError(f"max_steps must be >= 0, got {max_steps}")
+        watch = max_vertices is not None
+        if watch and max_steps is None and self.mesh.nv < max_vertices:
+            why = self.nothing_grows()
+            if why is not None:
+                raise ParameterError(f"{why}, so max_vertices = {max_vertices:,} cannot be "
+                                     "reached: pick sources, or give max_steps")
+        largest = (self.mesh.nv, self.step_count)  # the largest vertex count, and its step
         out = []
         n = 0
         while True:
@@ -893,6 +918,16 @@ class Simulation:
             n += 1
             if callback is not None and callback(stats) is False:
                 break
+            if stats.n_vertices > largest[0]:
+                largest = (stats.n_vertices, stats.step)
+            elif watch and stats.step - largest[1] >= STALL_STEPS:
+                now = stats.n_vertices
+                shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth "
+                             "adds" if now < 0.9 * largest[0] else f"; {now:,} now")
+                raise SimulationError(
+                    f"growth stalled: the vertex count has not passed {largest[0]:,} (step "
+                    f"{largest[1]}) in {STALL_STEPS} steps, aiming at {max_vertices:,}"
+                    f"{shrinking}")
         return out
 
     def _sources(self, t: _Tables, mode: str) -> np.ndarray:
@@ -1155,6 +1190,9 @@ class Simulation:
 
 
 _DEFAULTS = Params()
+#: Steps without a new largest vertex count after which a run aiming at ``max_vertices`` stops
+#: as stalled (:meth:`Simulation.run`).
+STALL_STEPS = 500
 #: Most changed parameters a failure message lists.
 _CHANGED_SHOWN = 6
 

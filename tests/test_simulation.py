@@ -7,7 +7,7 @@ import threading
 import numpy as np
 import pytest
 
-from cabbage.errors import ParameterError, SimulationError
+from cabbage.errors import MeshError, ParameterError, SimulationError
 from cabbage.intersect import self_intersecting_faces
 from cabbage.mesh.shapes import SHAPES, make_shape
 from cabbage.mesh.validate import assert_valid, topology
@@ -427,3 +427,38 @@ def test_a_failure_names_the_threshold_raised_and_what_else_was_changed():
         m.V[f[2]] = 0.5 * (m.V[f[0]] + m.V[f[1]]) + 1e-7 * (m.V[f[2]] - m.V[f[0]])  # a sliver
         check, _, named = sim._guard(sim.params)
         assert (check, named) == ("degenerate-face", cause)
+
+
+def test_run_to_a_vertex_count_always_ends():
+    # a closed surface with no source: nothing can grow, so max_vertices alone is refused at
+    # once (it ran forever, its StepStats list growing); a surface that cannot grow past a
+    # size stops as stalled after STALL_STEPS steps
+    import trimesh
+
+    from cabbage.simulation import STALL_STEPS
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    sim = Simulation.from_arrays(sphere.vertices, sphere.faces)
+    with pytest.raises(ParameterError, match="nothing can grow: the surface is closed.*"
+                                             "max_vertices = 2,000 cannot be reached"):
+        sim.run(max_vertices=2000)
+    assert sim.step_count == 0
+    assert len(sim.run(max_vertices=2000, max_steps=3)) == 3  # a step limit: it runs
+    # a single triangle splits and loses the new corners as ears, step after step
+    tri = Simulation.from_arrays(np.eye(3), np.array([[0, 1, 2]]))
+    with pytest.raises(SimulationError, match=rf"growth stalled: .* in {STALL_STEPS} steps, "
+                                              "aiming at 5,000"):
+        tri.run(max_vertices=5000)
+    assert STALL_STEPS <= tri.step_count <= STALL_STEPS + 10
+
+
+def test_from_arrays_refuses_what_check_refuses():
+    V, F = make_shape("disk", vertices=200)
+    soup = V[F].reshape(-1, 3)  # an unwelded STL: every triangle on its own
+    with pytest.raises(MeshError, match=f"mesh has {F.shape[0]} connected components"):
+        Simulation.from_arrays(soup, np.arange(soup.shape[0]).reshape(-1, 3))
+    bad = V.copy()
+    bad[5] = np.nan
+    with pytest.raises(MeshError, match="1 vertices have non-finite coordinates"):
+        Simulation.from_arrays(bad, F)
+    assert Simulation.from_arrays(V, F).n_vertices == V.shape[0]

@@ -102,17 +102,10 @@ def _check_save_scene(path: str | None) -> None:
         raise ParameterError(f"--save-scene '{path}': {problem}")
 
 
-#: Steps without a new largest vertex count after which a run aiming at --max-vertices stops
-#: as stalled (growth has settled, or the surface cannot grow further).
-STALL_STEPS = 500
 #: Below this many times the start's vertex count, --max-vertices may be overshot in the first
 #: steps (they refine about sevenfold: 3.6-3.8 times in the first, 6.3 in two), which grow
 #: notes.
 FIRST_REFINEMENT = 7
-
-
-class _Stalled(Exception):
-    pass
 
 
 def build_simulation(args: argparse.Namespace):
@@ -205,18 +198,7 @@ def run(args: argparse.Namespace) -> int:
         bar = tqdm(total=total, unit=f" {unit}", file=sys.stderr, dynamic_ncols=True,
                    initial=sim.n_vertices if max_vertices else 0)
 
-    largest = [sim.n_vertices, sim.step_count]  # the largest vertex count, and its step
-
     def progress(stats) -> None:
-        if stats.n_vertices > largest[0]:
-            largest[:] = [stats.n_vertices, stats.step]
-        elif max_vertices is not None and stats.step - largest[1] >= STALL_STEPS:
-            now = stats.n_vertices
-            shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth adds"
-                         if now < 0.9 * largest[0] else f"; {now:,} now")
-            raise _Stalled(f"growth stalled: the vertex count has not passed {largest[0]:,} "
-                           f"(step {largest[1]}) in {STALL_STEPS} steps, aiming at "
-                           f"{max_vertices:,}{shrinking}")
         if bar is None:
             return
         target = stats.n_vertices if max_vertices is not None else stats.step
@@ -229,7 +211,7 @@ def run(args: argparse.Namespace) -> int:
     message = ""
     try:
         sim.run(max_vertices=max_vertices, max_steps=max_steps, callback=progress)
-    except (SimulationError, _Stalled) as err:
+    except SimulationError as err:  # a failed step, or growth stalled (Simulation.run)
         status = 1
         message = str(err)
     except KeyboardInterrupt:

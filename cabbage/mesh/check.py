@@ -246,7 +246,7 @@ def check_mesh(
 
     key_f = np.sort(F, axis=1)
     _, first, inv, cnt = np.unique(
-        key_f, axis=0, return_index=True, return_inverse=True, return_counts=True
+        _row_keys(key_f, n), return_index=True, return_inverse=True, return_counts=True
     )
     inv = inv.ravel()
     dup = cnt[inv] > 1
@@ -259,9 +259,10 @@ def check_mesh(
 
     half = np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2)
     ekeys = np.sort(half, axis=1)
-    uniq, ecnt = np.unique(ekeys, axis=0, return_counts=True)
+    _, efirst, ecnt = np.unique(_row_keys(ekeys, n), return_index=True, return_counts=True)
     if (ecnt > 2).any():
         i = int(np.argmax(ecnt > 2))
+        uniq = ekeys[efirst]
         raise RepairableMeshError(
             f"edge ({uniq[i, 0]}, {uniq[i, 1]}) is shared by {ecnt[i]} faces (non-manifold "
             f"edge); a surface allows at most 2; {int((ecnt > 2).sum())} such edges"
@@ -338,6 +339,20 @@ def check_mesh(
     )
 
 
+def _row_keys(A: np.ndarray, n: int) -> np.ndarray:
+    """One int64 per row of ``A`` (k, c) with entries in ``0..n-1``, ordered as the rows are
+    lexicographically (``np.unique(A, axis=0)`` sorts rows as a slow structured type); the rows
+    themselves (as a void view) when ``n ** c`` does not fit."""
+    A = np.ascontiguousarray(A, dtype=np.int64)
+    c = A.shape[1]
+    if max(int(n), 1) ** c >= 2**63:
+        return A.view(np.dtype((np.void, 8 * c))).ravel()
+    key = A[:, 0].copy()
+    for j in range(1, c):
+        key = key * np.int64(n) + A[:, j]
+    return key
+
+
 def _fans(F, n, E, EF) -> np.ndarray:
     """(n,) number of separate fans of faces around each vertex (edges with at most 2 faces).
 
@@ -353,8 +368,9 @@ def _fans(F, n, E, EF) -> np.ndarray:
         links_a.append(3 * f0 + _corner_of(F, f0, v))
         links_b.append(3 * f1 + _corner_of(F, f1, v))
     _, corner_group = _components(3 * m, np.concatenate(links_a), np.concatenate(links_b))
-    pairs = np.unique(np.stack([F.ravel(), corner_group], axis=1), axis=0)
-    return np.bincount(pairs[:, 0], minlength=n)
+    # distinct (vertex, group) pairs, counted per vertex
+    pairs = np.unique(F.ravel().astype(np.int64) * np.int64(3 * m) + corner_group)
+    return np.bincount(pairs // np.int64(3 * m), minlength=n)
 
 
 def nonmanifold_edges(F: np.ndarray) -> np.ndarray:
