@@ -7,6 +7,9 @@ every stage is deterministic and every random choice is seeded.
 
 Example::
 
+    picked = [0, 17]        # persistent vertex ids (initially the vertex indices); top-level
+                            # keys come before the first [table]
+
     [scene]
     shape = "disk"          # disk | annulus | mobius | punctured-torus
     shape_seed = 7          # random variation of the shape (omit for the canonical one)
@@ -15,8 +18,6 @@ Example::
     [params]
     bending_stiffness = 0.01
     cutoff = 0.5
-
-    picked = [0, 17]        # persistent vertex ids (initially the vertex indices)
 
     [[schedule]]
     step = 100

@@ -61,3 +61,14 @@ def test_a_top_level_key_put_in_the_scene_table_is_pointed_to_the_top():
     with pytest.raises(ParameterError, match=r"unknown key 'colour' in \[scene\]; allowed: ") as e:
         Scene.from_toml('[scene]\nshape = "disk"\ncolour = 1\n')
     assert "goes at the top" not in str(e.value)
+
+
+def test_the_module_docstring_example_is_a_scene_that_loads():
+    import textwrap
+
+    import cabbage.scene as module
+
+    text = textwrap.dedent(module.__doc__.split("Example::\n")[1]).strip()
+    scene = Scene.from_toml(text)
+    assert scene.picked == [0, 17] and scene.shape == "disk" and scene.max_vertices == 3000
+    assert scene.params.bending_stiffness == 0.01 and len(scene.schedule) == 2

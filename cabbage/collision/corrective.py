@@ -125,7 +125,7 @@ def shell_normal_radius(rn_factor: float, shell_thickness: float | None, L0: flo
         raise ParameterError(
             f"shell_thickness {shell_thickness:g} is too thick for this mesh: at most "
             f"{SHELL_MAX * L0:.4g} ({SHELL_MAX:g} of its initial mean edge length {L0:.4g}); "
-            "start from a larger or finer mesh"
+            "start from a mesh with longer edges (larger, or coarser)"
         )
     return max(float(rn_factor), SHELL_RN_PER_THICKNESS * float(shell_thickness) / float(L0))
 
