@@ -318,6 +318,27 @@ def test_closed_surface_stays_valid_with_its_note(tmp_path, capsys):
     assert check_mesh(data.V, data.F).topology == "sphere"
 
 
+def test_prepare_rewinds_a_half_flipped_sheet_and_leaves_a_mobius_band_as_it_is():
+    V, F = make_shape("disk", vertices=300)
+    flipped = F.copy()
+    half = np.arange(F.shape[0]) % 2 == 0
+    flipped[half] = flipped[half][:, ::-1]
+    assert not check_mesh(V, flipped).consistent_winding
+    result = prepare_mesh(V, flipped, vertices=0)
+    fewer = min(int(half.sum()), int((~half).sum()))  # the majority's winding is kept
+    assert f"re-wound {fewer} faces to agree with their neighbours (consistent face " \
+        "winding)" in result.repairs
+    s = check_mesh(result.V, result.F)
+    assert s.orientable and s.consistent_winding and s.n_faces == F.shape[0]
+    # each face is one of the input's, wound one way or the other
+    assert np.array_equal(np.sort(np.sort(result.F, axis=1), axis=0),
+                          np.sort(np.sort(F, axis=1), axis=0))
+    Vm, Fm = make_shape("mobius", seed=3)
+    band = prepare_mesh(Vm, Fm, vertices=0)
+    assert not any(r.startswith("re-wound") for r in band.repairs)
+    assert np.array_equal(band.F, Fm)
+
+
 def test_mobius_band_survives_prepare():
     V, F = make_shape("mobius", seed=3)
     result = prepare_mesh(V, F, vertices=800)

@@ -65,7 +65,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         loops = "0"
     if summary.orientable:
-        winding = "consistent" if summary.consistent_winding else "inconsistent, fixable"
+        winding = ("consistent" if summary.consistent_winding
+                   else "inconsistent; cabbage prepare re-winds it")
         orient = f"yes (face winding {winding})"
     else:
         orient = "no"

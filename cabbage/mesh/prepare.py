@@ -272,6 +272,22 @@ def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: fl
     return ms
 
 
+def _consistent_winding(F: np.ndarray, n: int, repairs: list[str]) -> np.ndarray:
+    """``F`` with faces re-wound to agree with their neighbours, where the surface is
+    orientable (each piece keeps the winding most of its faces had); a non-orientable surface
+    (a Möbius band), whose winding cannot agree everywhere, is left as it is."""
+    from cabbage.cad.topology import orient_polygons
+
+    oriented, orientable = orient_polygons(F, n)
+    if not orientable:
+        return F
+    flipped = int(np.count_nonzero((oriented != F).any(axis=1)))
+    if flipped:
+        repairs.append(f"re-wound {_plural(flipped, 'face')} to agree with their neighbours "
+                       "(consistent face winding)")
+    return oriented
+
+
 def prepare_mesh(
     V: np.ndarray,
     F: np.ndarray,
@@ -411,6 +427,7 @@ def prepare_mesh(
         if not keep_pieces:
             V, F = _largest_piece(V, F, [])
     V = _separate_coincident(V, F)
+    F = _consistent_winding(F, V.shape[0], repairs)
     summary = check_mesh(V, F, single_component=not keep_pieces)
     notes = [n for n in summary.notes if n == CLOSED_NOTE] + ([unfilled] if unfilled else [])
     if keep_pieces and summary.components > 1:
