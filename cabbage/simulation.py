@@ -597,6 +597,12 @@ class Simulation:
         none).  Splits then stop, and smoothing and the collapses slowly shrink the surface."""
         if self.source_count() or self.sources_scheduled():
             return None
+        picked = len(self.picked_ids)
+        if self._params.sources == "boundary" and not self.has_boundary and picked:
+            return (f"nothing can grow: the surface is closed (it has no boundary to grow from) "
+                    f"and sources = 'boundary' leaves out its {picked:,} picked "
+                    f"{'vertex' if picked == 1 else 'vertices'}: set sources = 'picked' "
+                    "(--set sources=picked) to grow from them")
         if self._params.sources != "picked" and not self.has_boundary:
             return ("nothing can grow: the surface is closed (it has no boundary to grow from) "
                     "and no vertex is picked as a growth source")

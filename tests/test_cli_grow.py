@@ -155,6 +155,16 @@ def test_nothing_to_grow_is_refused(tmp_path, capsys):
     assert main(["grow", "--init", "disk", "--set", "sources=picked", "--out", str(out)]) == 2
     assert "sources = 'picked' and no vertex is picked" in capsys.readouterr().err
     assert not out.exists()
+    # picks that the source mode leaves out: the message says how to use them
+    picked = tmp_path / "p.toml"
+    picked.write_text(f"picked = [0, 17]\n[scene]\nmesh = '{sphere}'\n")
+    assert main(["grow", "--scene", str(picked), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "sources = 'boundary' leaves out its 2 picked vertices: set sources = 'picked'" in \
+        err and "\n" not in err
+    assert main(["grow", "--scene", str(picked), "--set", "sources=picked", "--max-steps", "1",
+                 "--out", str(out)]) == 0
+    assert "growth needs picked sources" not in capsys.readouterr().err  # it has them
     # a scheduled pick will give it sources: not refused
     scene = tmp_path / "s.toml"
     scene.write_text(f"[scene]\nmesh = '{sphere}'\nmax_steps = 3\n\n[[schedule]]\nstep = 1\n"

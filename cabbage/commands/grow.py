@@ -10,6 +10,7 @@ from pathlib import Path
 
 from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError, SimulationError
+from cabbage.mesh.check import CLOSED_NOTE
 from cabbage.mesh.io import SINGLE_PRECISION_FORMATS
 from cabbage.params import Params, coerce, preset
 
@@ -176,12 +177,16 @@ def run(args: argparse.Namespace) -> int:
             "(cabbage prepare IN --vertices 300 --out OUT; growth starts from about 100-300)")
     why = sim.nothing_grows()
     if why is not None:
+        if sim.picked_ids:  # the message says how to grow from them
+            raise ParameterError(why)
         raise ParameterError(
             f"{why}; pick sources in a scene file (picked = [vertex ids] or a [[schedule]] "
             "pick) or in the app (cabbage app); on a surface with a boundary, --set "
             "sources=boundary grows from its rim")
     if not args.quiet and sim.origin is not None:
         for note in sim.origin.load_notes:
+            if note == CLOSED_NOTE and sim.source_count():
+                continue  # it has picked sources
             print(f"cabbage grow: note: {note}", file=sys.stderr)
     if not args.quiet and max_vertices is not None and \
             FIRST_REFINEMENT * sim.n_vertices > max_vertices:
