@@ -100,6 +100,47 @@ def test_quads_are_triangulated(tmp_path):
     assert check_mesh(data.V, data.F).topology == "disk"
 
 
+def _ply_text(V, polys, binary=False):
+    head = ["ply", f"format {'binary_big_endian' if binary else 'ascii'} 1.0",
+            f"element vertex {len(V)}", "property double x", "property double y",
+            "property double z", f"element face {len(polys)}",
+            "property list uchar int vertex_indices", "end_header"]
+    out = ("\n".join(head) + "\n").encode()
+    if binary:
+        import struct
+
+        out += b"".join(struct.pack(">3d", *v) for v in V)
+        out += b"".join(struct.pack(f">B{len(p)}i", len(p), *p) for p in polys)
+    else:
+        out += "".join(" ".join(map(repr, v)) + "\n" for v in V).encode()
+        out += "".join(f"{len(p)} " + " ".join(map(str, p)) + "\n" for p in polys).encode()
+    return out
+
+
+@pytest.mark.parametrize("binary", [False, True])
+def test_ply_polygons_are_triangulated_as_obj_polygons_are(tmp_path, binary):
+    # a kite (its short diagonal 1-3) and a non-convex L-shaped hexagon: a fan from the first
+    # corner (trimesh's way) cuts the kite along its long diagonal and folds the L over itself
+    kite = [[0.0, 0, 0], [1, -0.3, 0], [3, 0, 0], [1, 0.3, 0]]
+    ell = [[1.0, 2, 0], [0, 2, 0], [0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]]
+    for name, V, polys in (("kite", kite, [[0, 1, 2, 3]]), ("ell", ell, [[0, 1, 2, 3, 4, 5]]),
+                           ("two", kite, [[0, 1, 3], [1, 2, 3]])):
+        ply = tmp_path / f"{name}.ply"
+        ply.write_bytes(_ply_text(V, polys, binary))
+        obj = tmp_path / f"{name}.obj"
+        obj.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in V)
+                       + "".join("f " + " ".join(str(i + 1) for i in p) + "\n" for p in polys))
+        a, b = read_mesh(ply), read_mesh(obj)
+        assert np.array_equal(a.F, b.F) and a.triangulated == b.triangulated
+        assert check_mesh(a.V, a.F).n_faces == sum(len(p) - 2 for p in polys)
+        from cabbage.intersect import self_intersecting_faces
+
+        assert not self_intersecting_faces(a.V, a.F).any()
+    assert read_mesh(tmp_path / "kite.ply").F.tolist() == [[0, 1, 3], [1, 2, 3]]
+    assert read_mesh(tmp_path / "ell.ply").notes == [
+        "triangulated 1 polygons with more than three corners"]
+
+
 def test_obj_keeps_unreferenced_vertices_and_order(tmp_path):
     path = tmp_path / "u.obj"
     path.write_text("v 0 0 0\nv 5 5 5\nv 1 0 0\nv 0 1 0\nf 1 3 4\n")

@@ -147,7 +147,7 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             V, polys = _parse_obj(text) if ext == ".obj" else _parse_off(text)
             F, triangulated = _triangulate(V, polys)
         else:
-            V, F, growth, sources = _load_with_trimesh(path, ext)
+            V, F, growth, sources, triangulated = _load_with_trimesh(path, ext)
     except MeshError as exc:
         raise MeshError(f"cannot read {name!r}: {exc}") from None
     except UnicodeDecodeError:  # a header or a body that is not what it says
@@ -197,7 +197,8 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
 
 
 def _load_with_trimesh(path: str, ext: str):
-    """(V, F, growth, sources) of a PLY, STL or GLB file through trimesh (no processing)."""
+    """(V, F, growth, sources, polygons triangulated) of a PLY, STL or GLB file through trimesh
+    (no processing; a PLY's polygons are triangulated by :func:`_triangulate`)."""
     import trimesh
 
     loaded = trimesh.load(path, file_type=ext[1:], process=False)
@@ -212,6 +213,10 @@ def _load_with_trimesh(path: str, ext: str):
         raise MeshError("it holds no triangle mesh")
     growth = sources = None
     raw = metadata.get("_ply_raw") if ext == ".ply" else None
+    triangulated = 0
+    polys = _ply_polygons(raw) if raw is not None else None
+    if polys is not None:  # polygons: triangulated as OBJ and OFF are (trimesh fans them)
+        F, triangulated = _triangulate(V, polys)
     if raw is not None and "vertex" in raw:
         data = raw["vertex"]["data"]  # a record array (binary) or a dict of columns (ASCII)
         names = tuple(data.keys()) if isinstance(data, dict) else (data.dtype.names or ())
@@ -219,7 +224,37 @@ def _load_with_trimesh(path: str, ext: str):
             growth = np.ascontiguousarray(data["growth"], dtype=np.float64).reshape(-1)
         if "source" in names:
             sources = np.ascontiguousarray(data["source"]).reshape(-1) != 0
-    return V, F.reshape(-1, 3), growth, sources
+    return V, F.reshape(-1, 3), growth, sources, triangulated
+
+
+def _ply_polygons(raw: dict) -> list[list[int]] | None:
+    """A PLY's faces as polygons, when some have more than three corners (else None, and
+    also when trimesh's raw record has a layout this does not know)."""
+    face = raw.get("face") if isinstance(raw, dict) else None
+    data = face.get("data") if isinstance(face, dict) else None
+    if data is None:
+        return None
+    col = None
+    for key in ("vertex_indices", "vertex_index"):
+        try:
+            col = data[key]
+            break
+        except (KeyError, ValueError, IndexError):
+            continue
+    if col is None:
+        return None
+    if isinstance(col, np.ndarray) and col.dtype.names and len(col.dtype.names) == 2:
+        counts = np.asarray(col[col.dtype.names[0]]).reshape(-1)  # binary: (count, indices)
+        idx = np.asarray(col[col.dtype.names[1]])
+        if idx.ndim != 2 or not (counts == idx.shape[1]).all():
+            return None
+        col = idx
+    if isinstance(col, np.ndarray) and col.dtype != object:
+        if col.ndim != 2 or col.shape[1] <= 3:
+            return None
+        return col.astype(np.int64).tolist()
+    polys = [np.asarray(p, dtype=np.int64).reshape(-1).tolist() for p in col]
+    return polys if any(len(p) > 3 for p in polys) else None
 
 
 def _ply_shell_thickness(path: str) -> float | str | None:
