@@ -165,6 +165,23 @@ def test_scene_with_several_meshes_is_concatenated(tmp_path):
         check_mesh(data.V, data.F)
 
 
+def test_a_mirroring_node_keeps_the_faces_facing_out(tmp_path):
+    # a node that mirrors (negative determinant) reverses the winding, as glTF says: kept as
+    # stored, a mirrored sheet's faces turned to its other side
+    V, F = make_shape("disk")
+    up = float(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])[:, 2].sum())
+    mirror = np.diag([-1.0, 1.0, 1.0, 1.0])  # x -> -x: the sheet stays in its plane
+    scene = trimesh.Scene()
+    scene.add_geometry(trimesh.Trimesh(V, F, process=False), geom_name="a", transform=mirror)
+    path = tmp_path / "mirrored.glb"
+    path.write_bytes(scene.export(file_type="glb"))
+    data = read_mesh(path)
+    assert np.allclose(data.V[:, 0], -V[:, 0], atol=1e-6)
+    N = np.cross(data.V[data.F[:, 1]] - data.V[data.F[:, 0]],
+                 data.V[data.F[:, 2]] - data.V[data.F[:, 0]])
+    assert np.sign(N[:, 2].sum()) == np.sign(up)  # the same side faces +z as before
+
+
 # --------------------------------------------------------------------------------------------
 # atomic writes
 # --------------------------------------------------------------------------------------------

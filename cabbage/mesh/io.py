@@ -290,7 +290,10 @@ def _flatten_scene(scene) -> tuple[np.ndarray, np.ndarray]:
         V = np.asarray(geometry.vertices, dtype=np.float64)
         T = np.asarray(transform, dtype=np.float64)
         Vs.append(V @ T[:3, :3].T + T[:3, 3])
-        Fs.append(np.asarray(geometry.faces, dtype=np.int64) + offset)
+        F = np.asarray(geometry.faces, dtype=np.int64)
+        if np.linalg.det(T[:3, :3]) < 0:  # a mirroring node turns the faces inside out
+            F = F[:, ::-1]  # (glTF: the winding is then reversed)
+        Fs.append(F + offset)
         offset += V.shape[0]
     if not Vs:
         return np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64)
