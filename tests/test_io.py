@@ -254,6 +254,10 @@ def test_failed_replace_is_a_mesh_error_and_keeps_the_old_file(tmp_path, monkeyp
         ("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "cannot read 'points.obj': it holds no"),
         ("empty.stl", b"solid x\nendsolid x\n", "cannot read 'empty.stl': it holds no"),
         ("cut.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n", "cannot read 'cut.off': "),
+        ("noy.ply", b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header"
+         b"\n0\n", "cannot read 'noy.ply': it is not a valid PLY file (truncated or corrupt?)"),
+        ("cut.stl", b"solid x\n facet normal 0 0 1\n  outer loop\n   vertex 0 0 0\n   vertex 1"
+         b" 0 0\n" * 4, "cannot read 'cut.stl': no triangle in it could be read (truncated"),
     ],
 )
 def test_unreadable_files(tmp_path, name, content, message):

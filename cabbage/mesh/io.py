@@ -154,8 +154,15 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file (its "
                         "contents do not match its header; truncated or corrupt?)") from None
     except Exception as exc:  # the loaders raise many kinds; all mean "not a mesh we can read"
-        raise MeshError(f"cannot read {name!r}: {_first_line(exc)}") from None
+        detail = _first_line(exc)
+        if isinstance(exc, KeyError):  # a header that lacks what its data needs (PLY)
+            detail = f"no {detail} where the file needs one"
+        raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file "
+                        f"(truncated or corrupt?): {detail}") from None
     if F.size == 0:
+        if ext == ".stl" and os.path.getsize(path) > 84:  # more than an empty binary STL
+            raise MeshError(f"cannot read {name!r}: no triangle in it could be read "
+                            "(truncated or corrupt?)")
         raise MeshError(f"cannot read {name!r}: it holds no triangles")
     V = np.ascontiguousarray(V, dtype=np.float64).reshape(-1, 3)
     F = np.ascontiguousarray(F, dtype=np.int64).reshape(-1, 3)
