@@ -318,6 +318,24 @@ def test_closed_surface_stays_valid_with_its_note(tmp_path, capsys):
     assert check_mesh(data.V, data.F).topology == "sphere"
 
 
+def test_prepare_welds_seams_that_nearly_meet():
+    # two modelled halves of a sheet whose shared edge was exported 1e-7 apart: two pieces
+    # for check, one surface after prepare (it kept the larger half and dropped the other)
+    x, y = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11), indexing="ij")
+    left = np.c_[x.ravel() * 0.5, y.ravel(), np.zeros(121)]
+    right = left + np.array([0.5 + 1e-7, 0.0, 0.0])
+    quads = [(11 * i + j, 11 * (i + 1) + j, 11 * (i + 1) + j + 1, 11 * i + j + 1)
+             for i in range(10) for j in range(10)]
+    tri = np.array([t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))])
+    V = np.vstack([left, right])
+    F = np.vstack([tri, tri + 121])
+    assert check_mesh(V, F, single_component=False).components == 2
+    result = prepare_mesh(V, F, vertices=0)
+    assert any(r.startswith("welded 11 vertices less than") for r in result.repairs)
+    s = check_mesh(result.V, result.F)
+    assert s.topology == "disk" and s.n_faces == 400 and s.n_vertices == 231
+
+
 def test_prepare_rewinds_a_half_flipped_sheet_and_leaves_a_mobius_band_as_it_is():
     V, F = make_shape("disk", vertices=300)
     flipped = F.copy()

@@ -272,6 +272,44 @@ def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: fl
     return ms
 
 
+#: Vertices closer than this fraction of the bounding-box diagonal are taken for one vertex
+#: that an exporter split with rounding: seams that nearly meet (two modelled objects whose
+#: shared edge differs in the seventh digit).  Far below any edge a mesh that grows has.
+NEAR_WELD = 1e-6
+
+
+def _weld_near(V: np.ndarray, F: np.ndarray, repairs: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """``(V, F)`` with vertices closer than ``NEAR_WELD`` of the diagonal merged (each group
+    into its first vertex); faces left with a repeated vertex are dropped."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = V.shape[0]
+    tol = NEAR_WELD * float(np.linalg.norm(np.ptp(V, axis=0))) if n else 0.0
+    if not tol > 0.0:
+        return V, F
+    pairs = cKDTree(V).query_pairs(tol, output_type="ndarray")
+    if not len(pairs):
+        return V, F
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    k, label = connected_components(graph, directed=False)
+    first = np.full(k, n, dtype=np.int64)
+    np.minimum.at(first, label, np.arange(n))
+    kept = np.sort(first)  # the first vertex of each group, in the input's order
+    rank = np.empty(k, dtype=np.int64)
+    rank[np.searchsorted(kept, first)] = np.arange(k)
+    F = rank[label][F]
+    collapsed = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    F = F[~collapsed]
+    line = (f"welded {_plural(n - k, 'vertex', 'vertices')} less than {tol:.2g} from another "
+            "(seams that nearly meet)")
+    if collapsed.any():
+        line += f"; dropped {_plural(int(collapsed.sum()), 'face')} that shrank to an edge"
+    repairs.append(line)
+    return V[kept], F
+
+
 def _consistent_winding(F: np.ndarray, n: int, repairs: list[str]) -> np.ndarray:
     """``F`` with faces re-wound to agree with their neighbours, where the surface is
     orientable (each piece keeps the winding most of its faces had); a non-orientable surface
@@ -363,6 +401,7 @@ def prepare_mesh(
     welded += n0 - V.shape[0]
     if welded:
         repairs.append(f"welded {_plural(welded, 'vertex', 'vertices')} at identical positions")
+    V, F = _weld_near(V, F, repairs)
 
     ms = _meshset(V, F)
     _clean(ms, repairs)
