@@ -956,6 +956,28 @@ def small_solid():
     return fam.solid(0.05), fam.nets(0.05)
 
 
+@pytest.mark.parametrize("units, rhino, si", [("mm", "Millimeters", ".MILLI."),
+                                              ("cm", "Centimeters", ".CENTI."),
+                                              ("m", "Meters", "$")])
+def test_files_declare_the_units_asked_for(converted, tmp_path, units, rhino, si):
+    import rhino3dm
+
+    result, _ = converted
+    write_outputs(result, out_3dm=tmp_path / "a.3dm", step=tmp_path / "a.step", units=units)
+    model = rhino3dm.File3dm.Read(str(tmp_path / "a.3dm"))
+    assert model.Settings.ModelUnitSystem == getattr(rhino3dm.UnitSystem, rhino)
+    text = (tmp_path / "a.step").read_text()
+    assert f"( LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT({si},.METRE.) )" in text
+    assert text.count("LENGTH_UNIT()") == 1
+
+
+def test_unknown_units_are_refused(converted, tmp_path):
+    result, _ = converted
+    with pytest.raises(ParameterError, match="units 'in': allowed mm, cm, m"):
+        write_outputs(result, out_3dm=tmp_path / "a.3dm", units="in")
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_step_file_is_a_closed_shell(small_solid, tmp_path):
     import re
 

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cabbage.errors import MeshError
+from cabbage.errors import MeshError, ParameterError
 
 _UNSET = struct.pack("<d", -1.23432101234321e308)  # ON_UNSET_VALUE
 
@@ -126,9 +126,13 @@ def _decoded_solid(enc: dict, kind: str):
     return brep
 
 
+#: The length units a ``.3dm`` may declare, by their short names (rhino3dm's UnitSystem).
+UNITS_3DM = {"mm": "Millimeters", "cm": "Centimeters", "m": "Meters"}
+
+
 def write_3dm(
     path: str, brep, sheet=None, name: str = "cabbage solid",
-    user_text: dict[str, str] | None = None,
+    user_text: dict[str, str] | None = None, units: str = "mm",
 ) -> None:
     """Write ``brep`` (and optionally the quad sheet as a mesh) to a Rhino 7 ``.3dm`` file.
 
@@ -147,14 +151,18 @@ def write_3dm(
     user_text : dict of str to str, optional
         Attribute user text of the solid (Rhino: Properties > Attribute User Text), e.g.
         ``{"cabbage.thickness": "0.02"}``.
+    units : {"mm", "cm", "m"}
+        The model's length unit (the coordinates are taken as they are, in it).
     """
     import os
     import tempfile
 
     import rhino3dm
 
+    if units not in UNITS_3DM:
+        raise ParameterError(f"units {units!r}: allowed {', '.join(UNITS_3DM)}")
     model = rhino3dm.File3dm()
-    model.Settings.ModelUnitSystem = rhino3dm.UnitSystem.Millimeters
+    model.Settings.ModelUnitSystem = getattr(rhino3dm.UnitSystem, UNITS_3DM[units])
     layer = rhino3dm.Layer()
     layer.Name = "solid"
     solid_layer = model.Layers.Add(layer)

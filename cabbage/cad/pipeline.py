@@ -323,6 +323,7 @@ def write_outputs(
     stl: str | Path | None = None,
     step: str | Path | None = None,
     shell_thickness: float | None = None,
+    units: str = "mm",
 ) -> dict[str, float]:
     """Write the requested files (each atomically); returns seconds spent per file kind.
 
@@ -331,7 +332,8 @@ def write_outputs(
     (``cabbage.thickness`` ...); ``quads_obj``: the quad sheet; ``solid_obj``: the thickened
     quad mesh; ``stl``: the patches sampled and welded (``CadResult.tessellation``: watertight
     and checked to be free of crossings) for 3D printing; ``step``: the solid as STEP (the same
-    patches as the ``.3dm``).
+    patches as the ``.3dm``).  ``units`` (``"mm"``, ``"cm"`` or ``"m"``): the length unit the
+    ``.3dm`` and STEP files declare for the coordinates as they are.
     """
     from cabbage.cad.nurbs import write_3dm
 
@@ -345,7 +347,8 @@ def write_outputs(
         text = {"cabbage.thickness": f"{result.thickness!r}", "cabbage.side": result.side}
         if shell_thickness is not None:
             text["cabbage.shell_thickness"] = f"{float(shell_thickness)!r}"
-        write_3dm(str(out_3dm), result.brep, (result.sheet.V, result.sheet.Q), user_text=text)
+        write_3dm(str(out_3dm), result.brep, (result.sheet.V, result.sheet.Q), user_text=text,
+                  units=units)
         timings["3dm"] = time.perf_counter() - t0
     if quads_obj is not None:
         write_obj(quads_obj, result.sheet.V, result.sheet.Q)
@@ -360,6 +363,7 @@ def write_outputs(
 
         t0 = time.perf_counter()
         nets = result.nets if result.smooth else None
-        _atomic(step, lambda target: write_step(target, result.solid.V, result.solid.Q, nets))
+        _atomic(step, lambda target: write_step(target, result.solid.V, result.solid.Q, nets,
+                                                units=units))
         timings["step"] = time.perf_counter() - t0
     return timings

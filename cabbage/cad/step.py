@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from cabbage.cad.topology import polygon_edges
-from cabbage.errors import MeshError
+from cabbage.errors import MeshError, ParameterError
 
 
 def step_available() -> bool:
@@ -39,8 +39,13 @@ def _nets_or_bilinear(V: np.ndarray, Q: np.ndarray, nets: np.ndarray | None) -> 
     return B
 
 
+#: The length units a STEP file may declare: their SI prefix.
+STEP_UNITS = {"mm": ".MILLI.", "cm": ".CENTI.", "m": "$"}
+
+
 def write_step(
-    path: str, V: np.ndarray, Q: np.ndarray, nets: np.ndarray | None = None, name: str = "cabbage"
+    path: str, V: np.ndarray, Q: np.ndarray, nets: np.ndarray | None = None, name: str = "cabbage",
+    units: str = "mm",
 ) -> int:
     """Write the closed, outward-wound quad solid ``(V, Q)`` as a STEP B-spline solid.
 
@@ -49,7 +54,7 @@ def write_step(
     path : str
         Output ``.step`` file.
     V : (n, 3) float64
-        Vertices (taken as millimetres).
+        Vertices, in ``units``.
     Q : (m, 4) int64
         Closed, outward-wound quads.
     nets : (m, 4, 4, 3) float64, optional
@@ -57,6 +62,8 @@ def write_step(
         3) whose boundary rows agree between neighbours; bilinear patches when omitted.
     name : str
         Product name in the file.
+    units : {"mm", "cm", "m"}
+        The length unit the file declares.
 
     Returns
     -------
@@ -92,7 +99,9 @@ def write_step(
     app = add("APPLICATION_CONTEXT('automotive_design')")
     add("APPLICATION_PROTOCOL_DEFINITION('international standard','automotive_design',2000,"
         f"#{app})")
-    mm = add("( LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT(.MILLI.,.METRE.) )")
+    if units not in STEP_UNITS:
+        raise ParameterError(f"units {units!r}: allowed {', '.join(STEP_UNITS)}")
+    mm = add(f"( LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT({STEP_UNITS[units]},.METRE.) )")
     rad = add("( NAMED_UNIT(*) PLANE_ANGLE_UNIT() SI_UNIT($,.RADIAN.) )")
     sr = add("( NAMED_UNIT(*) SI_UNIT($,.STERADIAN.) SOLID_ANGLE_UNIT() )")
     unc = add(f"UNCERTAINTY_MEASURE_WITH_UNIT(LENGTH_MEASURE(1.E-07),#{mm},"

@@ -47,6 +47,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also write a watertight STL of the solid for 3D printing")
     p.add_argument("--step", metavar="FILE.step", default=None,
                    help="also write the solid as STEP (AP214 B-spline B-rep)")
+    p.add_argument("--units", choices=("mm", "cm", "m"), default="mm",
+                   help="the length unit the .3dm and STEP files declare for the mesh's "
+                   "coordinates as they are (default mm)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.set_defaults(func=run)
     return p
@@ -153,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             written = write_outputs(result, out_3dm=args.out, quads_obj=args.quads,
                                     solid_obj=args.solid_mesh, stl=args.stl, step=args.step,
-                                    shell_thickness=mesh.shell_thickness)
+                                    shell_thickness=mesh.shell_thickness, units=args.units)
         except OSError as err:  # the disk filled up, or the folder went away meanwhile
             name = err.filename or args.out
             raise MeshError(f"cannot write {name}: {err.strerror or err}") from None
@@ -190,6 +193,11 @@ def summary(result, args: argparse.Namespace, n_input: int, seconds: float,
         lines.append(f"  thinner at {result.thinned} vertices at crumpled points and rim quads "
                      f"(down to {result.thinnest:.0%} of the thickness) so that the shell does "
                      "not cross itself there")
+    if args.out or args.step:
+        size = float(np.ptp(result.solid.V, axis=0).max())
+        others = ", ".join(u for u in ("mm", "cm", "m") if u != args.units)
+        lines.append(f"units: {args.units}, so the solid is {size:.4g} {args.units} across "
+                     f"(--units {others} for a mesh modelled in those)")
     for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
         if path:
             mb = os.path.getsize(path) / 1e6
