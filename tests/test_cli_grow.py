@@ -179,6 +179,7 @@ def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
     out = tmp_path / "t.ply"
     assert main(["grow", "--mesh", str(tri), "--max-vertices", "100", "--out", str(out)]) == 1
     captured = capsys.readouterr()
+    assert "note: a single triangle cannot grow" in captured.err  # said at the start
     assert "growth stalled: the vertex count has not passed" in captured.err
     assert "Traceback" not in captured.err
     assert read_mesh(out).V.shape[0] >= 3  # the last good state is written

@@ -315,6 +315,9 @@ def check_mesh(
                 "give an open surface"
             )
         notes.append(CLOSED_NOTE)
+    if m == 1:
+        notes.append("a single triangle cannot grow: each split's new corner is removed as an "
+                     "ear; start from two or more faces (a quad of two grows)")
     if n - unreferenced > FINE_START:
         notes.append(f"{n - unreferenced:,} vertices is far more than growth starts from (it "
                      "refines about sevenfold in its first steps): coarsen it with cabbage "
