@@ -648,6 +648,7 @@ class Controller:
         if n_steps and self._view is not None:
             changed |= self._checkout()
         stepped = 0
+        params_before = self.sim.params
         for _ in range(n_steps):
             if self._max_steps is not None and self.sim.step_count >= self._max_steps:
                 self._max_steps = None
@@ -675,6 +676,8 @@ class Controller:
                     break
         if picked and not stepped:  # the newest state changed without a step: keep it
             self.history.add(self.branch, self.sim.checkpoint())
+        if stepped and self.sim.params != params_before:
+            self._emit(Event("params"))  # a scheduled change: the sliders follow it
         if changed:
             self._publish()
         self._release_memory()

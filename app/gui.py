@@ -325,17 +325,22 @@ def build_gui(server, params: Params, *, steps_per_frame: int, max_vertices: int
             "leave it more",
         )
     with gui.add_folder("Plots", expand_by_default=False):
+        # the x values are step numbers, not times (uPlot's default x scale is a clock), and
+        # the y axis needs room for "30,000"
+        steps_x = {"x": {"time": False}}
         plot_vertices = gui.add_uplot(
             empty_plot_data(1),
             ({"label": "step"}, {"label": "vertices", "stroke": "#2a7ab0", "width": 2}),
-            title="vertex count", aspect=2.0,
+            title="vertex count", aspect=2.0, scales=steps_x,
+            axes=({"label": "step"}, {"label": "vertices", "size": 64}),
         )
         plot_quality = gui.add_uplot(
             empty_plot_data(2),
             ({"label": "step"},
              {"label": "face quality", "stroke": "#2a9d4f", "width": 2},
              {"label": "mean θ² (rad²)", "stroke": "#c0392b", "width": 2}),
-            title="quality", aspect=2.0,
+            title="quality", aspect=2.0, scales=steps_x,
+            axes=({"label": "step"}, {"size": 50}),
         )
     with gui.add_folder("Download"):
         downloads = gui.add_button_group("download", DOWNLOADS)

@@ -369,18 +369,25 @@ class _Shown:
 
 
 class _FrameBox:
-    """The newest frame, handed from the display thread to the tabs' feeders."""
+    """The newest frame, handed from the display thread to the tabs' feeders.
+
+    Frames are numbered in the order they were built, not by the snapshot they show: a frame
+    built again for the same snapshot (another colouring, the boundary lines off, while paused)
+    is newer and goes to every tab."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
+        self._seq = 0
         self.item: tuple[int, Frame, Snapshot, Shown | None] | None = None
 
-    def put(self, version: int, frame: Frame, snap: Snapshot, shown: Shown | None) -> None:
+    def put(self, frame: Frame, snap: Snapshot, shown: Shown | None) -> None:
         with self._cond:
-            self.item = (version, frame, snap, shown)
+            self._seq += 1
+            self.item = (self._seq, frame, snap, shown)
             self._cond.notify_all()
 
     def wait(self, newer_than: int, timeout: float):
+        """The newest item if its number is above ``newer_than``, else None after ``timeout``."""
         with self._cond:
             if self.item is None or self.item[0] <= newer_than:
                 self._cond.wait(timeout)
@@ -416,8 +423,8 @@ class Tab:
         self.snapshot: Snapshot | None = None  # what the tab shows (for clicks and boxes)
         self.shown: Shown | None = None
         self.frame: Frame | None = None
-        self.sent_version = 0
-        self._taken_version = 0
+        self.sent_seq = 0  # the number of the last frame sent (see _FrameBox)
+        self._taken_seq = 0
         self.box: str | None = None  # an armed box selection: "pick" or "unpick"
         self.ack_times: collections.deque[float] = collections.deque(maxlen=120)
         #: (step shown, when the engine published it, when the tab took it in)
@@ -479,16 +486,16 @@ class Tab:
                 if self._full():
                     self._cond.wait(0.05)
                     continue
-            item = app._frames.wait(self.sent_version, _POLL)
+            item = app._frames.wait(self.sent_seq, _POLL)
             if item is None:
                 continue
-            version, frame, snap, shown = item
+            seq, frame, snap, shown = item
             try:
                 self.view.show(frame)
                 self.status.content = app._tab_status(self, frame, snap, shown)
             except Exception:
                 break  # the tab disconnected
-            self.sent_version = version
+            self.sent_seq = seq
             with self._cond:
                 self._last_sent = time.monotonic()
                 self._in_flight.append(self._last_sent)
@@ -498,7 +505,7 @@ class Tab:
                 break  # closing
 
     def _await_ack(self, item: tuple[int, Frame, Snapshot, Shown | None]) -> None:
-        version, frame, snap, shown = item
+        seq, frame, snap, shown = item
         try:
             self.client.local_storage.get_item("cabbage-frame", timeout=ACK_TIMEOUT)
         except TimeoutError:
@@ -510,8 +517,8 @@ class Tab:
         with self._cond:
             if self._in_flight:
                 self._in_flight.popleft()
-            if version > self._taken_version:
-                self._taken_version = version
+            if seq > self._taken_seq:
+                self._taken_seq = seq
                 self.snapshot, self.shown, self.frame = snap, shown, frame
             self.ack_times.append(now)
             if shown is not None:
@@ -772,7 +779,7 @@ class App:
             self._orient = winding_needs_fix(snap.F, snap.n_vertices)
         frame = build_frame(snap, self._colouring, boundary=self.show_boundary,
                             sources_mode=mode, orient=self._orient)
-        self._frames.put(version, frame, snap, shown)
+        self._frames.put(frame, snap, shown)
         s = self._shown
         s.snapshot, s.frame, s.shown, s.version = snap, frame, shown, version
         s.frames += 1

@@ -1127,3 +1127,39 @@ def test_history_slider_is_disabled_while_one_state_is_kept(app):
     c.advance()
     app._display(*c.latest())
     assert not g.history.disabled and (g.history.min, g.history.max) == (0, 1)
+
+
+def test_sliders_follow_a_scheduled_change(app):
+    # a scene's [[schedule]] changes parameters inside the engine's step: the sliders showed
+    # the old values while the engine grew with the new ones (and a mesh uploaded next took
+    # the hidden ones)
+    c = app.controller
+    V, F = make_shape("disk", vertices=300)
+    text = Scene(shape=None, mesh_data=(V, F), params=Params(cutoff=0.6), max_vertices=5000,
+                 schedule=[{"step": 2, "set": {"gravity": 0.2, "cutoff": 0.3}}]).to_toml()
+    app._upload_scene("sched.toml", text.encode(), client=None)
+    c.pause()
+    c.advance()
+    assert app.gui.params["cutoff"].value == 0.6 and app.gui.params["gravity"].value == 0.0
+    while c.sim.step_count < 3:
+        c.request_step()
+        c.advance()
+    assert c.sim.params.cutoff == 0.3 and c.sim.params.gravity == 0.2
+    assert app.gui.params["cutoff"].value == 0.3 and app.gui.params["gravity"].value == 0.2
+
+
+def test_a_frame_built_again_for_the_same_state_reaches_the_tabs(paused):
+    # a colouring chosen while paused builds a new frame of the same snapshot: numbered by
+    # the snapshot, it looked no newer than the one each tab had, and no tab redrew
+    from cabbage.app.main import _FrameBox
+    from cabbage.app.view import build_frame
+
+    box = _FrameBox()
+    snap = paused.snapshot
+    box.put(build_frame(snap, "growth factor"), snap, None)
+    first = box.wait(0, 0.1)
+    assert first is not None and box.wait(first[0], 0.05) is None  # a tab that has it waits
+    box.put(build_frame(snap, "curvature"), snap, None)
+    again = box.wait(first[0], 0.1)
+    assert again is not None and again[0] > first[0] and again[2] is snap
+    assert again[1].legend != first[1].legend
