@@ -43,6 +43,7 @@ from cabbage.app.export import (
 )
 from cabbage.app.gui import (
     NO_SCENE,
+    SLIDERS,
     GuiHandles,
     build_gui,
     method_slider_visibility,
@@ -114,6 +115,16 @@ def browser_url(host: str, port: int) -> str:
     if ":" in host:
         host = f"[{host}]"
     return f"http://{host}:{port}"
+
+
+def _in_panel_words(text: str) -> str:
+    """``text`` with every parameter that has a slider named by the slider's label."""
+    import re
+
+    fields = {spec.field for specs in SLIDERS.values() for spec in specs}
+    for name in sorted(fields, key=len, reverse=True):
+        text = re.sub(rf"\b{re.escape(name)}\b", slider_label_of(name), text)
+    return text
 
 
 class Settler:
@@ -631,6 +642,9 @@ class App:
         self._panel_time = -np.inf
         self._local = threading.local()  # marks panel values set by the app, not a user
         self._settle = Settler(TYPING_SETTLE)
+        #: per slider: its value before the current burst of typing (a refused number puts
+        #: back what was there before the typing began)
+        self._burst: dict[str, float] = {}
         self._library = scene_library()
         #: the panel's shape and seed when the current run started
         self._panel_start = (self.gui.shape.value, scene.shape_seed)
@@ -1175,27 +1189,44 @@ class App:
     def _param_callback(self, name: str, slider: Any) -> Callable[[Any], None]:
         def callback(ev: Any) -> None:
             value = float(slider.value)
-            if not self._by_user() or float(getattr(self.controller.params, name)) == value:
+            current = float(getattr(self.controller.params, name))
+            if not self._by_user() or current == value:
                 return  # the panel catching up with the engine, not the user
+            # the value before this burst of typing (or drag): the burst ends when the
+            # typing settles
+            before = self._burst.setdefault(name, current)
+            self._settle.later(("burst", name), lambda: self._burst.pop(name, None))
             try:
                 self.controller.set_params(undo_label=slider_label_of(name), **{name: value})
             except CabbageError as err:
                 # maybe a keystroke on the way to a valid number ("0" of "0.45"): say so and
                 # undo it only if nothing else was typed meanwhile
                 text = str(err)
-                self._settle.later(("refused", name), lambda: self._refused(slider, name,
-                                                                            value, text, ev))
+                self._settle.later(("refused", name), lambda: self._refused(
+                    slider, name, value, text, ev, before))
                 return
             self._settle.drop(("refused", name))  # a valid value: no refusal to report
 
         return callback
 
-    def _refused(self, slider: Any, name: str, value: float, text: str, ev: Any) -> None:
+    def _refused(self, slider: Any, name: str, value: float, text: str, ev: Any,
+                 before: float) -> None:
+        """A typed value that stayed refused: put back the value from before the typing (the
+        keystrokes on the way, "4" of "40", may have applied) and say so in the panel's
+        words."""
         if float(slider.value) != value:
             return  # the user typed on
-        self._show_message("warning", text, client=getattr(ev, "client", None))
+        label = slider_label_of(name)
+        if float(getattr(self.controller.params, name)) != before:
+            try:
+                self.controller.set_params(undo_label=label, **{name: before})
+            except CabbageError:
+                before = float(getattr(self.controller.params, name))
+        self._show_message("warning", f"{label} {value:g} refused: "
+                           f"{_in_panel_words(text)}; kept {before:g}",
+                           client=getattr(ev, "client", None))
         with self._programmatic():
-            slider.value = float(getattr(self.controller.params, name))
+            slider.value = before
 
     # ------------------------------------------------------------------ picking
     def _tab_of(self, client: Any) -> Tab | None:

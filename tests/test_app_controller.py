@@ -614,7 +614,7 @@ def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
     app.gui.params["stretch_stiffness"].max = 8.0
     app.gui.params["stretch_stiffness"].value = 8.0  # ...but 8 * 0.02 breaks the coupled limit
     app.settle_typing()  # a refusal is reported once the typing settles
-    assert "stretch_stiffness * dt" in app.gui.message.content
+    assert "stretch stiffness * time step" in app.gui.message.content
     assert app.gui.params["stretch_stiffness"].value == app.controller.params.stretch_stiffness
     assert app.controller.params.stretch_stiffness == 2.0
     # a pick switches the source mode; the dropdown follows
@@ -1163,3 +1163,19 @@ def test_a_frame_built_again_for_the_same_state_reaches_the_tabs(paused):
     again = box.wait(first[0], 0.1)
     assert again is not None and again[0] > first[0] and again[2] is snap
     assert again[1].legend != first[1].legend
+
+
+def test_a_refused_number_puts_back_the_value_from_before_the_typing(app):
+    # typing "40" sends "4" (valid, applied at once) and then "40" (refused): the refusal put
+    # back 4, a value the user never chose, under a message naming 'stretch_stiffness'
+    c, g = app.controller, app.gui
+    slider = g.params["stretch_stiffness"]
+    assert c.params.stretch_stiffness == 2.0
+    slider.value = 4.0
+    assert c.params.stretch_stiffness == 4.0  # a keystroke on the way applies at once
+    slider.value = 40.0
+    app.settle_typing()
+    assert c.params.stretch_stiffness == 2.0 and slider.value == 2.0
+    text = g.message.content
+    assert "stretch stiffness 40 refused" in text and "kept 2" in text
+    assert "stretch_stiffness" not in text
