@@ -838,8 +838,7 @@ class Simulation:
                 self._refresh_snapshot_flags()
                 raise SimulationError(
                     f"step {step_no} failed the {check} check ({detail}); rolled back to step "
-                    f"{saved[5]}; likely cause: {cause} = {getattr(params, cause)}"
-                    f"{_changed_note(params, cause)}",
+                    f"{saved[5]}; {_cause_text(params, cause)}",
                     step=step_no, check=check, cause=cause,
                 )
             assert stats is not None
@@ -852,8 +851,7 @@ class Simulation:
                 raise SimulationError(
                     f"step {step_no}: the surface cannot move without crossing itself (the "
                     f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
-                    f"row); rolled back to step {saved[5]}; likely cause: dt = {params.dt}"
-                    f"{_changed_note(params, 'dt')}",
+                    f"row); rolled back to step {saved[5]}; {_cause_text(params, 'dt')}",
                     step=step_no, check="crossing-guard", cause="dt",
                 )
             if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
@@ -1203,10 +1201,29 @@ STALL_STEPS = 500
 _CHANGED_SHOWN = 6
 
 
+def _cause_text(params: Params, cause: str) -> str:
+    """``likely cause: dt = 0.04 (changed from the defaults: ...)``.  When the time step is
+    named but is already below its default and other settings were changed, those are the
+    likelier cause (a user who lowered dt and failed again would be told to lower it again)."""
+    value = getattr(params, cause)
+    changed = _changed_list(params, cause)
+    if cause == "dt" and value < _DEFAULTS.dt and changed:
+        return (f"likely cause: a setting changed from the defaults ({changed}), not dt = "
+                f"{value}, which is below its default {_DEFAULTS.dt} already")
+    return f"likely cause: {cause} = {value}{_changed_note(params, cause)}"
+
+
 def _changed_note(params: Params, cause: str) -> str:
     """``" (changed from the defaults: k_split = 0.5, ...)"``: the growth parameters of the
     run that differ from the defaults, other than the ``cause`` named and the seed; empty when
     there are none."""
+    changed = _changed_list(params, cause)
+    return f" (changed from the defaults: {changed})" if changed else ""
+
+
+def _changed_list(params: Params, cause: str) -> str:
+    """``k_split = 0.5, ...``: the parameters that differ from the defaults, other than
+    ``cause`` and the seed (at most ``_CHANGED_SHOWN``, then how many more)."""
     def plain(value: Any) -> Any:  # a direction may be a tuple, a list or an array
         if isinstance(value, (tuple, list, np.ndarray)):
             return tuple(float(x) for x in value)
@@ -1218,8 +1235,7 @@ def _changed_note(params: Params, cause: str) -> str:
     if not changed:
         return ""
     more = len(changed) - _CHANGED_SHOWN
-    shown = ", ".join(changed[:_CHANGED_SHOWN]) + (f" and {more} more" if more > 0 else "")
-    return f" (changed from the defaults: {shown})"
+    return ", ".join(changed[:_CHANGED_SHOWN]) + (f" and {more} more" if more > 0 else "")
 
 
 class _Blown(Exception):

@@ -462,3 +462,15 @@ def test_from_arrays_refuses_what_check_refuses():
     with pytest.raises(MeshError, match="1 vertices have non-finite coordinates"):
         Simulation.from_arrays(bad, F)
     assert Simulation.from_arrays(V, F).n_vertices == V.shape[0]
+
+
+def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
+    # the failure named dt, the user lowered it, the run failed again and named dt again
+    from cabbage.simulation import _cause_text
+
+    assert _cause_text(Params(dt=0.04, k_split=0.5), "dt") == (
+        "likely cause: dt = 0.04 (changed from the defaults: k_split = 0.5)")
+    assert _cause_text(Params(dt=0.002, k_split=0.5), "dt") == (
+        "likely cause: a setting changed from the defaults (k_split = 0.5), not dt = 0.002, "
+        "which is below its default 0.01 already")
+    assert _cause_text(Params(dt=0.002), "dt") == "likely cause: dt = 0.002"  # nothing else
