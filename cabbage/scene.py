@@ -167,6 +167,13 @@ class Scene:
         params = data.get("params", {})
         if not isinstance(params, dict):
             raise ParameterError("[params] must be a table of parameter = value")
+        misplaced = sorted(set(params) & {"picked", "schedule", "scene"})
+        if misplaced:  # TOML puts a key written below [params] into [params]
+            raise ParameterError(
+                f"{misplaced[0]!r} is in [params], which holds only parameters: write it at "
+                "the top of the file, before [scene]" + (
+                    "" if misplaced[0] != "schedule" else
+                    " (or as [[schedule]] tables at the end)"))
         scene.params = Params.from_dict(params)
         picked = data.get("picked", [])
         if not isinstance(picked, list) or not all(_is_int(i) for i in picked):

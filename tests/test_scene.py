@@ -72,3 +72,17 @@ def test_the_module_docstring_example_is_a_scene_that_loads():
     scene = Scene.from_toml(text)
     assert scene.picked == [0, 17] and scene.shape == "disk" and scene.max_vertices == 3000
     assert scene.params.bending_stiffness == 0.01 and len(scene.schedule) == 2
+
+
+@pytest.mark.parametrize("key, value", [("schedule", "[{ step = 5, set = { cutoff = 0.3 } }]"),
+                                        ("picked", "[0, 17]")])
+def test_a_top_level_key_written_below_params_is_pointed_to_the_top(key, value):
+    # it got "unknown parameter 'schedule'; allowed: " and some forty parameter names
+    text = f'[scene]\nshape = "disk"\n\n[params]\ncutoff = 0.4\n{key} = {value}\n'
+    with pytest.raises(ParameterError) as info:
+        Scene.from_toml(text)
+    message = str(info.value)
+    assert f"'{key}' is in [params], which holds only parameters: write it at the top" in message
+    assert "allowed:" not in message and "\n" not in message
+    fixed = f'{key} = {value}\n[scene]\nshape = "disk"\n\n[params]\ncutoff = 0.4\n'
+    assert Scene.from_toml(fixed).params.cutoff == 0.4
