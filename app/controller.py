@@ -55,7 +55,7 @@ from cabbage.errors import CabbageError, ParameterError, SimulationError
 from cabbage.mesh.check import CLOSED_NOTE
 from cabbage.params import Params
 from cabbage.scene import Scene
-from cabbage.simulation import Simulation, Snapshot
+from cabbage.simulation import STALL_STEPS, Simulation, Snapshot
 
 __all__ = [
     "Change",
@@ -253,6 +253,8 @@ class Controller:
         self._info = self._make_info()
         self._info_time = time.monotonic()
         self._step_times: deque[tuple[float, int]] = deque(maxlen=64)
+        #: the largest vertex count of the run as it grows on, and its step (a stall check)
+        self._peak = (self.sim.n_vertices, self.sim.step_count)
         self._closed = False
 
     # ------------------------------------------------------------------ listeners
@@ -669,6 +671,16 @@ class Controller:
             changed = True
             if self._playing and stats.n_vertices >= self._max_vertices:
                 break
+            peak, at = self._peak
+            if stats.n_vertices > peak or stats.step <= at:
+                self._peak = (stats.n_vertices, stats.step)
+            elif self._playing and stats.step - at >= STALL_STEPS:
+                self._peak = (stats.n_vertices, stats.step)
+                self._stop(f"paused: growth has stalled: the vertex count has not passed "
+                           f"{peak:,} (step {at:,}) in {STALL_STEPS} steps, so 'stop at' "
+                           f"{self._max_vertices:,} will not be reached: change a setting, "
+                           "or Reset")
+                break
             if self._playing and not stats.n_sources:
                 why = self._nothing_grows()
                 if why is not None:  # the last source went (unpicked, or a mode changed)
@@ -750,6 +762,7 @@ class Controller:
         assert self._view is not None
         h = self.history
         bid, step = self._view
+        self._peak = (0, -1)  # another state: its own growth from here
         owner = h.owner(bid, step)
         cp = h.get(bid, step)
         current = self.sim.params
@@ -783,6 +796,7 @@ class Controller:
             return False
         self.sim = sim
         self.scene = scene
+        self._peak = (sim.n_vertices, sim.step_count)
         self.label = label
         self._view = None
         self.branch = self.history.new_run(label)
@@ -848,9 +862,9 @@ class Controller:
                 old, tuple(changed), time.monotonic()))
         if old:
             self._emit(Event("params"))
-            self._message(
-                "info", "growth sources switched to 'both' so that the picked vertex grows"
-            )
+            n = len(changed)
+            what = "the picked vertex grows" if n == 1 else f"the {n:,} picked vertices grow"
+            self._message("info", f"growth sources switched to 'both' so that {what}")
         return True
 
     def _do_undo(self) -> bool:

@@ -899,8 +899,11 @@ class App:
         if level in ("warning", "error"):
             targets = [client] if client is not None else list(self.server.get_clients().values())
             for c in targets:
+                title = ("Simulation problem" if level == "error" else
+                         "Refused" if "refused" in text else
+                         "Failed" if "failed" in text else "Note")
                 c.add_notification(
-                    "Refused" if level == "warning" else "Simulation problem", text,
+                    title, text,
                     color="yellow" if level == "warning" else "red", auto_close_seconds=10.0,
                 )
 

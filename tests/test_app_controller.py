@@ -1179,3 +1179,20 @@ def test_a_refused_number_puts_back_the_value_from_before_the_typing(app):
     text = g.message.content
     assert "stretch stiffness 40 refused" in text and "kept 2" in text
     assert "stretch_stiffness" not in text
+
+
+def test_a_run_that_stops_growing_pauses_and_says_so():
+    # a run whose settings let nothing grow stepped on for ever at the same size
+    from cabbage.simulation import STALL_STEPS
+
+    tri = Scene(shape=None, mesh_data=(np.eye(3), np.array([[0, 1, 2]])))
+    c = Controller(tri, playing=True)
+    messages = []
+    c.subscribe(lambda ev: messages.append(ev.text) if ev.kind == "message" else None)
+    c.set_steps_per_frame(20)
+    for _ in range(2 * STALL_STEPS // 20):
+        c.advance()
+        if not c.playing:
+            break
+    assert not c.playing and STALL_STEPS <= c.sim.step_count <= STALL_STEPS + 40
+    assert any("growth has stalled" in m and f"in {STALL_STEPS} steps" in m for m in messages)
