@@ -694,19 +694,32 @@ class App:
         for t in self._threads:
             t.join(timeout=30)
         if self._cad_pool is not None:
+            # a conversion under way would keep its worker alive after the app: end it
+            workers = list(getattr(self._cad_pool, "_processes", {}).values())
             self._cad_pool.shutdown(wait=False, cancel_futures=True)
+            for worker in workers:
+                if worker.is_alive():
+                    worker.terminate()
         if self._recorder is not None:
             self._recorder.close()
         self.server.stop()
 
     def serve_forever(self) -> None:
-        """Start, block until interrupted (Ctrl-C), then stop."""
+        """Start, block until interrupted (Ctrl-C, or SIGTERM: a service manager's stop), then
+        stop, taking the CAD worker and the engine process down too."""
+        import signal
+
         self.start()
+        previous = None
+        if threading.current_thread() is threading.main_thread():
+            previous = signal.signal(signal.SIGTERM, lambda *_: self._stop.set())
         try:
             while not self._stop.is_set():
                 time.sleep(0.5)
         finally:
             self.stop()
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
 
     def _on_connect(self, client: Any) -> None:
         tab = Tab(self, client)

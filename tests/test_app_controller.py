@@ -1196,3 +1196,44 @@ def test_a_run_that_stops_growing_pauses_and_says_so():
             break
     assert not c.playing and STALL_STEPS <= c.sim.step_count <= STALL_STEPS + 40
     assert any("growth has stalled" in m and f"in {STALL_STEPS} steps" in m for m in messages)
+
+
+def test_sigterm_stops_the_app_and_its_cad_worker(tmp_path):
+    # a service manager stops the app with SIGTERM: the app stopped at once, without running
+    # its shutdown, and left the CAD worker process (300 MB) behind
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "serve.py"
+    script.write_text(
+        "from cabbage.app.main import App\n"
+        "if __name__ == '__main__':  # (the worker is spawned: it imports this file)\n"
+        "    app = App(port=0, playing=False, engine='thread')\n"
+        "    app._cad(app.controller.snapshot, None)\n"
+        "    print('worker', *[p.pid for p in app._cad_pool._processes.values()], flush=True)\n"
+        "    app.serve_forever()\n"
+        "    print('stopped', flush=True)\n")
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        line = ""
+        while not line.startswith("worker"):  # (viser prints its banner first)
+            line = proc.stdout.readline()
+            assert line, "the app ended before its CAD worker started"
+        worker = int(line.split()[1])
+        os.kill(worker, 0)  # alive
+        time.sleep(3)  # serving
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 0 and "stopped" in out
+    for _ in range(50):
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail(f"the CAD worker {worker} outlived the app")
