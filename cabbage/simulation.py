@@ -383,16 +383,15 @@ class Simulation:
         Vertices that no face uses are left out; the others keep their index in ``V`` as their
         persistent id, so ``picked`` ids refer to rows of ``V`` either way.  ``check``: refuse
         what ``cabbage check`` refuses (:func:`cabbage.mesh.check.check_mesh`: non-finite
-        positions, degenerate or repeated faces, non-manifold edges and vertices, several
-        connected pieces such as an unwelded STL's loose triangles), with the same one-line
-        :class:`MeshError`; False skips it for arrays already checked.
+        positions, degenerate or repeated faces, non-manifold edges and vertices) and a
+        triangle soup (an STL read without merging its vertices: most faces share no edge),
+        with a one-line :class:`MeshError`; several pieces are allowed here.  False skips it
+        for arrays already checked.
         """
         V = np.asarray(V, dtype=np.float64)
         F = np.asarray(F, dtype=np.int64)
         if check:
-            from cabbage.mesh.check import check_mesh
-
-            check_mesh(V, F)
+            _check_arrays(V, F)
         used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
         if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
             used[F.ravel()] = True
@@ -1191,6 +1190,22 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+def _check_arrays(V: np.ndarray, F: np.ndarray) -> None:
+    """What :meth:`Simulation.from_arrays` refuses (see there)."""
+    from cabbage.mesh.check import check_mesh
+
+    check_mesh(V, F, single_component=False)
+    E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+    _, inverse, count = np.unique(E[:, 0] * np.int64(V.shape[0]) + E[:, 1],
+                                  return_inverse=True, return_counts=True)
+    lone = int((count[inverse.reshape(-1, 3)] == 1).all(axis=1).sum())
+    if F.shape[0] > 1 and 2 * lone > F.shape[0]:
+        raise MeshError(
+            f"{lone:,} of the {F.shape[0]:,} faces share no edge with another face: an "
+            "unwelded triangle soup (an STL read without merging its vertices?); weld it first "
+            "(cabbage.mesh.io.read_mesh does, as does cabbage prepare)")
 
 
 _DEFAULTS = Params()

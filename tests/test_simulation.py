@@ -455,8 +455,12 @@ def test_run_to_a_vertex_count_always_ends():
 def test_from_arrays_refuses_what_check_refuses():
     V, F = make_shape("disk", vertices=200)
     soup = V[F].reshape(-1, 3)  # an unwelded STL: every triangle on its own
-    with pytest.raises(MeshError, match=f"mesh has {F.shape[0]} connected components"):
+    m = F.shape[0]
+    with pytest.raises(MeshError, match=f"{m} of the {m} faces share no edge with another "
+                                        "face: an unwelded triangle soup"):
         Simulation.from_arrays(soup, np.arange(soup.shape[0]).reshape(-1, 3))
+    two = np.vstack([V, V + 10.0]), np.vstack([F, F + V.shape[0]])  # two sheets: allowed
+    assert Simulation.from_arrays(*two).n_vertices == 2 * V.shape[0]
     bad = V.copy()
     bad[5] = np.nan
     with pytest.raises(MeshError, match="1 vertices have non-finite coordinates"):
