@@ -94,6 +94,8 @@ WINDING_CHECK_PERIOD = 2.0
 #: Recording: seconds of playback per recorded frame, and a cap on the recorded bytes.
 RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
+#: An upload larger than this gets a "reading the mesh" notice while it is read and prepared.
+UPLOAD_NOTICE_BYTES = 1_000_000
 #: Upper bound of an uploaded file.
 UPLOAD_MAX_BYTES = 200_000_000
 #: A number typed into a box applies once it has stayed unchanged this long (seconds): the
@@ -1377,7 +1379,15 @@ class App:
         self._start_scene(scene, name, sim)
 
     def _upload(self, name: str, content: bytes, client: Any) -> None:
+        note = None
+        if client is not None and hasattr(client, "add_notification") and \
+                len(content) > UPLOAD_NOTICE_BYTES:  # reading and remeshing take a while
+            note = client.add_notification(
+                "Reading the mesh", f"{name} ({len(content) / 1e6:,.1f} MB): checking it, and "
+                "remeshing it if it is finer than growth starts from; this takes a while",
+                loading=True, with_close_button=False)
         try:
+            self._show_message("info", f"reading {name} ...", client=client)
             V, F, notes = load_uploaded_mesh(name, content)
             scene = Scene(shape=None, mesh_data=(V, F), params=self.controller.params)
             sim = scene.build()  # refuse here, visibly, what the engine refuses
@@ -1388,6 +1398,9 @@ class App:
             self._show_message("warning", f"upload refused: {name!r} is not a readable mesh "
                                f"({type(err).__name__})", client=client)
             return
+        finally:
+            if note is not None:
+                note.remove()
         self.controller.reset(scene, sim, label=name, note="; ".join(notes))
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))

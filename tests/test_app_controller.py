@@ -1237,3 +1237,30 @@ def test_sigterm_stops_the_app_and_its_cad_worker(tmp_path):
         time.sleep(0.1)
     else:
         pytest.fail(f"the CAD worker {worker} outlived the app")
+
+
+def test_a_large_upload_says_it_is_being_read_until_it_is(app, monkeypatch):
+    # a 13 MB upload showed nothing for a minute while it was read and remeshed
+    import cabbage.app.main as app_main
+
+    monkeypatch.setattr(app_main, "UPLOAD_NOTICE_BYTES", 100)
+    shown, removed = [], []
+
+    class Note:
+        def remove(self):
+            removed.append(True)
+
+    class Client:
+        def add_notification(self, title, body, **kw):
+            shown.append((title, body, kw.get("loading")))
+            return Note()
+
+    V, F = make_shape("annulus", vertices=200)
+    text = "".join(f"v {x} {y} {z}\n" for x, y, z in V) + "".join(
+        f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    app._upload("ring.obj", text.encode(), client=Client())
+    assert shown[0][0] == "Reading the mesh" and "ring.obj" in shown[0][1] and shown[0][2]
+    app.controller.advance()
+    assert removed == [True] and app.controller.label == "ring.obj"
+    app._upload("broken.obj", b"x" * 200, client=Client())  # refused: the notice goes too
+    assert removed == [True, True]
