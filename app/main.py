@@ -21,6 +21,7 @@ Every control lives on the server-wide GUI, so several tabs watch and steer one 
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
 import re
 import threading
@@ -439,6 +440,7 @@ class Tab:
         self.sent_seq = 0  # the number of the last frame sent (see _FrameBox)
         self._taken_seq = 0
         self.box: str | None = None  # an armed box selection: "pick" or "unpick"
+        self.box_note: Any = None  # this tab's notice of it, shown while it is armed
         self.ack_times: collections.deque[float] = collections.deque(maxlen=120)
         #: (step shown, when the engine published it, when the tab took it in)
         self.acks: collections.deque[tuple[int, float, float]] = collections.deque(maxlen=4000)
@@ -1299,16 +1301,20 @@ class App:
             def _(ev) -> None:
                 self._on_box(ev, remove=True)
 
-        client.add_notification(
-            "Box selection", "Drag a box over the mesh: its visible vertices become picked "
-            "sources." if mode == "pick" else "Drag a box over the mesh: its visible picked "
-            "vertices are dropped.", auto_close_seconds=6.0)
-        if mode == "pick":
-            self._show_message("info", "box pick: drag a box on the canvas (Shift-drag "
-                               "removes); press Box pick again to cancel", client=None)
+        # in this tab only (the message line is every tab's): until the box is drawn
+        tab.box_note = client.add_notification(
+            "Box selection", ("Drag a box over the mesh: its visible vertices become picked "
+                              "sources (Shift-drag drops them)." if mode == "pick" else
+                              "Drag a box over the mesh: its visible picked vertices are "
+                              "dropped.") + " Press the button again to cancel.",
+            with_close_button=False)
 
     def _disarm_box(self, tab: Tab) -> None:
         tab.box = None
+        note, tab.box_note = tab.box_note, None
+        if note is not None:
+            with contextlib.suppress(Exception):  # the tab may have gone
+                note.remove()
         tab.client.scene.remove_rect_select_callback("all")
 
     def _on_box(self, ev: Any, remove: bool) -> None:
