@@ -53,6 +53,7 @@ from cabbage.app.gui import (
     scene_library,
     slider_label_of,
 )
+from cabbage.app.history import release_freed_memory
 from cabbage.app.picking import Camera, box_select, brush_vertices
 from cabbage.app.view import (
     Frame,
@@ -1407,6 +1408,7 @@ class App:
         finally:
             if note is not None:
                 note.remove()
+            release_freed_memory()  # a large file's reading and remeshing left pages behind
         self.controller.reset(scene, sim, label=name, note="; ".join(notes))
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))
