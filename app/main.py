@@ -122,9 +122,9 @@ def browser_url(host: str, port: int) -> str:
 
 
 def _in_panel_words(text: str) -> str:
-    """``text`` with every parameter that has a slider named by the slider's label."""
-    import re
-
+    """``text`` with every parameter that has a slider named by the slider's label, and the
+    command line's ``(--set key=value ...)`` advice left out (the sliders are named instead)."""
+    text = re.sub(r" \(--set [^)]*\)", "", text)
     fields = {spec.field for specs in SLIDERS.values() for spec in specs}
     for name in sorted(fields, key=len, reverse=True):
         text = re.sub(rf"\b{re.escape(name)}\b", slider_label_of(name), text)
@@ -1441,7 +1441,8 @@ class App:
             else:
                 return
         except (CabbageError, TimeoutError) as err:
-            self._show_message("warning", f"{kind} download failed: {err}", client=client)
+            self._show_message("warning", f"{kind} download failed: {_in_panel_words(str(err))}",
+                               client=client)
             return
         except Exception as err:  # a worker that crashed, a browser that went away
             self._show_message("error", f"{kind} download failed: {type(err).__name__}: {err}",

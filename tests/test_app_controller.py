@@ -1264,3 +1264,14 @@ def test_a_large_upload_says_it_is_being_read_until_it_is(app, monkeypatch):
     assert removed == [True] and app.controller.label == "ring.obj"
     app._upload("broken.obj", b"x" * 200, client=Client())  # refused: the notice goes too
     assert removed == [True, True]
+
+
+def test_engine_advice_is_put_in_the_panel_s_words():
+    from cabbage.app.main import _in_panel_words
+    from cabbage.cad.pipeline import TORUS_HINT
+
+    text = _in_panel_words(TORUS_HINT)
+    assert "repulsion threshold = 0" in text and "--set" not in text
+    assert "growth_collision_threshold" not in text
+    assert _in_panel_words("lower dt or stretch_stiffness") == (
+        "lower time step or stretch stiffness")
