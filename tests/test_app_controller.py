@@ -1268,6 +1268,7 @@ def test_a_large_upload_says_it_is_being_read_until_it_is(app, monkeypatch):
 
 def test_engine_advice_is_put_in_the_panel_s_words():
     from cabbage.app.main import _in_panel_words
+
     from cabbage.cad.pipeline import TORUS_HINT
 
     text = _in_panel_words(TORUS_HINT)

@@ -402,3 +402,12 @@ def test_prepare_parameters_are_checked_in_the_api():
     V, F = make_shape("disk")
     with pytest.raises(ParameterError):
         prepare_mesh(V, F, vertices=-1)
+
+
+def test_prepare_says_when_it_decimates_a_far_too_fine_mesh_first():
+    V, F = make_shape("disk", vertices=12000)
+    result = prepare_mesh(V, F, vertices=300)
+    line = next(r for r in result.repairs if r.startswith("decimated"))
+    assert f"decimated {F.shape[0]:,} faces to" in line and "far finer than the target" in line
+    assert check_mesh(result.V, result.F).topology == "disk"
+    assert abs(result.V.shape[0] - 300) < 100

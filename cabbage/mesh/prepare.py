@@ -234,6 +234,8 @@ def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: fl
             targetfacenum=int(4 * 2 * target), preserveboundary=False, boundaryweight=2.0,
             preservenormal=True, preservetopology=True, planarquadric=True, autoclean=True)
         V, F = _arrays(ms)
+        repairs.append(f"decimated {nf:,} faces to {F.shape[0]:,} first (far finer than "
+                       "the target)")
         if progress:
             progress(f"decimated {nf} faces to {F.shape[0]} before remeshing")
     # equilateral triangles of side L: about 2 per vertex, each sqrt(3)/4 L^2
