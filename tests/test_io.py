@@ -258,6 +258,8 @@ def test_failed_replace_is_a_mesh_error_and_keeps_the_old_file(tmp_path, monkeyp
          b"\n0\n", "cannot read 'noy.ply': it is not a valid PLY file (truncated or corrupt?)"),
         ("cut.stl", b"solid x\n facet normal 0 0 1\n  outer loop\n   vertex 0 0 0\n   vertex 1"
          b" 0 0\n" * 4, "cannot read 'cut.stl': no triangle in it could be read (truncated"),
+        ("named.stl", b"solid " + b"a long name " * 10 + b"\nendsolid\n",
+         "cannot read 'named.stl': it holds no triangles"),
     ],
 )
 def test_unreadable_files(tmp_path, name, content, message):
@@ -357,3 +359,14 @@ def test_non_finite_positions_are_not_written(tmp_path):
     with pytest.raises(MeshError, match="1 vertices have NaN or infinite coordinates"):
         write_mesh(tmp_path / "x.ply", V, F)
     assert os.listdir(tmp_path) == []
+
+
+def test_a_sliver_at_the_origin_does_not_stop_a_32_bit_write(tmp_path):
+    # one edge of 1e-7 at coordinates about 1: 32 bits lose it (as in any tool), but the
+    # mesh is not far from the origin and the check refused it
+    V, F = make_shape("disk", vertices=300)
+    V = np.vstack([V, V[F[0, 0]] + [1e-7, 0.0, 0.0]])
+    F = F.copy()
+    F[0, 0] = V.shape[0] - 1
+    write_mesh(tmp_path / "s.stl", V, F)
+    assert (tmp_path / "s.stl").exists()

@@ -140,6 +140,9 @@ def check_input(
 #: Added to the refusal of a punctured torus that no thickness can offset: measured on
 #: tori grown to 5,000 and 10,000 vertices (docs/cad.md), those grown with the shell method or
 #: the collision method's defaults crumple so, those grown as the savoy scene is convert.
+#: What to do when the STL's 32-bit coordinates cannot hold the solid.
+STL_ADVICE = "leave out --stl (the .3dm and STEP files keep full precision)"
+
 TORUS_HINT = ("; grown punctured tori often crumple like this: grow one with the collision "
               "method and growth_collision_threshold = 0, as the savoy scene is (--set "
               "method=collision --set growth_collision_threshold=0), which converted in every "
@@ -338,7 +341,7 @@ def write_outputs(
     from cabbage.cad.nurbs import write_3dm
 
     if stl is not None:  # refused before anything is written
-        problem = single_precision_problem(*result.tessellation, ".stl")
+        problem = single_precision_problem(*result.tessellation, ".stl", STL_ADVICE)
         if problem:
             raise MeshError(f"cannot write {Path(stl).name!r}: {problem}")
     timings: dict[str, float] = {}

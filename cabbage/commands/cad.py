@@ -141,12 +141,17 @@ class _Progress:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cabbage.cad.pipeline import convert, write_outputs
+    from cabbage.cad.pipeline import STL_ADVICE, convert, write_outputs
+    from cabbage.mesh.io import single_precision_problem
 
     _check_outputs(args)
     t0 = time.perf_counter()
     mesh = _read(args.input)
     thickness = _thickness(args, mesh)
+    if args.stl:  # refused before the conversion when the input already cannot be held
+        problem = single_precision_problem(mesh.V, mesh.F, ".stl", STL_ADVICE)
+        if problem:
+            raise ParameterError(f"--stl '{args.stl}': {problem}")
     progress = _Progress(not args.quiet)
     try:
         result = convert(np.asarray(mesh.V, dtype=np.float64), np.asarray(mesh.F, dtype=np.int64),

@@ -46,13 +46,7 @@ def run(args: argparse.Namespace) -> int:
     """Prepare ``args.input`` into ``args.out``; one printed line per repair."""
     from cabbage.commands.check import CROSSING_NOTE
     from cabbage.intersect import count_self_intersections
-    from cabbage.mesh.io import (
-        SINGLE_PRECISION_FORMATS,
-        WRITE_FORMATS,
-        read_mesh,
-        single_precision_problem,
-        write_mesh,
-    )
+    from cabbage.mesh.io import WRITE_FORMATS, read_mesh, write_mesh
     from cabbage.mesh.prepare import prepare_mesh
 
     out = Path(args.out)
@@ -66,10 +60,6 @@ def run(args: argparse.Namespace) -> int:
     if problem is not None:
         raise ParameterError(f"--out '{args.out}': {problem}")
     data = read_mesh(args.input)
-    if out.suffix.lower() in SINGLE_PRECISION_FORMATS:
-        problem = single_precision_problem(data.V, data.F, out.suffix.lower())
-        if problem:
-            raise ParameterError(f"--out '{args.out}': {problem}")
     for note in data.notes:
         if not note.startswith("welded"):  # welding is reported with the repairs
             print(note)

@@ -157,10 +157,13 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         detail = _first_line(exc)
         if isinstance(exc, KeyError):  # a header that lacks what its data needs (PLY)
             detail = f"no {detail} where the file needs one"
+        if ext == ".ply" and "unexpected length" in detail:
+            detail += (" (or a binary PLY whose faces have different numbers of corners, which "
+                       "the reader cannot take: save it as ASCII PLY or OBJ)")
         raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file "
                         f"(truncated or corrupt?): {detail}") from None
     if F.size == 0:
-        if ext == ".stl" and os.path.getsize(path) > 84:  # more than an empty binary STL
+        if ext == ".stl" and _stl_has_data(path):
             raise MeshError(f"cannot read {name!r}: no triangle in it could be read "
                             "(truncated or corrupt?)")
         raise MeshError(f"cannot read {name!r}: it holds no triangles")
@@ -203,6 +206,17 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
                     notes=notes, shell_thickness=shell)
 
 
+def _stl_has_data(path: str) -> bool:
+    """Whether an STL that gave no triangle has some: an ASCII one with a facet, a binary one
+    with bytes past its 84-byte header (an empty STL of either kind has none)."""
+    with open(path, "rb") as fh:
+        head = fh.read(4096)
+    if head.lstrip().lower().startswith(b"solid"):
+        with open(path, "rb") as fh:
+            return b"facet" in fh.read().lower()
+    return os.path.getsize(path) > 84
+
+
 def _load_with_trimesh(path: str, ext: str):
     """(V, F, growth, sources, polygons triangulated) of a PLY, STL or GLB file through trimesh
     (no processing; a PLY's polygons are triangulated by :func:`_triangulate`)."""
@@ -234,7 +248,7 @@ def _load_with_trimesh(path: str, ext: str):
     return V, F.reshape(-1, 3), growth, sources, triangulated
 
 
-def _ply_polygons(raw: dict) -> list[list[int]] | None:
+def _ply_polygons(raw: dict) -> list[list[int]] | np.ndarray | None:
     """A PLY's faces as polygons, when some have more than three corners (else None, and
     also when trimesh's raw record has a layout this does not know)."""
     face = raw.get("face") if isinstance(raw, dict) else None
@@ -259,7 +273,7 @@ def _ply_polygons(raw: dict) -> list[list[int]] | None:
     if isinstance(col, np.ndarray) and col.dtype != object:
         if col.ndim != 2 or col.shape[1] <= 3:
             return None
-        return col.astype(np.int64).tolist()
+        return col.astype(np.int64)  # every face of one size (quads: triangulated at once)
     polys = [np.asarray(p, dtype=np.int64).reshape(-1).tolist() for p in col]
     return polys if any(len(p) > 3 for p in polys) else None
 
@@ -430,13 +444,17 @@ def _parse_off(text: str) -> tuple[np.ndarray, list[list[int]]]:
     return V, polys
 
 
-def _triangulate(V: np.ndarray, polys: list[list[int]]) -> tuple[np.ndarray, int]:
+def _triangulate(V: np.ndarray, polys: list[list[int]] | np.ndarray) -> tuple[np.ndarray, int]:
     """Triangles of ``polys``, and how many polygons had more than three corners.
 
     Triangles pass as they are; a quad splits along its shorter diagonal; a larger polygon is
     ear-clipped in the plane of its Newell normal (every polygon of k corners gives k - 2
     triangles; indices must be valid for ``V``).
     """
+    if isinstance(polys, np.ndarray) and polys.ndim == 2 and polys.shape[1] == 4:
+        return _split_quads(V, polys), polys.shape[0]
+    if isinstance(polys, np.ndarray):
+        polys = polys.tolist()
     tris = [p for p in polys if len(p) == 3]
     more = [p for p in polys if len(p) > 3]
     if not more:
@@ -456,6 +474,22 @@ def _triangulate(V: np.ndarray, polys: list[list[int]]) -> tuple[np.ndarray, int
         else:
             out += _ear_clip(V, p)
     return np.array(out, dtype=np.int64).reshape(-1, 3), len(more)
+
+
+def _split_quads(V: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Quads ``Q`` (k, 4) split along their shorter diagonals, as :func:`_triangulate` does one
+    at a time (two triangles per quad, in order)."""
+    Q = np.asarray(Q, dtype=np.int64)
+    if Q.size and (Q.min() < 0 or Q.max() >= V.shape[0]):
+        bad = int(Q.max()) if Q.max() >= V.shape[0] else int(Q.min())
+        raise MeshError(f"a face refers to vertex {bad}, but the file has {V.shape[0]} "
+                        "vertices")
+    a, b, c, d = Q.T
+    ac = ((V[a] - V[c]) ** 2).sum(axis=1) <= ((V[b] - V[d]) ** 2).sum(axis=1)
+    T = np.empty((Q.shape[0], 2, 3), dtype=np.int64)
+    T[ac, 0], T[ac, 1] = np.c_[a, b, c][ac], np.c_[a, c, d][ac]
+    T[~ac, 0], T[~ac, 1] = np.c_[a, b, d][~ac], np.c_[b, c, d][~ac]
+    return T.reshape(-1, 3)
 
 
 def _ear_clip(V: np.ndarray, poly: list[int]) -> list[list[int]]:
@@ -620,17 +654,19 @@ _WRITERS: dict[str, Callable] = {
 
 #: Formats that store coordinates as 32-bit floats.
 SINGLE_PRECISION_FORMATS: tuple[str, ...] = (".glb", ".stl")
-#: The most a 32-bit copy may move a vertex, as a fraction of the mesh's shortest edge.
+#: The most a 32-bit copy may move a vertex, as a fraction of the mesh's median edge.
 _SINGLE_TOL = 0.01
 
 
-def single_precision_problem(V: np.ndarray, F: np.ndarray, ext: str) -> str | None:
+def single_precision_problem(V: np.ndarray, F: np.ndarray, ext: str,
+                             advice: str = "write .ply or .obj") -> str | None:
     """Why the mesh cannot be stored with 32-bit coordinates (a clause), or None when it can.
 
     A 32-bit float keeps about 7 significant digits: a leaf 1.4 units across placed 1e5 from
     the origin would have its vertices moved by up to 0.004, a tenth of its edges, and faces
     folded or collapsed.  Refused when a vertex would move by more than ``_SINGLE_TOL`` of the
-    shortest edge.
+    median edge (a sliver far shorter than the others is lost to 32 bits anywhere, as in any
+    tool, and does not count).  ``advice``: what to do instead, for the message.
     """
     V = np.asarray(V, dtype=np.float64)
     F = np.asarray(F, dtype=np.int64)
@@ -643,13 +679,16 @@ def single_precision_problem(V: np.ndarray, F: np.ndarray, ext: str) -> str | No
     lengths = lengths[lengths > 0.0]
     if not lengths.size:
         return None
-    shortest = float(lengths.min())
-    if err <= _SINGLE_TOL * shortest:
+    typical = float(np.median(lengths))
+    if err <= _SINGLE_TOL * typical:
         return None
+    reach = float(np.abs(V).max())
+    extent = float(np.ptp(V, axis=0).max())
+    far = reach > 100.0 * extent
     return (f"{ext} stores coordinates in 32 bits, which would move vertices by up to "
-            f"{err:.2g} ({err / shortest:.2g} of the shortest edge) at coordinates up to "
-            f"{float(np.abs(V).max()):.3g}; write .ply or .obj, or move the mesh nearer the "
-            "origin")
+            f"{err:.2g} ({err / typical:.2g} of the median edge) at coordinates up to "
+            f"{reach:.3g}{' for a mesh ' + format(extent, '.3g') + ' across' if far else ''}; "
+            f"{advice}" + (", or move the mesh nearer the origin" if far else ""))
 
 
 def write_mesh(
@@ -686,7 +725,7 @@ def write_mesh(
     MeshError
         Unsupported extension, missing directory, arrays of the wrong shape, non-finite
         positions, a ``.glb`` or ``.stl`` whose 32-bit coordinates would move vertices by more
-        than a hundredth of the shortest edge (a mesh far from the origin), or a failed write
+        than a hundredth of the median edge (a mesh far from the origin), or a failed write
         (the existing file, if any, is then left as it was).
     """
     path = os.fspath(path)
