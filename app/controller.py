@@ -279,6 +279,8 @@ class Controller:
         why = self.sim.nothing_grows()
         if why is None:
             return None
+        if self.sim.picked_ids:  # picks that the source mode leaves out: the mode is the fix
+            return f"{why} (the 'sources' dropdown), then press Play"
         return f"{why}: click or Box pick the vertices it should grow from, then press Play"
 
     # ------------------------------------------------------------------ reading state
@@ -674,7 +676,8 @@ class Controller:
             peak, at = self._peak
             if stats.n_vertices > peak or stats.step <= at:
                 self._peak = (stats.n_vertices, stats.step)
-            elif self._playing and stats.step - at >= STALL_STEPS:
+            elif self._playing and stats.step - at >= STALL_STEPS and \
+                    not self.sim.events_scheduled():
                 self._peak = (stats.n_vertices, stats.step)
                 self._stop(f"paused: growth has stalled: the vertex count has not passed "
                            f"{peak:,} (step {at:,}) in {STALL_STEPS} steps, so 'stop at' "
@@ -819,8 +822,9 @@ class Controller:
             if self._playing:
                 self._playing = False
                 self._emit(Event("playing"))
-            self._message("warning", f"{text}; {why}: click or Box pick the vertices it "
-                          "should grow from, then press Play")
+            todo = (" (the 'sources' dropdown), then press Play" if sim.picked_ids else
+                    ": click or Box pick the vertices it should grow from, then press Play")
+            self._message("warning", f"{text}; {why}{todo}")
         else:
             self._message("info", text)
         return True

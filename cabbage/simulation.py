@@ -391,7 +391,7 @@ class Simulation:
         V = np.asarray(V, dtype=np.float64)
         F = np.asarray(F, dtype=np.int64)
         if check:
-            _check_arrays(V, F)
+            _check_arrays(V, F)  # (unused rows are left out below, and not checked)
         used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
         if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
             used[F.ravel()] = True
@@ -583,6 +583,11 @@ class Simulation:
         with self.lock:
             return int(np.count_nonzero(self._sources(_Tables(self.mesh), self._params.sources)))
 
+    def events_scheduled(self) -> bool:
+        """Whether scheduled events are still to come (a run may grow again after them)."""
+        with self.lock:
+            return any(step >= self.step_count for step in self.schedule)
+
     def sources_scheduled(self) -> bool:
         """Whether a scheduled event still to come picks vertices or sets the source mode."""
         with self.lock:
@@ -601,7 +606,7 @@ class Simulation:
             return (f"nothing can grow: the surface is closed (it has no boundary to grow from) "
                     f"and sources = 'boundary' leaves out its {picked:,} picked "
                     f"{'vertex' if picked == 1 else 'vertices'}: set sources = 'picked' "
-                    "(--set sources=picked) to grow from them")
+                    "to grow from them")
         if self._params.sources != "picked" and not self.has_boundary:
             return ("nothing can grow: the surface is closed (it has no boundary to grow from) "
                     "and no vertex is picked as a growth source")
@@ -906,8 +911,9 @@ class Simulation:
         if watch and max_steps is None and self.mesh.nv < max_vertices:
             why = self.nothing_grows()
             if why is not None:
-                raise ParameterError(f"{why}, so max_vertices = {max_vertices:,} cannot be "
-                                     "reached: pick sources, or give max_steps")
+                todo = "" if self.picked_ids else ": pick sources, or give max_steps"
+                raise ParameterError(f"{why}; max_vertices = {max_vertices:,} cannot be "
+                                     f"reached{todo}")
         largest = (self.mesh.nv, self.step_count)  # the largest vertex count, and its step
         out = []
         n = 0
@@ -923,7 +929,8 @@ class Simulation:
                 break
             if stats.n_vertices > largest[0]:
                 largest = (stats.n_vertices, stats.step)
-            elif watch and stats.step - largest[1] >= STALL_STEPS:
+            elif watch and stats.step - largest[1] >= STALL_STEPS and \
+                    not self.events_scheduled():
                 now = stats.n_vertices
                 shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth "
                              "adds" if now < 0.9 * largest[0] else f"; {now:,} now")
@@ -1194,14 +1201,16 @@ class Simulation:
 
 def _check_arrays(V: np.ndarray, F: np.ndarray) -> None:
     """What :meth:`Simulation.from_arrays` refuses (see there)."""
-    from cabbage.mesh.check import check_mesh
+    from cabbage.mesh.check import check_mesh, drop_unreferenced
 
+    if V.ndim == 2 and F.ndim == 2 and F.size and F.min() >= 0 and F.max() < V.shape[0]:
+        V, F, _ = drop_unreferenced(V, F)  # rows no face uses are left out: not checked
     check_mesh(V, F, single_component=False)
     E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
     _, inverse, count = np.unique(E[:, 0] * np.int64(V.shape[0]) + E[:, 1],
                                   return_inverse=True, return_counts=True)
     lone = int((count[inverse.reshape(-1, 3)] == 1).all(axis=1).sum())
-    if F.shape[0] > 1 and 2 * lone > F.shape[0]:
+    if F.shape[0] >= 4 and 2 * lone > F.shape[0]:
         raise MeshError(
             f"{lone:,} of the {F.shape[0]:,} faces share no edge with another face: an "
             "unwelded triangle soup (an STL read without merging its vertices?); weld it first "
@@ -1221,7 +1230,7 @@ def _cause_text(params: Params, cause: str) -> str:
     named but is already below its default and other settings were changed, those are the
     likelier cause (a user who lowered dt and failed again would be told to lower it again)."""
     value = getattr(params, cause)
-    changed = _changed_list(params, cause)
+    changed = _changed_list(params, cause, only_dynamics=True)
     if cause == "dt" and value < _DEFAULTS.dt and changed:
         return (f"likely cause: a setting changed from the defaults ({changed}), not dt = "
                 f"{value}, which is below its default {_DEFAULTS.dt} already")
@@ -1236,9 +1245,18 @@ def _changed_note(params: Params, cause: str) -> str:
     return f" (changed from the defaults: {changed})" if changed else ""
 
 
-def _changed_list(params: Params, cause: str) -> str:
+#: Parameters that choose what is computed or reported, not how the surface moves: never the
+#: likelier cause of an instability.
+_NOT_DYNAMICS = frozenset({
+    "sources", "geodesic_refresh", "geodesic_refresh_vertices", "geodesic_growth_tol",
+    "shell_thickness", "seed", "monitor_interval", "crossing_guard", "crossing_guard_rounds",
+    "strict", "strict_retries", "min_face_quality", "max_edge"})
+
+
+def _changed_list(params: Params, cause: str, only_dynamics: bool = False) -> str:
     """``k_split = 0.5, ...``: the parameters that differ from the defaults, other than
-    ``cause`` and the seed (at most ``_CHANGED_SHOWN``, then how many more)."""
+    ``cause`` and the seed (at most ``_CHANGED_SHOWN``, then how many more); with
+    ``only_dynamics``, only those that change how the surface moves."""
     def plain(value: Any) -> Any:  # a direction may be a tuple, a list or an array
         if isinstance(value, (tuple, list, np.ndarray)):
             return tuple(float(x) for x in value)
@@ -1246,6 +1264,7 @@ def _changed_list(params: Params, cause: str) -> str:
 
     changed = [f"{name} = {plain(getattr(params, name))}" for name in Params.names()
                if name not in (cause, "seed")
+               and not (only_dynamics and name in _NOT_DYNAMICS)
                and plain(getattr(params, name)) != plain(getattr(_DEFAULTS, name))]
     if not changed:
         return ""

@@ -466,6 +466,11 @@ def test_from_arrays_refuses_what_check_refuses():
     with pytest.raises(MeshError, match="1 vertices have non-finite coordinates"):
         Simulation.from_arrays(bad, F)
     assert Simulation.from_arrays(V, F).n_vertices == V.shape[0]
+    # a NaN in a row no face uses is left out, not refused; two lone triangles are no soup
+    spare = np.vstack([V, [np.nan, 0.0, 0.0]])
+    assert Simulation.from_arrays(spare, F).n_vertices == V.shape[0]
+    pair = np.vstack([np.eye(3), np.eye(3) + 5.0]), np.array([[0, 1, 2], [3, 4, 5]])
+    assert Simulation.from_arrays(*pair).n_vertices == 6
 
 
 def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
@@ -478,3 +483,7 @@ def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
         "likely cause: a setting changed from the defaults (k_split = 0.5), not dt = 0.002, "
         "which is below its default 0.01 already")
     assert _cause_text(Params(dt=0.002), "dt") == "likely cause: dt = 0.002"  # nothing else
+    # settings that do not move the surface are no likelier cause
+    assert _cause_text(Params(dt=0.002, sources="picked", shell_thickness=0.01), "dt") == (
+        "likely cause: dt = 0.002 (changed from the defaults: sources = picked, "
+        "shell_thickness = 0.01)")

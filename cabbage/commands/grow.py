@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
     why = sim.nothing_grows()
     if why is not None:
         if sim.picked_ids:  # the message says how to grow from them
-            raise ParameterError(why)
+            raise ParameterError(f"{why} (--set sources=picked)")
         raise ParameterError(
             f"{why}; pick sources in a scene file (picked = [vertex ids] or a [[schedule]] "
             "pick) or in the app (cabbage app); on a surface with a boundary, --set "
