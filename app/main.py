@@ -698,10 +698,11 @@ class App:
             tab.close()
         for t in self._threads:
             t.join(timeout=30)
-        if self._cad_pool is not None:
+        pool, self._cad_pool = self._cad_pool, None
+        if pool is not None:
             # a conversion under way would keep its worker alive after the app: end it
-            workers = list(getattr(self._cad_pool, "_processes", {}).values())
-            self._cad_pool.shutdown(wait=False, cancel_futures=True)
+            workers = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
             for worker in workers:
                 if worker.is_alive():
                     worker.terminate()
@@ -917,9 +918,9 @@ class App:
         if level in ("warning", "error"):
             targets = [client] if client is not None else list(self.server.get_clients().values())
             for c in targets:
-                title = ("Simulation problem" if level == "error" else
-                         "Refused" if "refused" in text else
-                         "Failed" if "failed" in text else "Note")
+                title = ("Refused" if "refused" in text else
+                         "Failed" if "failed" in text else
+                         "Simulation problem" if level == "error" else "Note")
                 c.add_notification(
                     title, text,
                     color="yellow" if level == "warning" else "red", auto_close_seconds=10.0,

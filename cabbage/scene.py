@@ -174,6 +174,10 @@ class Scene:
                 "the top of the file, before [scene]" + (
                     "" if misplaced[0] != "schedule" else
                     " (or as [[schedule]] tables at the end)"))
+        in_scene = sorted((set(params) & set(SCENE_KEYS)) - set(Params.names()))
+        if in_scene:
+            raise ParameterError(f"{in_scene[0]!r} is in [params], which holds only "
+                                 "parameters: it belongs in [scene]")
         scene.params = Params.from_dict(params)
         picked = data.get("picked", [])
         if not isinstance(picked, list) or not all(_is_int(i) for i in picked):

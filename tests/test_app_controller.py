@@ -1276,3 +1276,13 @@ def test_engine_advice_is_put_in_the_panel_s_words():
     assert "growth_collision_threshold" not in text
     assert _in_panel_words("lower dt or stretch_stiffness") == (
         "lower time step or stretch stiffness")
+
+
+def test_the_app_can_be_stopped_twice():
+    from cabbage.app.main import App
+
+    a = App(port=0, playing=False, engine="thread")
+    a._cad(a.controller.snapshot, None)  # a CAD worker to end
+    a.stop()
+    a.stop()  # (the pool's process table is gone after the first)
+    assert a._cad_pool is None

@@ -846,6 +846,13 @@ def test_a_form_far_from_the_origin_converts_like_one_at_it(disk, converted, tmp
     assert report.n_breps == 1 and report.valid and report.solid
     assert far.volume == pytest.approx(result.volume, rel=1e-6)
     assert report.volume == pytest.approx(read_3dm(converted[1]["3dm"]).volume, rel=1e-6)
+    import rhino3dm
+
+    sheet = [o.Geometry for o in rhino3dm.File3dm.Read(str(tmp_path / "far.3dm")).Objects
+             if isinstance(o.Geometry, rhino3dm.Mesh)][0]  # the hidden quad sheet, exact
+    got = np.array([[p.X, p.Y, p.Z] for p in (sheet.Vertices.Point3dAt(i)
+                                              for i in range(len(sheet.Vertices)))])
+    assert np.array_equal(got, far.sheet.V)
     box = far.brep.GetBoundingBox()
     near = result.brep.GetBoundingBox()
     for a, b, c in ((box.Min, near.Min, shift), (box.Max, near.Max, shift)):
@@ -966,6 +973,8 @@ def test_files_declare_the_units_asked_for(converted, tmp_path, units, rhino, si
     write_outputs(result, out_3dm=tmp_path / "a.3dm", step=tmp_path / "a.step", units=units)
     model = rhino3dm.File3dm.Read(str(tmp_path / "a.3dm"))
     assert model.Settings.ModelUnitSystem == getattr(rhino3dm.UnitSystem, rhino)
+    scale = {"mm": 1.0, "cm": 10.0, "m": 1000.0}[units]  # the tolerance is 0.001 mm in each
+    assert model.Settings.ModelAbsoluteTolerance * scale == pytest.approx(1e-3)
     text = (tmp_path / "a.step").read_text()
     assert f"( LENGTH_UNIT() NAMED_UNIT(*) SI_UNIT({si},.METRE.) )" in text
     assert text.count("LENGTH_UNIT()") == 1

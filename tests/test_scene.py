@@ -86,3 +86,10 @@ def test_a_top_level_key_written_below_params_is_pointed_to_the_top(key, value):
     assert "allowed:" not in message and "\n" not in message
     fixed = f'{key} = {value}\n[scene]\nshape = "disk"\n\n[params]\ncutoff = 0.4\n'
     assert Scene.from_toml(fixed).params.cutoff == 0.4
+
+
+def test_a_scene_key_written_under_params_is_pointed_to_scene():
+    text = '[scene]\nshape = "disk"\n\n[params]\ncutoff = 0.4\nmax_vertices = 9000\n'
+    with pytest.raises(ParameterError, match="'max_vertices' is in \\[params\\], which holds "
+                                             "only parameters: it belongs in \\[scene\\]$"):
+        Scene.from_toml(text)

@@ -126,8 +126,10 @@ def _decoded_solid(enc: dict, kind: str):
     return brep
 
 
-#: The length units a ``.3dm`` may declare, by their short names (rhino3dm's UnitSystem).
+#: The length units a ``.3dm`` may declare, by their short names (rhino3dm's UnitSystem),
+#: and the model's absolute tolerance in each: 0.001 mm whatever the unit.
 UNITS_3DM = {"mm": "Millimeters", "cm": "Centimeters", "m": "Meters"}
+_TOLERANCE_3DM = {"mm": 1e-3, "cm": 1e-4, "m": 1e-6}
 
 
 def write_3dm(
@@ -163,6 +165,7 @@ def write_3dm(
         raise ParameterError(f"units {units!r}: allowed {', '.join(UNITS_3DM)}")
     model = rhino3dm.File3dm()
     model.Settings.ModelUnitSystem = getattr(rhino3dm.UnitSystem, UNITS_3DM[units])
+    model.Settings.ModelAbsoluteTolerance = _TOLERANCE_3DM[units]
     layer = rhino3dm.Layer()
     layer.Name = "solid"
     solid_layer = model.Layers.Add(layer)
@@ -175,8 +178,9 @@ def write_3dm(
     if sheet is not None:
         Vs, Qs = sheet
         mesh = rhino3dm.Mesh()
+        mesh.Vertices.UseDoublePrecisionVertices = True  # (single precision loses a far form)
         for x, y, z in np.asarray(Vs, dtype=np.float64).tolist():
-            mesh.Vertices.Add(x, y, z)
+            mesh.Vertices.AddPoint3d(x, y, z)
         for a, b, c, d in np.asarray(Qs, dtype=np.int64).tolist():
             mesh.Faces.AddFace(a, b, c, d)
         layer = rhino3dm.Layer()
