@@ -55,7 +55,7 @@ from cabbage.errors import CabbageError, ParameterError, SimulationError
 from cabbage.mesh.check import CLOSED_NOTE
 from cabbage.params import Params
 from cabbage.scene import Scene
-from cabbage.simulation import STALL_STEPS, Simulation, Snapshot
+from cabbage.simulation import FIRST_REFINEMENT, STALL_STEPS, Simulation, Snapshot
 
 __all__ = [
     "Change",
@@ -818,6 +818,9 @@ class Controller:
         if why is not None:  # said in full below
             note = "; ".join(part for part in note.split("; ") if part != CLOSED_NOTE)
         text = f"started from {label}" + (f"; {note}" if note else "")
+        if FIRST_REFINEMENT * sim.n_vertices > self._max_vertices:
+            text += (f"; the first steps refine a start about sevenfold, so {sim.n_vertices:,} "
+                     f"vertices may pass 'stop at' {self._max_vertices:,} before it pauses")
         if why is not None:
             if self._playing:
                 self._playing = False

@@ -1218,6 +1218,10 @@ def _check_arrays(V: np.ndarray, F: np.ndarray) -> None:
 
 
 _DEFAULTS = Params()
+#: Below this many times the start's vertex count, a vertex limit may be overshot in the first
+#: steps (they refine about sevenfold: 3.6-3.8 times in the first, 6.3 in two); grow and the
+#: app note it.
+FIRST_REFINEMENT = 7
 #: Steps without a new largest vertex count after which a run aiming at ``max_vertices`` stops
 #: as stalled (:meth:`Simulation.run`).
 STALL_STEPS = 500

@@ -1286,3 +1286,18 @@ def test_the_app_can_be_stopped_twice():
     a.stop()
     a.stop()  # (the pool's process table is gone after the first)
     assert a._cad_pool is None
+
+
+def test_a_start_near_stop_at_is_told_it_may_pass_it():
+    # an upload of 3,012 vertices went to 11,686 in one step with 'stop at' 10,000, unannounced
+    c = Controller(Scene(shape="disk"), playing=False, max_vertices=10_000)
+    messages = []
+    c.subscribe(lambda ev: messages.append(ev.text) if ev.kind == "message" else None)
+    c.reset(Scene(shape="disk", vertices=2000), label="fine.obj")
+    c.advance()
+    assert any("refine a start about sevenfold" in m and "may pass 'stop at' 10,000" in m
+               for m in messages)
+    c.reset(Scene(shape="disk"), label="coarse")
+    messages.clear()
+    c.advance()
+    assert not any("sevenfold" in m for m in messages)

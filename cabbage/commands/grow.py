@@ -10,8 +10,6 @@ from pathlib import Path
 
 from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError, SimulationError
-from cabbage.mesh.check import CLOSED_NOTE
-from cabbage.mesh.io import SINGLE_PRECISION_FORMATS
 from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
@@ -82,7 +80,7 @@ def _check_out(path: str) -> Path:
 
 def _check_precision(sim, out: Path, given: str) -> None:
     """Refuse, before the run, a 32-bit output format that cannot hold the start's shape."""
-    from cabbage.mesh.io import single_precision_problem
+    from cabbage.mesh.io import SINGLE_PRECISION_FORMATS, single_precision_problem
 
     ext = out.suffix.lower()
     if ext in SINGLE_PRECISION_FORMATS:
@@ -103,10 +101,6 @@ def _check_save_scene(path: str | None) -> None:
         raise ParameterError(f"--save-scene '{path}': {problem}")
 
 
-#: Below this many times the start's vertex count, --max-vertices may be overshot in the first
-#: steps (they refine about sevenfold: 3.6-3.8 times in the first, 6.3 in two), which grow
-#: notes.
-FIRST_REFINEMENT = 7
 
 
 def build_simulation(args: argparse.Namespace):
@@ -162,6 +156,11 @@ def write_result(sim, out: Path) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # (imported here: the engine's modules load numba, which every other command would pay for)
+    from cabbage.mesh.check import CLOSED_NOTE
+    from cabbage.mesh.io import SINGLE_PRECISION_FORMATS
+    from cabbage.simulation import FIRST_REFINEMENT
+
     out = _check_out(args.out)
     _check_save_scene(args.save_scene)
     sim, max_vertices, max_steps = build_simulation(args)
