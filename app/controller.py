@@ -55,7 +55,13 @@ from cabbage.errors import CabbageError, ParameterError, SimulationError
 from cabbage.mesh.check import CLOSED_NOTE
 from cabbage.params import Params
 from cabbage.scene import Scene
-from cabbage.simulation import FIRST_REFINEMENT, STALL_STEPS, Simulation, Snapshot
+from cabbage.simulation import (
+    FIRST_REFINEMENT,
+    STALL_STEPS,
+    Simulation,
+    Snapshot,
+    StallWatch,
+)
 
 __all__ = [
     "Change",
@@ -254,7 +260,7 @@ class Controller:
         self._info_time = time.monotonic()
         self._step_times: deque[tuple[float, int]] = deque(maxlen=64)
         #: the largest vertex count of the run as it grows on, and its step (a stall check)
-        self._peak = (self.sim.n_vertices, self.sim.step_count)
+        self._growth = StallWatch(self.sim.n_vertices, self.sim.step_count)
         self._closed = False
 
     # ------------------------------------------------------------------ listeners
@@ -673,12 +679,10 @@ class Controller:
             changed = True
             if self._playing and stats.n_vertices >= self._max_vertices:
                 break
-            peak, at = self._peak
-            if stats.n_vertices > peak or stats.step <= at:
-                self._peak = (stats.n_vertices, stats.step)
-            elif self._playing and stats.step - at >= STALL_STEPS and \
+            if self._growth.stalled(stats) and self._playing and \
                     not self.sim.events_scheduled():
-                self._peak = (stats.n_vertices, stats.step)
+                peak, at = self._growth.peak
+                self._growth = StallWatch(stats.n_vertices, stats.step)
                 self._stop(f"paused: growth has stalled: the vertex count has not passed "
                            f"{peak:,} (step {at:,}) in {STALL_STEPS} steps, so 'stop at' "
                            f"{self._max_vertices:,} will not be reached: change a setting, "
@@ -765,7 +769,7 @@ class Controller:
         assert self._view is not None
         h = self.history
         bid, step = self._view
-        self._peak = (0, -1)  # another state: its own growth from here
+        self._growth = StallWatch(0, -1)  # another state: its own growth from here
         owner = h.owner(bid, step)
         cp = h.get(bid, step)
         current = self.sim.params
@@ -799,7 +803,7 @@ class Controller:
             return False
         self.sim = sim
         self.scene = scene
-        self._peak = (sim.n_vertices, sim.step_count)
+        self._growth = StallWatch(sim.n_vertices, sim.step_count)
         self.label = label
         self._view = None
         self.branch = self.history.new_run(label)

@@ -390,8 +390,6 @@ class Simulation:
         """
         V = np.asarray(V, dtype=np.float64)
         F = np.asarray(F, dtype=np.int64)
-        if check:
-            _check_arrays(V, F)  # (unused rows are left out below, and not checked)
         used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
         if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
             used[F.ravel()] = True
@@ -399,9 +397,13 @@ class Simulation:
             from cabbage.mesh.check import drop_unreferenced
 
             V2, F2, kept = drop_unreferenced(V, F)
+            if check:
+                _check_arrays(V2, F2)  # the rows no face uses are left out, not checked
             sim = cls(SurfaceMesh.from_arrays(V2, F2, ids=kept), params=params, picked=picked)
             sim._initial_arrays = (V.copy(), F.copy())
             return sim
+        if check:
+            _check_arrays(V, F)
         return cls(SurfaceMesh.from_arrays(V, F), params=params, picked=picked)
 
     # ------------------------------------------------------------------ commands
@@ -914,7 +916,7 @@ class Simulation:
                 todo = "" if self.picked_ids else ": pick sources, or give max_steps"
                 raise ParameterError(f"{why}; max_vertices = {max_vertices:,} cannot be "
                                      f"reached{todo}")
-        largest = (self.mesh.nv, self.step_count)  # the largest vertex count, and its step
+        watch_growth = StallWatch(self.mesh.nv, self.step_count)
         out = []
         n = 0
         while True:
@@ -927,17 +929,14 @@ class Simulation:
             n += 1
             if callback is not None and callback(stats) is False:
                 break
-            if stats.n_vertices > largest[0]:
-                largest = (stats.n_vertices, stats.step)
-            elif watch and stats.step - largest[1] >= STALL_STEPS and \
-                    not self.events_scheduled():
+            if watch_growth.stalled(stats) and watch and not self.events_scheduled():
+                peak, at = watch_growth.peak
                 now = stats.n_vertices
                 shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth "
-                             "adds" if now < 0.9 * largest[0] else f"; {now:,} now")
+                             "adds" if now < 0.9 * peak else f"; {now:,} now")
                 raise SimulationError(
-                    f"growth stalled: the vertex count has not passed {largest[0]:,} (step "
-                    f"{largest[1]}) in {STALL_STEPS} steps, aiming at {max_vertices:,}"
-                    f"{shrinking}")
+                    f"growth stalled: the vertex count has not passed {peak:,} (step "
+                    f"{at}) in {STALL_STEPS} steps, aiming at {max_vertices:,}{shrinking}")
         return out
 
     def _sources(self, t: _Tables, mode: str) -> np.ndarray:
@@ -1201,15 +1200,9 @@ class Simulation:
 
 def _check_arrays(V: np.ndarray, F: np.ndarray) -> None:
     """What :meth:`Simulation.from_arrays` refuses (see there)."""
-    from cabbage.mesh.check import check_mesh, drop_unreferenced
+    from cabbage.mesh.check import check_mesh
 
-    if V.ndim == 2 and F.ndim == 2 and F.size and F.min() >= 0 and F.max() < V.shape[0]:
-        V, F, _ = drop_unreferenced(V, F)  # rows no face uses are left out: not checked
-    check_mesh(V, F, single_component=False)
-    E = np.sort(np.stack([F, np.roll(F, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
-    _, inverse, count = np.unique(E[:, 0] * np.int64(V.shape[0]) + E[:, 1],
-                                  return_inverse=True, return_counts=True)
-    lone = int((count[inverse.reshape(-1, 3)] == 1).all(axis=1).sum())
+    lone = check_mesh(V, F, single_component=False).lone_faces
     if F.shape[0] >= 4 and 2 * lone > F.shape[0]:
         raise MeshError(
             f"{lone:,} of the {F.shape[0]:,} faces share no edge with another face: an "
@@ -1227,6 +1220,24 @@ FIRST_REFINEMENT = 7
 STALL_STEPS = 500
 #: Most changed parameters a failure message lists.
 _CHANGED_SHOWN = 6
+
+
+class StallWatch:
+    """The largest vertex count of a run and the step it was reached at; :meth:`stalled` says
+    when ``STALL_STEPS`` steps have passed without a larger one (:meth:`Simulation.run` and
+    the app stop such a run: its settings let nothing grow)."""
+
+    def __init__(self, n_vertices: int, step: int) -> None:
+        self.peak = (int(n_vertices), int(step))
+
+    def stalled(self, stats: StepStats) -> bool:
+        """Take a step's stats in; a larger count, or a step at or before the peak's (a run
+        taken back to an earlier state), starts the count of steps afresh."""
+        peak, at = self.peak
+        if stats.n_vertices > peak or stats.step <= at:
+            self.peak = (stats.n_vertices, stats.step)
+            return False
+        return stats.step - at >= STALL_STEPS
 
 
 def _cause_text(params: Params, cause: str) -> str:

@@ -67,6 +67,9 @@ class MeshSummary:
         Connected components (1 unless ``single_component=False`` let more through).
     unreferenced : int
         Vertices no face uses.
+    lone_faces : int
+        Faces that share no edge with another face (pieces of one face: most of the faces of
+        an STL read without merging its vertices).
     notes : list of str
         Remarks for the user (closed surface, unreferenced vertices).
     """
@@ -81,6 +84,7 @@ class MeshSummary:
     components: int
     consistent_winding: bool = False
     unreferenced: int = 0
+    lone_faces: int = 0
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -338,6 +342,7 @@ def check_mesh(
         components=components,
         consistent_winding=bool(not same.any()),
         unreferenced=unreferenced,
+        lone_faces=int(np.count_nonzero(np.bincount(face_group) == 1)),
         notes=notes,
     )
 
