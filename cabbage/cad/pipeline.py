@@ -19,7 +19,7 @@ from cabbage.cad.quads import QuadMesh, quad_remesh
 from cabbage.cad.subdivide import loop_subdivide_clean
 from cabbage.cad.topology import boundary_loops, orient_polygons, polygon_edges
 from cabbage.errors import MeshError, ParameterError
-from cabbage.mesh.io import single_precision_problem
+from cabbage.mesh.io import SinglePrecisionError, single_precision_problem
 
 #: Fewest vertices an input may have (a coarser sheet cannot be quad-remeshed usefully).
 MIN_VERTICES = 100
@@ -343,7 +343,7 @@ def write_outputs(
     if stl is not None:  # refused before anything is written
         problem = single_precision_problem(*result.tessellation, ".stl", STL_ADVICE)
         if problem:
-            raise MeshError(f"cannot write {Path(stl).name!r}: {problem}")
+            raise SinglePrecisionError(f"cannot write {Path(stl).name!r}: {problem}")
     timings: dict[str, float] = {}
     if out_3dm is not None:
         t0 = time.perf_counter()

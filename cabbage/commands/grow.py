@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from cabbage.atomic import writable_problem
-from cabbage.errors import MeshError, ParameterError, SimulationError
+from cabbage.errors import ParameterError, SimulationError
 from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
@@ -158,7 +158,7 @@ def write_result(sim, out: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     # (imported here: the engine's modules load numba, which every other command would pay for)
     from cabbage.mesh.check import CLOSED_NOTE
-    from cabbage.mesh.io import SINGLE_PRECISION_FORMATS
+    from cabbage.mesh.io import SinglePrecisionError
     from cabbage.simulation import FIRST_REFINEMENT
 
     out = _check_out(args.out)
@@ -227,9 +227,7 @@ def run(args: argparse.Namespace) -> int:
     seconds = time.perf_counter() - start
     try:
         write_result(sim, out)
-    except MeshError as err:
-        if out.suffix.lower() not in SINGLE_PRECISION_FORMATS or "32 bits" not in str(err):
-            raise
+    except SinglePrecisionError as err:
         # the grown mesh needs more precision than the start did: keep it as a .ply
         fallback = out.with_suffix(".ply")
         if fallback.exists():

@@ -652,6 +652,10 @@ _WRITERS: dict[str, Callable] = {
 }
 
 
+class SinglePrecisionError(MeshError):
+    """A ``.glb`` or ``.stl`` refused because its 32-bit coordinates cannot hold the mesh."""
+
+
 #: Formats that store coordinates as 32-bit floats.
 SINGLE_PRECISION_FORMATS: tuple[str, ...] = (".glb", ".stl")
 #: The most a 32-bit copy may move a vertex, as a fraction of the mesh's median edge.
@@ -725,7 +729,8 @@ def write_mesh(
     MeshError
         Unsupported extension, missing directory, arrays of the wrong shape, non-finite
         positions, a ``.glb`` or ``.stl`` whose 32-bit coordinates would move vertices by more
-        than a hundredth of the median edge (a mesh far from the origin), or a failed write
+        than a hundredth of the median edge (a mesh far from the origin: a
+        :class:`SinglePrecisionError`), or a failed write
         (the existing file, if any, is then left as it was).
     """
     path = os.fspath(path)
@@ -751,7 +756,7 @@ def write_mesh(
     if ext in SINGLE_PRECISION_FORMATS:
         problem = single_precision_problem(V, F, ext)
         if problem:
-            raise MeshError(f"cannot write {name!r}: {problem}")
+            raise SinglePrecisionError(f"cannot write {name!r}: {problem}")
     if growth is not None:
         growth = np.asarray(growth, dtype=np.float64).reshape(-1)
         if growth.shape[0] != n:
