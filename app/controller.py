@@ -196,6 +196,13 @@ def status_line(snapshot: Snapshot) -> str:
     )
 
 
+def _what_to_do(sim: Simulation) -> str:
+    """What the panel offers where ``sim.nothing_grows()`` (appended to its reason)."""
+    if sim.picked_ids:  # picks that the source mode leaves out: the mode is the fix
+        return " (the 'sources' dropdown), then press Play"
+    return ": click or Box pick the vertices it should grow from, then press Play"
+
+
 class Controller:
     """Commands from any thread, stepping on one.
 
@@ -283,11 +290,7 @@ class Controller:
             if self._picks or self._pending.get("sources") or self._reset_to is not None:
                 return None  # picks, a source mode or a new start on their way
         why = self.sim.nothing_grows()
-        if why is None:
-            return None
-        if self.sim.picked_ids:  # picks that the source mode leaves out: the mode is the fix
-            return f"{why} (the 'sources' dropdown), then press Play"
-        return f"{why}: click or Box pick the vertices it should grow from, then press Play"
+        return None if why is None else why + _what_to_do(self.sim)
 
     # ------------------------------------------------------------------ reading state
     @property
@@ -829,9 +832,7 @@ class Controller:
             if self._playing:
                 self._playing = False
                 self._emit(Event("playing"))
-            todo = (" (the 'sources' dropdown), then press Play" if sim.picked_ids else
-                    ": click or Box pick the vertices it should grow from, then press Play")
-            self._message("warning", f"{text}; {why}{todo}")
+            self._message("warning", f"{text}; {why}{_what_to_do(sim)}")
         else:
             self._message("info", text)
         return True

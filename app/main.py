@@ -121,14 +121,33 @@ def browser_url(host: str, port: int) -> str:
     return f"http://{host}:{port}"
 
 
+#: The parameters that have a slider, longest name first (so that a name inside another is
+#: replaced after it).
+_SLIDER_FIELDS = tuple(sorted({spec.field for specs in SLIDERS.values() for spec in specs},
+                              key=len, reverse=True))
+
+
 def _in_panel_words(text: str) -> str:
     """``text`` with every parameter that has a slider named by the slider's label, and the
     command line's ``(--set key=value ...)`` advice left out (the sliders are named instead)."""
     text = re.sub(r" \(--set [^)]*\)", "", text)
-    fields = {spec.field for specs in SLIDERS.values() for spec in specs}
-    for name in sorted(fields, key=len, reverse=True):
+    for name in _SLIDER_FIELDS:
         text = re.sub(rf"\b{re.escape(name)}\b", slider_label_of(name), text)
     return text
+
+
+@contextmanager
+def _busy_notice(client: Any, title: str, body: str) -> Iterator[None]:
+    """A loading notification in ``client``'s tab while the block runs (none without a
+    client that can show one)."""
+    note = None
+    if client is not None and hasattr(client, "add_notification"):
+        note = client.add_notification(title, body, loading=True, with_close_button=False)
+    try:
+        yield
+    finally:
+        if note is not None:
+            note.remove()
 
 
 class Settler:
@@ -1387,18 +1406,16 @@ class App:
         self._start_scene(scene, name, sim)
 
     def _upload(self, name: str, content: bytes, client: Any) -> None:
-        note = None
-        if client is not None and hasattr(client, "add_notification") and \
-                len(content) > UPLOAD_NOTICE_BYTES:  # reading and remeshing take a while
-            note = client.add_notification(
-                "Reading the mesh", f"{name} ({len(content) / 1e6:,.1f} MB): checking it, and "
-                "remeshing it if it is finer than growth starts from; this takes a while",
-                loading=True, with_close_button=False)
+        # reading and remeshing a large file take a while
         try:
-            self._show_message("info", f"reading {name} ...", client=client)
-            V, F, notes = load_uploaded_mesh(name, content)
-            scene = Scene(shape=None, mesh_data=(V, F), params=self.controller.params)
-            sim = scene.build()  # refuse here, visibly, what the engine refuses
+            with _busy_notice(client if len(content) > UPLOAD_NOTICE_BYTES else None,
+                              "Reading the mesh", f"{name} ({len(content) / 1e6:,.1f} MB): "
+                              "checking it, and remeshing it if it is finer than growth "
+                              "starts from; this takes a while"):
+                self._show_message("info", f"reading {name} ...", client=client)
+                V, F, notes = load_uploaded_mesh(name, content)
+                scene = Scene(shape=None, mesh_data=(V, F), params=self.controller.params)
+                sim = scene.build()  # refuse here, visibly, what the engine refuses
         except CabbageError as err:
             self._show_message("warning", f"upload refused: {err}", client=client)
             return
@@ -1407,8 +1424,6 @@ class App:
                                f"({type(err).__name__})", client=client)
             return
         finally:
-            if note is not None:
-                note.remove()
             release_freed_memory()  # a large file's reading and remeshing left pages behind
         self.controller.reset(scene, sim, label=name, note="; ".join(notes))
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
@@ -1457,21 +1472,14 @@ class App:
         import multiprocessing
 
         thickness = float(self.gui.cad_thickness.value) or default_thickness(snap)
-        note = None
-        if client is not None and hasattr(client, "add_notification"):
-            note = client.add_notification(
-                "Building the CAD solid", f"{snap.n_vertices:,} vertices, thickness "
-                f"{thickness:.3g}; this takes a while", loading=True, with_close_button=False)
-        try:
+        with _busy_notice(client, "Building the CAD solid", f"{snap.n_vertices:,} vertices, "
+                          f"thickness {thickness:.3g}; this takes a while"):
             if self._cad_pool is None:
                 self._cad_pool = concurrent.futures.ProcessPoolExecutor(
                     max_workers=1, mp_context=multiprocessing.get_context("spawn"))
             return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness,
                                          self.controller.params.shell_thickness).result(
                 timeout=1800)
-        finally:
-            if note is not None:
-                note.remove()
 
     def scene_toml(self, snap: Snapshot | None = None, branch: int | None = None) -> str:
         """The scene file that grows the state shown (or ``snap``'s step of ``branch``) again,
