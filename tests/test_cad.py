@@ -1177,3 +1177,11 @@ def test_shell_thickness_keeps_sheets_apart_in_the_growth():
         sim.set_params(shell_thickness=1.0)
     with pytest.raises(ParameterError, match="too thick"):
         Simulation.from_arrays(V, F, params=Params(shell_thickness=1.0))
+
+
+def test_the_cli_offers_the_units_the_writers_know():
+    from cabbage.cad.nurbs import UNITS_3DM
+    from cabbage.cad.step import STEP_UNITS
+    from cabbage.commands.cad import UNITS
+
+    assert set(UNITS) == set(UNITS_3DM) == set(STEP_UNITS)

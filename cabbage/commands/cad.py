@@ -13,6 +13,10 @@ import numpy as np
 from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError
 
+#: The length units the files may declare (cabbage.cad.nurbs.UNITS_3DM and
+#: cabbage.cad.step.STEP_UNITS; named here so that the parser does not load the CAD stage).
+UNITS = ("mm", "cm", "m")
+
 
 def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -47,7 +51,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also write a watertight STL of the solid for 3D printing")
     p.add_argument("--step", metavar="FILE.step", default=None,
                    help="also write the solid as STEP (AP214 B-spline B-rep)")
-    p.add_argument("--units", choices=("mm", "cm", "m"), default="mm",
+    p.add_argument("--units", choices=UNITS, default="mm",
                    help="the length unit the .3dm and STEP files declare for the mesh's "
                    "coordinates as they are (default mm)")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -200,7 +204,7 @@ def summary(result, args: argparse.Namespace, n_input: int, seconds: float,
                      "not cross itself there")
     if args.out or args.step:
         size = float(np.ptp(result.solid.V, axis=0).max())
-        others = ", ".join(u for u in ("mm", "cm", "m") if u != args.units)
+        others = ", ".join(u for u in UNITS if u != args.units)
         lines.append(f"units: {args.units}, so the solid is {size:.4g} {args.units} across "
                      f"(--units {others} for a mesh modelled in those)")
     for path in (args.out, args.quads, args.solid_mesh, args.stl, args.step):
