@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import io
+from typing import Any
 
 import numpy as np
 from cabbage.app.view import (
@@ -25,8 +26,8 @@ from cabbage.app.view import (
 from cabbage.errors import MeshError
 from cabbage.mesh.io import single_precision_problem
 
-__all__ = ["cad_3dm_bytes", "default_thickness", "glb_bytes", "obj_bytes", "ply_bytes",
-           "png_bytes"]
+__all__ = ["cad_3dm_bytes", "cad_worker_pool", "default_thickness", "glb_bytes", "obj_bytes",
+           "ply_bytes", "png_bytes"]
 
 #: Default CAD thickness as a fraction of the mean edge length of the mesh (grown forms take
 #: 0.1-0.2 of it: docs/cad.md).
@@ -118,6 +119,41 @@ def default_thickness(snapshot) -> float:
     V, F = np.asarray(snapshot.V), np.asarray(snapshot.F)
     e = np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     return THICKNESS_PER_EDGE * float(np.linalg.norm(V[e[:, 0]] - V[e[:, 1]], axis=1).mean())
+
+
+#: How often (seconds) a CAD worker looks whether the app that started it is still there.
+PARENT_POLL = 0.5
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a CAD worker: end this process once ``parent`` (the app) is gone.
+
+    A worker blocks on its pool's queue, which it holds both ends of, so the app's death (even
+    by SIGKILL, which runs no cleanup) never wakes it; a daemon thread watches the parent id
+    instead (an orphan is re-parented).  A conversion under way holds the interpreter in long
+    compiled calls; the watch acts between them.
+    """
+    import os
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(PARENT_POLL)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="cabbage-cad-parent-watch", daemon=True).start()
+
+
+def cad_worker_pool() -> Any:
+    """A one-worker process pool for :func:`cad_3dm_bytes` whose worker ends with the app."""
+    import concurrent.futures
+    import multiprocessing
+    import os
+
+    return concurrent.futures.ProcessPoolExecutor(
+        max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+        initializer=_exit_with_parent, initargs=(os.getpid(),))
 
 
 def cad_3dm_bytes(

@@ -36,6 +36,7 @@ from cabbage.app.controller import Controller, Event, Shown, pick_vertex_id, sta
 from cabbage.app.engine import EngineProcess
 from cabbage.app.export import (
     cad_3dm_bytes,
+    cad_worker_pool,
     default_thickness,
     glb_bytes,
     obj_bytes,
@@ -1468,15 +1469,11 @@ class App:
 
     def _cad(self, snap: Snapshot, client: Any) -> bytes:
         """Build the CAD solid in a worker process (it holds the interpreter for seconds)."""
-        import concurrent.futures
-        import multiprocessing
-
         thickness = float(self.gui.cad_thickness.value) or default_thickness(snap)
         with _busy_notice(client, "Building the CAD solid", f"{snap.n_vertices:,} vertices, "
                           f"thickness {thickness:.3g}; this takes a while"):
             if self._cad_pool is None:
-                self._cad_pool = concurrent.futures.ProcessPoolExecutor(
-                    max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                self._cad_pool = cad_worker_pool()
             return self._cad_pool.submit(cad_3dm_bytes, snap.V, snap.F, thickness,
                                          self.controller.params.shell_thickness).result(
                 timeout=1800)

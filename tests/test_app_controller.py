@@ -1239,6 +1239,48 @@ def test_sigterm_stops_the_app_and_its_cad_worker(tmp_path):
         pytest.fail(f"the CAD worker {worker} outlived the app")
 
 
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_the_cad_worker_ends_when_the_app_is_killed(tmp_path):
+    # SIGKILL runs no shutdown: the worker, blocked on a queue it holds both ends of, stayed
+    # behind (300 MB each time) until it watched for its parent
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    script = tmp_path / "app.py"
+    script.write_text(
+        "import os, time\n"
+        "from cabbage.app.export import cad_worker_pool\n"
+        "if __name__ == '__main__':  # (the worker is spawned: it imports this file)\n"
+        "    pool = cad_worker_pool()\n"
+        "    print('worker', pool.submit(os.getpid).result(), flush=True)\n"
+        "    time.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        worker = int(proc.stdout.readline().split()[1])
+        assert _running(worker)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+        for _ in range(100):
+            if not _running(worker):
+                break
+            time.sleep(0.1)
+        else:
+            os.kill(worker, signal.SIGKILL)
+            pytest.fail(f"the CAD worker {worker} outlived the killed app")
+    finally:
+        proc.kill()
+
+
 def test_a_large_upload_says_it_is_being_read_until_it_is(app, monkeypatch):
     # a 13 MB upload showed nothing for a minute while it was read and remeshed
     import cabbage.app.main as app_main
