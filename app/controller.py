@@ -751,7 +751,9 @@ class Controller:
         if bid not in h.branches:
             self._message("warning", f"no history branch #{bid}")
             return False
-        s = h.nearest(bid, step)
+        shown = self._shown
+        s = h.toward(bid, step, shown.step if shown is not None and shown.branch == bid
+                     else None)
         if s is None:
             return False
         owner = h.owner(bid, s)

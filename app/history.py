@@ -263,6 +263,23 @@ class History:
                         best = s
         return best
 
+    def toward(self, bid: int, step: int, start: int | None) -> int | None:
+        """The kept step nearest to ``step``; but when that is ``start`` (the step on show)
+        and ``step`` is not, the next kept step past ``start`` in ``step``'s direction.
+
+        A slider moved one notch (an arrow key) from a state on show asks for a step between
+        kept ones, whose nearest is the state on show again: this moves it on instead.
+        """
+        best = self.nearest(bid, step)
+        if best is None or start is None or best != start or step == start:
+            return best
+        kept = self.steps(bid)
+        if step > start:
+            i = bisect.bisect_right(kept, start)
+        else:
+            i = bisect.bisect_left(kept, start) - 1
+        return kept[i] if 0 <= i < len(kept) else best
+
     def spacing(self, bid: int) -> tuple[int, int]:
         """Smallest and largest step gap between kept states on ``bid``'s lineage."""
         s = self.steps(bid)

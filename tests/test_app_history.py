@@ -82,6 +82,19 @@ def test_branches_lineages_and_nearest_steps():
         h.fork(a, 55)  # not a kept state
 
 
+def test_a_notch_from_the_state_on_show_moves_to_the_next_kept_one():
+    h = History()
+    a = h.new_run("disk")
+    for step in range(0, 101, 10):
+        h.add(a, FakeCheckpoint(step, 1))
+    # one notch (an arrow key) from 100 asks for 99, whose nearest kept state is 100 itself
+    assert h.nearest(a, 99) == 100 and h.toward(a, 99, 100) == 90
+    assert h.toward(a, 51, 50) == 60 and h.toward(a, 49, 50) == 40
+    assert h.toward(a, 101, 100) == 100 and h.toward(a, -1, 0) == 0  # nothing beyond the ends
+    assert h.toward(a, 73, 50) == 70 and h.toward(a, 99, None) == 100  # a drag: the nearest
+    assert h.toward(a, 50, 50) == 50
+
+
 def test_fork_points_and_the_shown_state_survive_thinning():
     h = History(budget_bytes=10**9)
     a = h.new_run("disk")
@@ -164,6 +177,26 @@ def test_rewind_shows_an_earlier_state_and_play_grows_a_branch_from_it():
     c.request_step()
     c.advance()
     assert c.branch == first and c.sim.step_count == 81 and c.sim.params.cutoff == 0.7
+
+
+def test_arrow_keys_walk_back_through_a_thinned_history():
+    # with states kept every few steps, the history slider's arrow keys asked for the step
+    # next to the one on show, got that one again, and the slider snapped back: stuck
+    c = Controller(Scene(shape="disk"), playing=False)
+    c.history.budget_bytes = 3_000_000  # (below what the panel allows: thinning soon)
+    _grow(c, 60)
+    kept = c.history.steps(c.branch)
+    assert max(np.diff(kept)) > 1  # thinned
+    seen = [c.history_info()["step"]]
+    for _ in range(4):
+        c.show_state(seen[-1] - 1)  # the left arrow key
+        c.advance()
+        seen.append(c.history_info()["step"])
+    assert seen == sorted(seen, reverse=True) and len(set(seen)) == 5
+    assert all(s in kept for s in seen[1:])
+    c.show_state(seen[-1] + 1)  # and the right one
+    c.advance()
+    assert c.history_info()["step"] == seen[-2]
 
 
 def test_scene_of_a_shown_state_reproduces_it_with_the_changes_along_its_branch():
