@@ -806,11 +806,14 @@ class Controller:
         except CabbageError as err:
             self._message("error", f"reset refused: {err}")
             return False
+        old_picks = self.sim.picked_ids
         self.sim = sim
         self.scene = scene
         self._growth = StallWatch(sim.n_vertices, sim.step_count)
         self.label = label
         self._view = None
+        if not old_picks:  # an ungrown start replaced: no branch "steps 0–0" left behind
+            self.history.discard_ungrown(self.branch)
         self.branch = self.history.new_run(label)
         self.history.show(None)
         self.history.add(self.branch, sim.checkpoint())

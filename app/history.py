@@ -164,6 +164,25 @@ class History:
         self.branches[bid] = Branch(bid, None, None, bid, label)
         return bid
 
+    def discard_ungrown(self, bid: int) -> bool:
+        """Remove run ``bid`` when it never grew: a run's first branch holding only its start,
+        with no branch from it.  Returns whether it was removed.
+
+        A new start replacing such a run (Reset pressed twice, scenes tried one after another)
+        would otherwise leave a branch of one state ("steps 0–0") behind each time; the start
+        itself is made again by choosing it again.
+        """
+        b = self.branches.get(bid)
+        if (b is None or b.parent is not None or len(b.steps) > 1
+                or any(c.parent == bid for c in self.branches.values())):
+            return False
+        del self.branches[bid]
+        for step in b.steps:
+            self._forget(b.states[step])
+        if self._shown is not None and self._shown[0] == bid:
+            self._shown = None
+        return True
+
     def fork(self, parent: int, step: int) -> int:
         """Open a branch growing from ``parent``'s lineage at ``step``; returns its id."""
         owner = self.owner(parent, step)

@@ -199,6 +199,27 @@ def test_arrow_keys_walk_back_through_a_thinned_history():
     assert c.history_info()["step"] == seen[-2]
 
 
+def test_resets_before_any_growth_leave_no_empty_runs_behind():
+    # three Resets in a row left three branches "#n disk, steps 0–0" in the dropdown
+    c = Controller(Scene(shape="disk"), playing=False)
+    for _ in range(3):
+        c.reset()
+        c.advance()
+    assert list(c.history.branches) == [c.branch]
+    _grow(c, 5)
+    grown = c.branch
+    c.reset(Scene(shape="annulus"), label="ring")  # a run that grew stays
+    c.advance()
+    c.toggle_pick(int(c.sim.mesh.vid[0]))
+    c.advance()
+    assert c.sim.picked_ids
+    picked = c.branch
+    c.reset()  # and so does a start the artist picked sources on
+    c.advance()
+    assert {grown, picked, c.branch} == set(c.history.branches)
+    assert len({grown, picked, c.branch}) == 3
+
+
 def test_scene_of_a_shown_state_reproduces_it_with_the_changes_along_its_branch():
     c = Controller(Scene(shape="disk"), playing=False)
     c.set_param("bending_stiffness", 0.02)
