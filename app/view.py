@@ -203,8 +203,9 @@ def colour_values(
     -------
     values : (n,) float64 array
     lo, hi : float
-        Legend range: ``[0, 1]`` for growth and quality, symmetric about 0 (98th percentile of
-        ``|K|``) for curvature.
+        Legend range: ``[0, 1]`` for growth and quality, symmetric about 0 for curvature: the
+        :data:`CURVATURE_PERCENTILE` th percentile of ``|K|`` inside, stronger values at the
+        end colours.
     """
     if kind == "growth factor":
         return np.asarray(growth, dtype=np.float64), 0.0, 1.0
@@ -217,10 +218,18 @@ def colour_values(
     if kind == "curvature":
         K = gaussian_curvature(V, F, boundary)
         interior = K[~boundary]
-        r = float(np.percentile(np.abs(interior), 98)) if interior.size else 0.0
+        r = (float(np.percentile(np.abs(interior), CURVATURE_PERCENTILE)) if interior.size
+             else 0.0)
         r = r if r > 0 else 1.0
         return K, -r, r
     raise ValueError(f"unknown colouring {kind!r}; allowed: {', '.join(COLOURINGS)}")
+
+
+#: Percentile of the interior ``|K|`` that ends the curvature colour range.  Grown forms have
+#: heavy tails (median 6, 90th percentile 35, 98th 97 on the default form at 30,000 vertices):
+#: at the 98th, five vertices in six took less than a quarter of the range and showed almost
+#: white; at the 90th, the tenth beyond it shows in the end colours, marked ≤ and ≥.
+CURVATURE_PERCENTILE = 90
 
 
 def legend_html(kind: str, lo: float, hi: float) -> str:
@@ -228,6 +237,7 @@ def legend_html(kind: str, lo: float, hi: float) -> str:
     anchors = COLOURINGS[kind].anchors
     stops = ", ".join(f"rgb({int(r)},{int(g)},{int(b)})" for r, g, b in anchors)
     mid = 0.5 * (lo + hi)
+    ends = ("≤ ", "≥ ") if kind == "curvature" else ("", "")  # clipped there
 
     def fmt(x: float) -> str:
         return f"{x:.3g}"
@@ -238,7 +248,8 @@ def legend_html(kind: str, lo: float, hi: float) -> str:
         f'<div class="cabbage-legend" style="height:12px;border-radius:3px;'
         f'background:linear-gradient(to right, {stops})"></div>'
         '<div style="display:flex;justify-content:space-between">'
-        f"<span>{fmt(lo)}</span><span>{fmt(mid)}</span><span>{fmt(hi)}</span></div></div>"
+        f"<span>{ends[0]}{fmt(lo)}</span><span>{fmt(mid)}</span><span>{ends[1]}{fmt(hi)}</span>"
+        "</div></div>"
     )
 
 

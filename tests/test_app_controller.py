@@ -24,6 +24,7 @@ from cabbage.app.view import (
     display_mesh,
     encode_glb,
     gaussian_curvature,
+    legend_html,
     orient_faces,
     srgb_to_linear,
 )
@@ -409,6 +410,12 @@ def test_colour_values_ranges():
     assert ((q > 0.5) & (q <= 1.0)).all() and (lo, hi) == (0.0, 1.0)
     K, lo, hi = colour_values(V, F, g, boundary, "curvature")
     assert lo == -hi and hi > 0 and (K[boundary] == 0).all()
+    # the range leaves the strongest tenth of the interior beyond its ends (shown clipped)
+    beyond = np.mean(np.abs(K[~boundary]) > hi)
+    assert 0.05 < beyond <= 0.1 + 1e-9
+    legend = legend_html("curvature", lo, hi)
+    assert f"≥ {hi:.3g}" in legend and f"≤ {lo:.3g}" in legend
+    assert "≥" not in legend_html("growth factor", 0.0, 1.0)
     with pytest.raises(ValueError, match="allowed"):
         colour_values(V, F, g, boundary, "rainbow")
 
