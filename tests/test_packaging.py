@@ -110,3 +110,13 @@ def test_the_tested_environment_is_the_locked_one():
         if have != version:
             drift[name] = (version, have)
     assert not drift, f"installed versions differ from requirements.lock (want, have): {drift}"
+
+
+def test_the_command_line_parser_loads_without_the_engine():
+    # `cabbage --help` and every usage error took 0.9 s, most of it compiling-machinery imports
+    # (numba, scipy) that building the parser never needs
+    code = ("import sys; from cabbage.cli import build_parser; build_parser(); "
+            "print(sorted(m for m in ('numba', 'scipy', 'trimesh', 'viser') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]"

@@ -29,7 +29,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cabbage.errors import MeshError, ParameterError
-from cabbage.mesh.check import CLOSED_NOTE, check_mesh
 
 #: Default target vertex count of the isotropic remeshing.
 DEFAULT_VERTICES = 3000
@@ -469,6 +468,8 @@ def prepare_mesh(
             V, F = _largest_piece(V, F, [])
     V = _separate_coincident(V, F)
     F = _consistent_winding(F, V.shape[0], repairs)
+    from cabbage.mesh.check import CLOSED_NOTE, check_mesh  # (numba: not for the CLI's parser)
+
     summary = check_mesh(V, F, single_component=not keep_pieces)
     notes = [n for n in summary.notes if n == CLOSED_NOTE] + ([unfilled] if unfilled else [])
     if keep_pieces and summary.components > 1:
