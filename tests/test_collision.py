@@ -18,6 +18,7 @@ from cabbage.collision.corrective import (
 from cabbage.collision.spatial_hash import (
     build_hash,
     neighbour_lists,
+    neighbourhood_max,
     pairs_within,
     query_ball,
 )
@@ -542,3 +543,18 @@ def test_rim_spheres_hold_apart_rims_that_meet_edge_on():
     # the rim of B is pushed up, away from A
     rim_b = np.flatnonzero(np.isclose(V[:, 2], 0.3))
     assert len(rim_b) >= 4 and (on.V_new[rim_b, 2] > V[rim_b, 2]).any()
+
+
+@pytest.mark.parametrize("spread", [1.0, 1e4])  # dense and hashed layouts
+def test_neighbourhood_max_bounds_every_closer_value_and_answers_a_subset_alike(spread):
+    rng = np.random.default_rng(3)
+    P = rng.random((600, 3))
+    P[300:] += spread  # (far apart: the hashed layout)
+    values = rng.random(600)
+    g = build_hash(P, 0.1)
+    full = neighbourhood_max(g, values)
+    d = np.linalg.norm(P[:, None] - P[None], axis=2)
+    near_max = np.where(d < g.cell, values[None, :], -np.inf).max(axis=1)
+    assert (full >= near_max).all() and (full >= values).all()
+    some = rng.choice(600, 50, replace=False)
+    assert np.array_equal(neighbourhood_max(g, values, some), full[some])

@@ -15,15 +15,15 @@ fan at the boundary), the projection is one-to-one on the fan, so no two of its 
 interior point.  Otherwise every pair of the fan's faces is tested exactly.
 
 **(B) Vertex-disjoint faces with an edge between them**: ``f`` at ``a``, ``g`` at ``b``, ``(a, b)``
-an edge, ``b`` not in ``f``, ``a`` not in ``g``.  Project along the summed unit normals of the
-edge's faces and cut the plane by the line ``L`` through the apexes ``c', d'`` of those faces (for
-a boundary edge: through ``c'`` and the midpoint of ``a'b'``).  If ``a'`` lies strictly on one side,
-``b'`` strictly on the other, and every other ring vertex of ``a`` (of ``b``) strictly on ``a'``'s
-(``b'``'s) side, the projections of ``f`` and ``g`` lie in opposite closed half-planes, and a common
-interior point would project onto ``L``: impossible, since it is a strictly positive combination
-of its face's vertices, one of which (``a'`` or ``b'``) is off ``L``.  Each endpoint checks its own
-half (its own ring) with the same, canonically computed, projection and line.  Otherwise those
-pairs of the two fans are tested exactly.
+an edge, ``b`` not in ``f``, ``a`` not in ``g``.  Take the plane ``P`` through the apexes ``c, d``
+of the edge's faces (for a boundary edge: through ``c`` and the midpoint of ``ab``) whose
+normal is the part of ``b - a`` perpendicular to the line ``cd``.  If ``a`` lies strictly on one
+side, ``b`` strictly on the other, and every other ring vertex of ``a`` (of ``b``) strictly on
+``a``'s (``b``'s) side, ``f`` and ``g`` lie in opposite closed half-spaces, and a common interior
+point would lie on ``P``: impossible, since it is a strictly positive combination of its face's
+vertices, one of which (``a`` or ``b``) is off ``P``.  Each endpoint checks its own half (its own
+ring) with the same, canonically computed, plane.  Otherwise those pairs of the two fans are
+tested exactly.
 
 **(C) Vertex-disjoint faces with no edge between them.**  If ``f`` and ``g`` cross, an edge ``e``
 of one of them, say of ``g``, pierces the other at a point ``p``; the endpoint ``v`` of ``e``
@@ -281,74 +281,50 @@ def _fan_ok(V, v, ring, base, k, closed):  # pragma: no cover - compiled
 @njit(cache=True)
 def _half_ok(V, v, w, c, d, ring, lo, hi):  # pragma: no cover - compiled
     # Class B, the half of edge (v, w) at v: apexes c, d (d = -1 on the boundary), ring of v in
-    # ring[lo:hi].  The projection and the line are computed from the edge's vertices in a
-    # canonical order, so that the half at w uses bitwise the same ones.
+    # ring[lo:hi].  The plane P holds the line through the apexes (on the boundary: through c
+    # and the midpoint of the edge) and has the normal G, the part of the edge's direction
+    # perpendicular to that line; no square root or division.  It is computed from the edge's
+    # vertices in a canonical order, so that the half at w uses bitwise the same one.
     a = min(v, w)
     b = max(v, w)
     if d >= 0:
         p = min(c, d)
         q = max(c, d)
-    else:
-        p = c
-        q = -1
-    ax = V[a, 0]
-    ay = V[a, 1]
-    az = V[a, 2]
-    ux = V[b, 0] - ax
-    uy = V[b, 1] - ay
-    uz = V[b, 2] - az
-    px = V[p, 0] - ax
-    py = V[p, 1] - ay
-    pz = V[p, 2] - az
-    n1x = uy * pz - uz * py
-    n1y = uz * px - ux * pz
-    n1z = ux * py - uy * px
-    l1 = math.sqrt(n1x * n1x + n1y * n1y + n1z * n1z)
-    if not l1 > 0.0:
-        return False
-    nx = n1x / l1
-    ny = n1y / l1
-    nz = n1z / l1
-    cx = V[p, 0]
-    cy = V[p, 1]
-    cz = V[p, 2]
-    if q >= 0:
-        qx = V[q, 0] - ax
-        qy = V[q, 1] - ay
-        qz = V[q, 2] - az
-        n2x = qy * uz - qz * uy
-        n2y = qz * ux - qx * uz
-        n2z = qx * uy - qy * ux
-        l2 = math.sqrt(n2x * n2x + n2y * n2y + n2z * n2z)
-        if not l2 > 0.0:
-            return False
-        # N1 = e0 x e1 and N2 = e2 x e0 agree on a flat hinge (SPEC's hinge convention, from
-        # the edge's direction, not the faces' winding); their unit sum bisects any fold
-        nx += n2x / l2
-        ny += n2y / l2
-        nz += n2z / l2
-        lx = V[q, 0] - cx  # the line through p' and q'
+        cx = V[p, 0]
+        cy = V[p, 1]
+        cz = V[p, 2]
+        lx = V[q, 0] - cx
         ly = V[q, 1] - cy
         lz = V[q, 2] - cz
     else:
-        lx = ax + 0.5 * ux - cx  # the line through p' and the midpoint of a'b'
-        ly = ay + 0.5 * uy - cy
-        lz = az + 0.5 * uz - cz
-    # side(x) = n . (l x (x - c)) = (n x l) . (x - c); its margin scales with |n| |l| |x - c|
-    gx = ny * lz - nz * ly
-    gy = nz * lx - nx * lz
-    gz = nx * ly - ny * lx
-    nl2 = (nx * nx + ny * ny + nz * nz) * (lx * lx + ly * ly + lz * lz)
+        cx = V[c, 0]
+        cy = V[c, 1]
+        cz = V[c, 2]
+        lx = 0.5 * (V[a, 0] + V[b, 0]) - cx
+        ly = 0.5 * (V[a, 1] + V[b, 1]) - cy
+        lz = 0.5 * (V[a, 2] + V[b, 2]) - cz
+    ux = V[b, 0] - V[a, 0]
+    uy = V[b, 1] - V[a, 1]
+    uz = V[b, 2] - V[a, 2]
+    ll = lx * lx + ly * ly + lz * lz
+    lu = lx * ux + ly * uy + lz * uz
+    # G = u |l|^2 - l (l . u); side(x) = G . (x - c), its margin scales with |G| |x - c|
+    gx = ux * ll - lx * lu
+    gy = uy * ll - ly * lu
+    gz = uz * ll - lz * lu
+    g2 = gx * gx + gy * gy + gz * gz
+    if not g2 > 0.0:
+        return False
     dx = V[v, 0] - cx
     dy = V[v, 1] - cy
     dz = V[v, 2] - cz
     sv = gx * dx + gy * dy + gz * dz
-    cv = nl2 * (dx * dx + dy * dy + dz * dz)
+    cv = g2 * (dx * dx + dy * dy + dz * dz)
     dx = V[w, 0] - cx
     dy = V[w, 1] - cy
     dz = V[w, 2] - cz
     sw = gx * dx + gy * dy + gz * dz
-    cw = nl2 * (dx * dx + dy * dy + dz * dz)
+    cw = g2 * (dx * dx + dy * dy + dz * dz)
     if not (sv * sw < 0.0 and not _near_zero(sv, cv) and not _near_zero(sw, cw)):
         return False
     if sv < 0.0:
@@ -363,7 +339,7 @@ def _half_ok(V, v, w, c, d, ring, lo, hi):  # pragma: no cover - compiled
         dy = V[x, 1] - cy
         dz = V[x, 2] - cz
         sx = gx * dx + gy * dy + gz * dz
-        if not _positive(sx, nl2 * (dx * dx + dy * dy + dz * dz)):
+        if not _positive(sx, g2 * (dx * dx + dy * dy + dz * dz)):
             return False
     return True
 
@@ -1068,8 +1044,8 @@ def crossing_faces(
         big = float(half.max(initial=0.0) + cover.max(initial=0.0))
         if big > 0.0:
             g = build_hash(V, big)
-            hloc = neighbourhood_max(g, half)[query]
-            cloc = neighbourhood_max(g, cover)[query]
+            hloc = neighbourhood_max(g, half, query)
+            cloc = neighbourhood_max(g, cover, query)
             query_radius = np.maximum(half[query] + cloc, hloc + cover[query])
         else:
             query_radius = np.zeros(nq)

@@ -414,10 +414,11 @@ def pairs_within(P: np.ndarray, r: float, grid: SpatialHash | None = None) -> np
 
 
 @njit(cache=True, parallel=True)
-def _neighbourhood_max(values, order, ijk, strides, mask, start, out):  # pragma: no cover
-    # values: (n,) by point id; out: (n,) by point id.  Bucket maxima first (a bucket shared by
-    # two cells only makes the answer larger), then for each point the largest over the
-    # buckets of its cell and the 26 cells around it.
+def _neighbourhood_max(values, order, ijk, strides, mask, start, slots, out):
+    # pragma: no cover - compiled
+    # values: (n,) by point id; slots: the slots to answer for; out: (len(slots),).  Bucket
+    # maxima first (a bucket shared by two cells only makes the answer larger), then for each
+    # slot the largest over the buckets of its cell and the 26 cells around it.
     nb = start.shape[0] - 1
     bmax = np.full(nb, -np.inf)
     for b in prange(nb):
@@ -425,22 +426,31 @@ def _neighbourhood_max(values, order, ijk, strides, mask, start, out):  # pragma
         for t in range(start[b], start[b + 1]):
             m = max(m, values[order[t]])
         bmax[b] = m
-    n = order.shape[0]
-    for t in prange(n):
+    for r in prange(slots.shape[0]):
+        t = slots[r]
         m = -np.inf
         for di in range(-1, 2):
             for dj in range(-1, 2):
                 for dk in range(-1, 2):
                     b = cell_bucket(ijk[t, 0] + di, ijk[t, 1] + dj, ijk[t, 2] + dk, strides, mask)
                     m = max(m, bmax[b])
-        out[order[t]] = m
+        out[r] = m
 
 
-def neighbourhood_max(grid: SpatialHash, values: np.ndarray) -> np.ndarray:
-    """For each hashed point, at least the largest of ``values`` (one per point) over the points
-    in its cell and the 26 cells around it -- so over every point closer than ``grid.cell``."""
+def neighbourhood_max(grid: SpatialHash, values: np.ndarray,
+                      points: np.ndarray | None = None) -> np.ndarray:
+    """For each hashed point (or each of ``points``, ids), at least the largest of ``values``
+    (one per point) over the points in its cell and the 26 cells around it -- so over every
+    point closer than ``grid.cell``."""
     values = np.ascontiguousarray(values, dtype=np.float64)
-    out = np.empty(values.shape[0])
+    if points is None:
+        slots = np.empty(grid.order.shape[0], dtype=np.int64)
+        slots[grid.order] = np.arange(grid.order.shape[0])
+    else:
+        slot_of = np.empty(grid.order.shape[0], dtype=np.int64)
+        slot_of[grid.order] = np.arange(grid.order.shape[0])
+        slots = slot_of[np.asarray(points, dtype=np.int64)]
+    out = np.empty(slots.shape[0])
     _neighbourhood_max(values, grid.order, grid.ijk, grid.strides, np.int64(grid.mask),
-                       grid.start, out)
+                       grid.start, slots, out)
     return out
