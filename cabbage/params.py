@@ -111,8 +111,9 @@ class Params:
     torque_center: tuple[float, float, float] = _f((0.0, 0.0, 0.0), None, None, "L0",
                                                    "a point on the torque axis")
     # integration (SPEC 1.5)
-    dt: float = _f(0.01, 1e-5, 0.05, "time", "explicit Euler time step; stretching limits it "
-                   "to about 0.08, collision is clean up to about 0.02", (0.002, 0.02))
+    dt: float = _f(0.01, 1e-5, 0.05, "time", "explicit Euler time step; with "
+                   "bending_stiffness * dt at most 0.005 (explicit integration explodes "
+                   "beyond); collision is clean up to about 0.02", (0.002, 0.02))
     # smoothing (SPEC 1.6)
     alpha: float = _f(0.75, 0.0, 1.0, "", "ODT smoothing strength of interior vertices",
                       (0.25, 1.0))

@@ -138,7 +138,8 @@ class Scene:
             top = (f" ({bad[0]!r} goes at the top of the file, before [scene])"
                    if bad[0] in ("picked", "params", "schedule") else "")
             raise ParameterError(
-                f"unknown key {bad[0]!r} in [scene]; allowed: {', '.join(SCENE_KEYS)}{top}"
+                f"unknown key {bad[0]!r} in [scene]; allowed: {', '.join(SCENE_KEYS)}, and "
+                f"mesh_vertices with mesh_faces (a mesh written into the scene){top}"
             )
         scene = cls(base_dir=base_dir)
         if "mesh_vertices" in head or "mesh_faces" in head:

@@ -38,8 +38,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="approximate vertex count of the --init shape")
     p.add_argument("--preset", default=None, metavar="NAME",
                    help="start from a recommended parameter set: preview (faster, for "
-                        "exploring) or final (strict: never accepts crossing faces); --set "
-                        "values win over it")
+                        "exploring) or final (adds strict mode: a second, independent whole-mesh "
+                        "check of every state; the default crossing guard already accepts no "
+                        "crossing faces); --set values win over it")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help=f"set a parameter, e.g. {', '.join(MAIN_KEYS)} (repeatable)")
     p.add_argument("--max-vertices", type=int, default=None,
