@@ -15,8 +15,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="time per step against accuracy for the geodesic refresh, dt, collision and "
         "the growth method",
         description="Sweep one knob at a time from the defaults (geodesic refresh interval and "
-        "growth tolerance, time step, corrective collision on/off, stiffness and radius, growth "
-        "method and the growth-driving collision's stiffness and threshold) on "
+        "growth tolerance, time step, corrective collision on/off, stiffness and radius, the "
+        "crossing guard on/off, growth method and the growth-driving collision's stiffness "
+        "and threshold) on "
         "seeded meshes of the four topologies, measuring time per step, self-intersections, "
         "quality metrics and the growth-field error of carrying g between geodesic refreshes; "
         "and compare the heat method with the exact geodesic distance (needs the optional "
