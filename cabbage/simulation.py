@@ -781,108 +781,131 @@ class Simulation:
         """
         with self.lock:
             self._apply_scheduled()
-            params = self._params
             # the state to roll back to: taken now, so that picks made since the last step and
             # scheduled events just applied survive a rollback or a retry
             saved = self._save()
-            dt = params.dt
-            retries = 0
-            frozen: set[int] = set()
-            freeze_all = False
-            rounds = 0
-            reuse = None
-            while True:
-                try:
-                    with np.errstate(all="ignore"):
-                        stats, reuse, crossing = self._step(params, dt, frozen, freeze_all,
-                                                            reuse)
-                    if crossing is not None:
-                        # faces cross: grow the step again, holding back their vertices --
-                        # unless the step blew up, which holding back does not mend
-                        blown = self._guard(params, catastrophic_only=True)
-                        if blown is not None:
-                            raise _Blown(blown)
-                        if freeze_all:
-                            raise SimulationError(
-                                f"step {saved[5] + 1}: faces cross even with every vertex held "
-                                "back (an internal error of the crossing guard)",
-                                step=saved[5] + 1, check="crossing-guard", cause="")
-                        rounds += 1
-                        frozen |= crossing
-                        if rounds >= params.crossing_guard_rounds:
-                            freeze_all = True
+            published = (self._snapshot, self.last_stats, self.first_intersection_step,
+                         len(self.history), self._nv_ordered, self._stuck_steps,
+                         self._topology_changes, self._sources_changed)
+            try:
+                return self._advance(saved)
+            except BaseException as exc:
+                # a failed step, Ctrl-C or an unexpected error in the middle of the step: the
+                # simulation must not stay half-stepped (a step count ahead of its mesh, a mesh
+                # mid-remesh, a snapshot of a step it no longer has); restoring a state
+                # restored already changes nothing
+                stuck = self._stuck_steps
+                self._restore(saved)
+                (self._snapshot, self.last_stats, self.first_intersection_step, n,
+                 self._nv_ordered, self._stuck_steps, self._topology_changes,
+                 self._sources_changed) = published
+                if isinstance(exc, SimulationError):
+                    self._stuck_steps = stuck  # (the failure's own count)
+                del self.history[n:]
+                self._refresh_snapshot_flags()
+                raise
+
+    def _advance(self, saved: tuple[Any, ...]) -> StepStats:
+        """The body of :meth:`step` from the saved state ``saved`` (under the lock)."""
+        params = self._params
+        dt = params.dt
+        retries = 0
+        frozen: set[int] = set()
+        freeze_all = False
+        rounds = 0
+        reuse = None
+        while True:
+            try:
+                with np.errstate(all="ignore"):
+                    stats, reuse, crossing = self._step(params, dt, frozen, freeze_all,
+                                                        reuse)
+                if crossing is not None:
+                    # faces cross: grow the step again, holding back their vertices --
+                    # unless the step blew up, which holding back does not mend
+                    blown = self._guard(params, catastrophic_only=True)
+                    if blown is not None:
+                        raise _Blown(blown)
+                    if freeze_all:
+                        raise SimulationError(
+                            f"step {saved[5] + 1}: faces cross even with every vertex held "
+                            "back (an internal error of the crossing guard)",
+                            step=saved[5] + 1, check="crossing-guard", cause="")
+                    rounds += 1
+                    frozen |= crossing
+                    if rounds >= params.crossing_guard_rounds:
+                        freeze_all = True
+                    self._restore(saved)
+                    continue
+                problem = self._guard(params)
+            except _Blown as blown:
+                problem = blown.problem
+                stats = None
+            except (FloatingPointError, ValueError, ZeroDivisionError, IndexError) as err:
+                problem = ("exception", f"{type(err).__name__}: {err}", "dt")
+                stats = None
+            if problem is None and params.strict and stats is not None:
+                n_bad = self._count_intersections()
+                stats.self_intersections = n_bad
+                if n_bad:
+                    if retries < params.strict_retries:
                         self._restore(saved)
+                        retries += 1
+                        dt *= 0.5
+                        frozen, freeze_all, rounds, reuse = set(), False, 0, None
                         continue
-                    problem = self._guard(params)
-                except _Blown as blown:
-                    problem = blown.problem
-                    stats = None
-                except (FloatingPointError, ValueError, ZeroDivisionError, IndexError) as err:
-                    problem = ("exception", f"{type(err).__name__}: {err}", "dt")
-                    stats = None
-                if problem is None and params.strict and stats is not None:
-                    n_bad = self._count_intersections()
-                    stats.self_intersections = n_bad
-                    if n_bad:
-                        if retries < params.strict_retries:
-                            self._restore(saved)
-                            retries += 1
-                            dt *= 0.5
-                            frozen, freeze_all, rounds, reuse = set(), False, 0, None
-                            continue
-                        # what would have kept the sheets apart: the corrective collision,
-                        # then the crossing guard, then a stiffer collision response
-                        cause = ("collision" if not params.collision else "crossing_guard"
-                                 if not params.crossing_guard else "collision_stiffness")
-                        problem = ("self-intersection",
-                                   f"{n_bad} faces cross even with dt = {dt:.3g}", cause)
-                if problem is None:
-                    break
-                check, detail, cause = problem
-                step_no = saved[5] + 1
-                self._restore(saved)
-                self._refresh_snapshot_flags()
-                raise SimulationError(
-                    f"step {step_no} failed the {check} check ({detail}); rolled back to step "
-                    f"{saved[5]}; {_cause_text(params, cause)}",
-                    step=step_no, check=check, cause=cause,
-                )
-            assert stats is not None
-            self._stuck_steps = self._stuck_steps + 1 if freeze_all else 0
-            if self._stuck_steps >= GUARD_STUCK_STEPS:
-                step_no = saved[5] + 1
-                self._restore(saved)
-                self._refresh_snapshot_flags()
-                self._stuck_steps = 0
-                raise SimulationError(
-                    f"step {step_no}: the surface cannot move without crossing itself (the "
-                    f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
-                    f"row); rolled back to step {saved[5]}; {_cause_text(params, 'dt')}",
-                    step=step_no, check="crossing-guard", cause="dt",
-                )
-            if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
-                # keep what is near in space near in memory (see SurfaceMesh.reorder)
-                self.mesh.reorder()
-                self._nv_ordered = self.mesh.nv
-            # publish only a state that passed every check (strict mode included)
-            self._snapshot = self._make_snapshot()
-            stats.retries = retries
-            stats.dt = dt
-            stats.guard_rounds = rounds
-            if (params.monitor_interval and not params.strict
-                    and self.step_count % params.monitor_interval == 0):
-                stats.self_intersections = self._count_intersections()
-            if stats.self_intersections > 0 and self.first_intersection_step is None:
-                self.first_intersection_step = self.step_count
-            self.last_stats = stats
-            self.history.append(stats)
-            log.debug(
-                "step %d: %d vertices, %d faces, %d splits, %d flips, %d collapses, "
-                "%d ears, %d collision pairs, %d guard rounds, %.1f ms",
-                stats.step, stats.n_vertices, stats.n_faces, stats.splits, stats.flips,
-                stats.collapses, stats.ears, stats.collision_pairs, rounds, 1e3 * stats.seconds,
+                    # what would have kept the sheets apart: the corrective collision,
+                    # then the crossing guard, then a stiffer collision response
+                    cause = ("collision" if not params.collision else "crossing_guard"
+                             if not params.crossing_guard else "collision_stiffness")
+                    problem = ("self-intersection",
+                               f"{n_bad} faces cross even with dt = {dt:.3g}", cause)
+            if problem is None:
+                break
+            check, detail, cause = problem
+            step_no = saved[5] + 1
+            self._restore(saved)
+            self._refresh_snapshot_flags()
+            raise SimulationError(
+                f"step {step_no} failed the {check} check ({detail}); rolled back to step "
+                f"{saved[5]}; {_cause_text(params, cause)}",
+                step=step_no, check=check, cause=cause,
             )
-            return stats
+        assert stats is not None
+        self._stuck_steps = self._stuck_steps + 1 if freeze_all else 0
+        if self._stuck_steps >= GUARD_STUCK_STEPS:
+            step_no = saved[5] + 1
+            self._restore(saved)
+            self._refresh_snapshot_flags()
+            self._stuck_steps = 0
+            raise SimulationError(
+                f"step {step_no}: the surface cannot move without crossing itself (the "
+                f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
+                f"row); rolled back to step {saved[5]}; {_cause_text(params, 'dt')}",
+                step=step_no, check="crossing-guard", cause="dt",
+            )
+        if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
+            # keep what is near in space near in memory (see SurfaceMesh.reorder)
+            self.mesh.reorder()
+            self._nv_ordered = self.mesh.nv
+        # publish only a state that passed every check (strict mode included)
+        self._snapshot = self._make_snapshot()
+        stats.retries = retries
+        stats.dt = dt
+        stats.guard_rounds = rounds
+        if (params.monitor_interval and not params.strict
+                and self.step_count % params.monitor_interval == 0):
+            stats.self_intersections = self._count_intersections()
+        if stats.self_intersections > 0 and self.first_intersection_step is None:
+            self.first_intersection_step = self.step_count
+        self.last_stats = stats
+        self.history.append(stats)
+        log.debug(
+            "step %d: %d vertices, %d faces, %d splits, %d flips, %d collapses, "
+            "%d ears, %d collision pairs, %d guard rounds, %.1f ms",
+            stats.step, stats.n_vertices, stats.n_faces, stats.splits, stats.flips,
+            stats.collapses, stats.ears, stats.collision_pairs, rounds, 1e3 * stats.seconds,
+        )
+        return stats
 
     def run(
         self,

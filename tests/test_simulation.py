@@ -487,3 +487,35 @@ def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
     assert _cause_text(Params(dt=0.002, sources="picked", shell_thickness=0.01), "dt") == (
         "likely cause: dt = 0.002 (changed from the defaults: sources = picked, "
         "shell_thickness = 0.01)")
+
+
+@pytest.mark.parametrize("where", ["_guard", "_count_intersections"])
+def test_an_interrupt_in_the_middle_of_a_step_leaves_the_last_good_state(where):
+    # Ctrl-C inside a step left the step count one ahead of the snapshot and the mesh
+    # mid-step: the next step differed from a clean one, and a saved scene did not regrow it
+    V, F = make_shape("disk")
+    params = Params(monitor_interval=1)
+    ref = Simulation.from_arrays(V, F, params=params)
+    sim = Simulation.from_arrays(V, F, params=params)
+    for _ in range(30):
+        ref.step()
+        sim.step()
+    before = sim.snapshot()
+    real = getattr(sim, where)
+
+    def interrupted(*args, **kwargs):
+        real(*args, **kwargs)
+        raise KeyboardInterrupt
+
+    setattr(sim, where, interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        sim.step()
+    delattr(sim, where)  # (back to the method)
+    snap = sim.snapshot()
+    assert sim.step_count == snap.step == before.step == 30
+    assert sim.n_vertices == snap.n_vertices and np.array_equal(snap.V, before.V)
+    assert len(sim.history) == 30 and sim.scene().max_steps in (None, 30)
+    ref.step()
+    sim.step()
+    assert np.array_equal(sim.snapshot().V, ref.snapshot().V)
+    assert np.array_equal(sim.snapshot().F, ref.snapshot().F)
