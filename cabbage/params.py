@@ -167,6 +167,11 @@ class Params:
                              "up on a step")
 
     def __post_init__(self) -> None:
+        # numpy scalars (a seed from np.arange, a value read from an array) as Python ones
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0:
+                object.__setattr__(self, f.name, value.item())
         self.validate()
 
     @classmethod

@@ -928,10 +928,8 @@ class Simulation:
         """
         if max_vertices is None and max_steps is None:
             raise ParameterError("run needs max_vertices or max_steps")
-        if max_vertices is not None and max_vertices < 4:
-            raise ParameterError(f"max_vertices must be at least 4, got {max_vertices}")
-        if max_steps is not None and max_steps < 0:
-            raise ParameterError(f"max_steps must be >= 0, got {max_steps}")
+        max_vertices = _whole("max_vertices", max_vertices, 4)
+        max_steps = _whole("max_steps", max_steps, 0)
         watch = max_vertices is not None
         if watch and max_steps is None and self.mesh.nv < max_vertices:
             why = self.nothing_grows()
@@ -1219,6 +1217,18 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+def _whole(name: str, value: Any, low: int) -> int | None:
+    """``value`` (None, or a whole number of at least ``low``) as an int; ParameterError else."""
+    if value is None:
+        return None
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
+                                                                        np.floating)):
+        raise ParameterError(f"{name} must be a whole number of at least {low}, got {value!r}")
+    if not math.isfinite(value) or int(value) != value or value < low:
+        raise ParameterError(f"{name} must be a whole number of at least {low}, got {value}")
+    return int(value)
 
 
 def _check_arrays(V: np.ndarray, F: np.ndarray) -> None:

@@ -519,3 +519,28 @@ def test_an_interrupt_in_the_middle_of_a_step_leaves_the_last_good_state(where):
     sim.step()
     assert np.array_equal(sim.snapshot().V, ref.snapshot().V)
     assert np.array_equal(sim.snapshot().F, ref.snapshot().F)
+
+
+@pytest.mark.parametrize("limits", [
+    {"max_steps": float("nan")}, {"max_steps": 2.5}, {"max_steps": -1}, {"max_steps": "5"},
+    {"max_vertices": float("nan")}, {"max_vertices": float("inf")}, {"max_vertices": True},
+    {"max_vertices": 3},
+])
+def test_run_refuses_limits_that_are_not_whole_numbers(limits):
+    # max_steps=nan never ended (n >= nan is always false), 2.5 ran three steps
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    name = next(iter(limits))
+    with pytest.raises(ParameterError, match=f"{name} must be a whole number"):
+        sim.run(**limits)
+    assert sim.step_count == 0
+
+
+def test_run_takes_numpy_whole_numbers_and_params_take_numpy_scalars():
+    # `for seed in np.arange(n)` fed make_shape fine and then failed in Params
+    sim = Simulation.from_arrays(*make_shape("disk"), params=Params(
+        seed=np.int64(3), dt=np.float64(0.01), geodesic_refresh=np.int32(5),
+        collision=np.bool_(True)))
+    assert type(sim.params.seed) is int and type(sim.params.collision) is bool
+    assert sim.params == Params(seed=3, geodesic_refresh=5)
+    sim.run(max_steps=np.int64(2))
+    assert sim.step_count == 2
