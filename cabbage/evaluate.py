@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import logging
 import math
 import os
@@ -905,15 +906,32 @@ def evaluate(
                             topologies=topologies)
     out_dir = prepare_out_dir(out)
     csv_path = out_dir / "results.csv"
+    settings_path = out_dir / SETTINGS_FILE
+    settings = run_settings(specs, topologies)
     done: dict[int, dict[str, Any]] = {}
+    if csv_path.exists() and not resume:
+        raise ParameterError(
+            f"{str(out_dir)!r} already holds the results of an evaluation (results.csv); "
+            "continue it with --resume, or choose another output directory")
     if resume and csv_path.exists():
+        _check_resumable(out_dir, settings_path, settings)
+        rows = read_csv(csv_path)
+        planned = {(s.topology, s.seed, s.max_vertices) for s in specs}
+        extra = [r for r in rows
+                 if (r.get("topology"), r.get("seed"), r.get("target_vertices")) not in planned]
+        if extra:
+            raise ParameterError(
+                f"cannot resume {str(out_dir)!r}: its results.csv holds {len(extra)} runs this "
+                f"evaluation does not plan (another --count or --seed0); resuming would drop "
+                "them. Give the same --count and --seed0, or choose another output directory")
         old = {(r.get("topology"), r.get("seed"), r.get("target_vertices")): r
-               for r in read_csv(csv_path) if not r.get("failed")}
+               for r in rows if not r.get("failed")}
         for spec in specs:
             r = old.get((spec.topology, spec.seed, spec.max_vertices))
             if r is not None:
                 r["run"] = spec.index
                 done[spec.index] = r
+    atomic_write_text(settings_path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
     todo = [s for s in specs if s.index not in done]
     code = code_version()  # before the runs: the workers import the code as it is now
     start = time.perf_counter()
@@ -959,6 +977,46 @@ def evaluate(
     return EvaluationResult(rows, summary, csv_path, summary_path, written, wall)
 
 
+#: The file beside ``results.csv`` that records how its runs were made (for ``resume``).
+SETTINGS_FILE = "settings.json"
+
+
+def run_settings(specs: Sequence[RunSpec], topologies: Sequence[str]) -> dict[str, Any]:
+    """What every run of an evaluation shares: target, step limit, monitoring, the topologies
+    it cycles through and the parameters (all but the per-run seed), as plain JSON data."""
+    first = specs[0]
+    full = first.make_params()
+    params = {k: (list(v) if isinstance(v, tuple) else v)
+              for k in Params.names() if k != "seed" for v in (getattr(full, k),)}
+    return {"max_vertices": first.max_vertices, "max_steps": first.max_steps,
+            "monitor_interval": first.monitor_interval,
+            "topologies": list(topologies), "params": params}
+
+
+def _check_resumable(out_dir: Path, settings_path: Path, settings: dict[str, Any]) -> None:
+    """ParameterError unless the evaluation in ``out_dir`` was made with ``settings``."""
+    try:
+        old = json.loads(settings_path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(
+            f"cannot resume {str(out_dir)!r}: it has no {SETTINGS_FILE} recording how its runs "
+            "were made (evaluations before it was written), so they may not match this one; "
+            "run into a new output directory") from None
+    except (OSError, ValueError) as err:
+        raise ParameterError(f"cannot resume {str(out_dir)!r}: its {SETTINGS_FILE} is "
+                             f"unreadable ({err})") from None
+    flat_old = {**{k: v for k, v in old.items() if k != "params"}, **old.get("params", {})}
+    flat_new = {**{k: v for k, v in settings.items() if k != "params"}, **settings["params"]}
+    diff = [f"{k} {flat_old.get(k)!r} then, {flat_new.get(k)!r} now"
+            for k in sorted(set(flat_old) | set(flat_new)) if flat_old.get(k) != flat_new.get(k)]
+    if diff:
+        more = f" (and {len(diff) - 3} more)" if len(diff) > 3 else ""
+        raise ParameterError(
+            f"cannot resume {str(out_dir)!r}: its runs were made with other settings: "
+            f"{'; '.join(diff[:3])}{more}; give the same options, or choose another output "
+            "directory")
+
+
 def code_version() -> str:
     """``git`` commit of the source tree and whether ``cabbage/`` has uncommitted changes."""
     import subprocess
@@ -995,7 +1053,7 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
 
 __all__ = [
     "CSV_COLUMNS", "PAPER_TABLE3", "STAGE_COLUMNS", "TOPOLOGIES", "EvaluationResult", "RunSpec",
-    "benchmark_specs", "check_scheduler_address", "code_version", "empty_row", "evaluate",
-    "parse_overrides", "plot_results", "prepare_out_dir", "read_csv", "run_one", "run_specs",
-    "summarize", "summary_markdown", "warm_up", "write_csv_atomic",
+    "SETTINGS_FILE", "benchmark_specs", "check_scheduler_address", "code_version", "empty_row",
+    "evaluate", "parse_overrides", "plot_results", "prepare_out_dir", "read_csv", "run_one",
+    "run_settings", "run_specs", "summarize", "summary_markdown", "warm_up", "write_csv_atomic",
 ]

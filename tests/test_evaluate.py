@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import json
 import math
 import os
+import shutil
 import stat
 
 import numpy as np
@@ -13,6 +15,7 @@ import pytest
 from cabbage.errors import ParameterError
 from cabbage.evaluate import (
     CSV_COLUMNS,
+    SETTINGS_FILE,
     TOPOLOGIES,
     RunSpec,
     benchmark_specs,
@@ -192,6 +195,7 @@ def test_resume_keeps_finished_runs(tmp_path, small_eval):
     out, _ = small_eval
     rows = read_csv(out / "results.csv")
     write_csv_atomic(tmp_path / "results.csv", rows[:3])  # as if interrupted after 3 runs
+    shutil.copy(out / SETTINGS_FILE, tmp_path / SETTINGS_FILE)
     result = evaluate(tmp_path, count=4, max_vertices=TARGET, in_process=True, resume=True,
                       progress=False, plots=False)
     got = read_csv(tmp_path / "results.csv")
@@ -199,6 +203,33 @@ def test_resume_keeps_finished_runs(tmp_path, small_eval):
     assert [r["worker"] for r in got[:3]] == [r["worker"] for r in rows[:3]]  # kept
     assert got[3]["vertices"] == rows[3]["vertices"]  # rerun, same result
     assert "1 run now, 3 kept" in result.summary_path.read_text()
+
+
+def test_resume_refuses_other_settings_other_runs_and_unrecorded_ones(tmp_path, small_eval):
+    # resuming with --set method=collision kept the shell runs and called them Cabbage-Collision;
+    # a smaller --count or another target dropped the earlier rows without a word
+    out, _ = small_eval
+    rows = read_csv(out / "results.csv")
+    write_csv_atomic(tmp_path / "results.csv", rows)
+    shutil.copy(out / SETTINGS_FILE, tmp_path / SETTINGS_FILE)
+    before = (tmp_path / "results.csv").read_bytes()
+    kw = dict(in_process=True, resume=True, progress=False, plots=False)
+    with pytest.raises(ParameterError, match="other settings: method 'shell' then, 'collision'"):
+        evaluate(tmp_path, count=4, max_vertices=TARGET, params={"method": "collision"}, **kw)
+    with pytest.raises(ParameterError, match="max_vertices"):
+        evaluate(tmp_path, count=4, max_vertices=TARGET + 100, **kw)
+    with pytest.raises(ParameterError, match="holds 2 runs this evaluation does not plan"):
+        evaluate(tmp_path, count=2, max_vertices=TARGET, **kw)
+    with pytest.raises(ParameterError, match="--resume"):  # and no silent overwrite either
+        evaluate(tmp_path, count=4, max_vertices=TARGET, in_process=True, progress=False,
+                 plots=False)
+    assert (tmp_path / "results.csv").read_bytes() == before
+    (tmp_path / SETTINGS_FILE).unlink()
+    with pytest.raises(ParameterError, match="no settings.json"):
+        evaluate(tmp_path, count=4, max_vertices=TARGET, **kw)
+    settings = json.loads((out / SETTINGS_FILE).read_text())
+    assert settings["max_vertices"] == TARGET and settings["params"]["method"] == "shell"
+    assert "seed" not in settings["params"]
 
 
 def test_csv_write_is_atomic_and_cleans_up(tmp_path):

@@ -45,7 +45,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="override a simulation parameter for every run (repeatable), e.g. "
                    "strict=true")
     p.add_argument("--resume", action="store_true",
-                   help="keep finished runs of an existing DIR/results.csv, run the rest")
+                   help="keep finished runs of an existing DIR/results.csv, run the rest (the same "
+                   "options as the runs kept, as DIR/settings.json records them; without "
+                   "--resume, a DIR that holds results is refused, not overwritten)")
     p.add_argument("--no-plots", action="store_true", help="do not write plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
