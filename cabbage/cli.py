@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from cabbage.errors import CabbageError, RepairableMeshError
 
@@ -59,8 +60,56 @@ def repair_hint(args: argparse.Namespace) -> str:
     return f"`cabbage prepare {path} --out {stem}-prepared.ply` repairs this"
 
 
+class _ClosedPipeSafe:
+    """A text stream whose reader may go away (output piped into ``head``): writes after that
+    go nowhere instead of raising, so a command still ends with its own exit status."""
+
+    def __init__(self, stream: Any) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._to_devnull()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._to_devnull()
+
+    def _to_devnull(self) -> None:
+        try:
+            fd = os.open(os.devnull, os.O_WRONLY)
+            try:
+                os.dup2(fd, self._stream.fileno())
+            finally:
+                os.close(fd)
+        except (OSError, ValueError):  # no file descriptor: nothing more to do
+            pass
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._stream, name)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; returns the exit status (0 ok, 2 refused input)."""
+    """Run the command line; returns the exit status (0 ok, 1 a run failed, 2 refused input,
+    130 interrupted)."""
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = (s if isinstance(s, _ClosedPipeSafe) else _ClosedPipeSafe(s)
+                              for s in streams)
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # (while the command was still being loaded)
+        print("cabbage: interrupted", file=sys.stderr)
+        return 130
+    finally:
+        sys.stdout, sys.stderr = streams
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
     if extra:  # a mistyped option: refused by the command's own parser, pointing to its help

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -88,6 +89,23 @@ def test_grow_subprocess_exit_status_and_no_traceback(tmp_path):
     assert r.returncode == 2
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert "allowed:" in r.stderr
+
+
+@pytest.mark.parametrize("closed", ["stdout", "both"])
+def test_a_failed_run_keeps_its_exit_status_when_its_reader_has_gone(tmp_path, closed):
+    # `cabbage grow ... | head` where the run stalls: the summary's print met a closed pipe and
+    # the command exited 0, as if it had succeeded
+    r, w = os.pipe()
+    os.close(r)  # the reader is gone before anything is written
+    proc = subprocess.run(
+        [sys.executable, "-m", "cabbage.cli", "grow", "--init", "disk", "--set", "k_split=4",
+         "--set", "dt=1e-5", "--max-vertices", "3000", "--out", str(tmp_path / "x.ply")],
+        stdout=w, stderr=w if closed == "both" else subprocess.PIPE, text=True, timeout=300)
+    os.close(w)
+    assert proc.returncode == 1  # stalled (SimulationError), as without the pipe
+    if closed == "stdout":
+        assert "growth stalled" in proc.stderr and "Traceback" not in proc.stderr
+    assert read_mesh(tmp_path / "x.ply").V.shape[0] > 100  # the last good state, written
 
 
 def test_grow_preset_sets_its_parameters_and_set_wins(tmp_path):
