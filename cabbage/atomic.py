@@ -4,7 +4,8 @@ one, never a part of it.
 The content goes to a temporary file beside the target, is flushed to disk, gets the target's
 permissions (those of the file it replaces, else what the process's umask gives a new file:
 ``rw-r--r--`` under the usual 022, not the owner-only mode of a temporary file) and is then
-moved over the target with :func:`os.replace`.
+moved over the target with :func:`os.replace`. A path that is a symbolic link writes the file
+it points to (the link stays a link).
 """
 
 from __future__ import annotations
@@ -35,7 +36,7 @@ def atomic_write(path: str | os.PathLike[str], fill: Callable[[BinaryIO], None])
         failed on the disk; any exception of ``fill`` propagates after the temporary file is
         removed.
     """
-    target = os.path.abspath(os.fspath(path))
+    target = os.path.realpath(os.fspath(path))  # through a symbolic link, to its file
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(target),
                                prefix="." + os.path.basename(target) + ".", suffix=".tmp")
     try:
@@ -61,7 +62,7 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
 def writable_problem(path: str | os.PathLike[str]) -> str | None:
     """Why :func:`atomic_write` could not write ``path``, or None: checked before a long run
     by creating (and removing) a temporary file where the real one will go."""
-    target = os.path.abspath(os.fspath(path))
+    target = os.path.realpath(os.fspath(path))
     folder = os.path.dirname(target)
     if os.path.isdir(target):
         return "it is a folder"

@@ -370,3 +370,23 @@ def test_a_sliver_at_the_origin_does_not_stop_a_32_bit_write(tmp_path):
     F[0, 0] = V.shape[0] - 1
     write_mesh(tmp_path / "s.stl", V, F)
     assert (tmp_path / "s.stl").exists()
+
+
+def test_writing_through_a_symbolic_link_writes_the_file_it_points_to(tmp_path):
+    # the link was replaced by a regular file and the file it pointed to kept its old content
+    from cabbage.atomic import atomic_write_text, writable_problem
+
+    (tmp_path / "data").mkdir()
+    real = tmp_path / "data" / "real.ply"
+    real.write_text("old")
+    link = tmp_path / "link.ply"
+    link.symlink_to(real)
+    V, F = make_shape("disk")
+    assert writable_problem(link) is None
+    write_mesh(link, V, F)
+    assert link.is_symlink() and read_mesh(real).V.shape == V.shape
+    dangling = tmp_path / "later.txt"
+    dangling.symlink_to(tmp_path / "data" / "new.txt")  # a link to a file not made yet
+    atomic_write_text(dangling, "made")
+    assert dangling.is_symlink() and (tmp_path / "data" / "new.txt").read_text() == "made"
+    assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["new.txt", "real.ply"]
