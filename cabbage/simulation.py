@@ -79,7 +79,8 @@ GUARD_STUCK_STEPS = 3
 
 @dataclass(frozen=True)
 class Snapshot:
-    """An immutable copy of the simulation state, in the input's units.
+    """An immutable copy of the simulation state, in the input's units (its arrays are
+    read-only; copy one to change it).
 
     Attributes
     ----------
@@ -101,6 +102,14 @@ class Snapshot:
     ids: np.ndarray
     boundary_edges: np.ndarray
     step: int
+
+    def __post_init__(self) -> None:
+        # read-only: a snapshot may be shared (the published one, by every reader until the
+        # next step), so a write into one must not change what the others see
+        for name in ("V", "F", "growth", "sources", "picked", "ids", "boundary_edges"):
+            a = getattr(self, name)
+            if isinstance(a, np.ndarray):
+                a.flags.writeable = False
 
     @property
     def n_vertices(self) -> int:

@@ -544,3 +544,16 @@ def test_run_takes_numpy_whole_numbers_and_params_take_numpy_scalars():
     assert sim.params == Params(seed=3, geodesic_refresh=5)
     sim.run(max_steps=np.int64(2))
     assert sim.step_count == 2
+
+
+def test_snapshot_arrays_are_read_only():
+    # a write into the published snapshot changed what every later reader (and grow's writer)
+    # saw until the next step
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    sim.step()
+    snap = sim.snapshot()
+    for name in ("V", "F", "growth", "sources", "picked", "ids", "boundary_edges"):
+        with pytest.raises(ValueError, match="read-only"):
+            getattr(snap, name)[0] = 1
+    assert sim.snapshot().V[0, 0] == snap.V[0, 0]
+    assert sim.checkpoint().snapshot().V.flags.writeable is False
