@@ -311,7 +311,12 @@ class Simulation:
         self, mesh: SurfaceMesh, params: Params | None = None, picked: Any = ()
     ) -> None:
         self.lock = threading.RLock()
+        if params is not None and not isinstance(params, Params):
+            raise ParameterError(
+                f"params must be a Params, e.g. Params(dt=0.01) or Params(**values), got "
+                f"{type(params).__name__} {params!r}"[:300])
         self._params = (params or Params()).validate()
+        picked = _vertex_ids(picked)
         m = mesh.copy()
         m.compact()
         self._initial_arrays = (m.V[: m.nv].copy(), m.F[: m.nf].copy())
@@ -397,8 +402,7 @@ class Simulation:
         with a one-line :class:`MeshError`; several pieces are allowed here.  False skips it
         for arrays already checked.
         """
-        V = np.asarray(V, dtype=np.float64)
-        F = np.asarray(F, dtype=np.int64)
+        V, F = _input_arrays(V, F)
         used = np.zeros(V.shape[0] if V.ndim == 2 else 0, dtype=bool)
         if F.ndim == 2 and F.size and F.min() >= 0 and F.max() < used.size:
             used[F.ravel()] = True
@@ -1226,6 +1230,45 @@ class Simulation:
 
         m = self.mesh
         return int(self_intersecting_faces(m.V[: m.nv], m.F[: m.nf]).sum())
+
+
+def _input_arrays(V: Any, F: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``V`` as float64 and ``F`` as int64 arrays, or a one-line MeshError: F must hold whole
+    vertex indices (a float array of them is fine, 0.7 is not truncated to 0)."""
+    try:
+        V = np.asarray(V, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise MeshError("V must be an (n, 3) array of numbers (vertex positions), got "
+                        f"{type(V).__name__} {str(V)[:60]}") from None
+    try:
+        Fa = np.asarray(F)
+        if Fa.dtype.kind not in "iuf" or (Fa.dtype.kind == "f" and not (
+                np.isfinite(Fa).all() and (Fa == np.round(Fa)).all())):
+            raise ValueError
+    except (TypeError, ValueError):
+        raise MeshError("F must be an (m, 3) array of whole vertex indices (rows of V), got "
+                        f"{str(np.asarray(F, dtype=object).ravel()[:6])[:60]}") from None
+    return V, Fa.astype(np.int64)
+
+
+def _vertex_ids(picked: Any) -> list[int]:
+    """``picked`` as a list of persistent vertex ids, or a one-line ParameterError."""
+    if isinstance(picked, np.ndarray):
+        values = list(picked.ravel())
+    elif isinstance(picked, (str, bytes)):
+        values = [picked]
+    else:
+        try:
+            values = list(picked)  # any iterable: a list, a set, a generator
+        except TypeError:
+            values = [picked]
+    out = []
+    for v in values:
+        if isinstance(v, (bool, np.bool_)) or not isinstance(
+                v, (int, np.integer, float, np.floating)) or int(v) != v:
+            raise ParameterError(f"picked must be vertex ids (whole numbers), got {v!r}")
+        out.append(int(v))
+    return out
 
 
 def _whole(name: str, value: Any, low: int) -> int | None:

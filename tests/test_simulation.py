@@ -557,3 +557,21 @@ def test_snapshot_arrays_are_read_only():
             getattr(snap, name)[0] = 1
     assert sim.snapshot().V[0, 0] == snap.V[0, 0]
     assert sim.checkpoint().snapshot().V.flags.writeable is False
+
+
+def test_from_arrays_refuses_bad_arrays_picks_and_params_in_one_line():
+    # fractional face indices were truncated (F + 0.7 accepted as F); strings, a dict of
+    # parameters and a pick that is no id raised raw numpy or attribute errors
+    V, F = make_shape("disk")
+    with pytest.raises(MeshError, match="whole vertex indices"):
+        Simulation.from_arrays(V, F + 0.7)
+    with pytest.raises(MeshError, match="array of numbers"):
+        Simulation.from_arrays([["a", "b", "c"]] * len(V), F)
+    with pytest.raises(ParameterError, match="picked must be vertex ids"):
+        Simulation.from_arrays(V, F, picked=["a"])
+    with pytest.raises(ParameterError, match="params must be a Params"):
+        Simulation.from_arrays(V, F, params={"dt": 0.01})
+    # whole numbers in any container or dtype are fine
+    sim = Simulation.from_arrays(V, F.astype(float), picked=np.array([1, 2]))
+    assert sim.picked_ids == {1, 2}
+    assert Simulation.from_arrays(V, F, picked={3}).picked_ids == {3}
