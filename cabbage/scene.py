@@ -142,6 +142,15 @@ class Scene:
                 f"mesh_vertices with mesh_faces (a mesh written into the scene){top}"
             )
         scene = cls(base_dir=base_dir)
+        starts = [k for k in ("shape", "mesh", "mesh_vertices") if k in head]
+        if len(starts) > 1:  # it silently took the mesh
+            raise ParameterError(
+                f"[scene] gives both {starts[0]} and {starts[1]}: a scene starts from one "
+                "shape or one mesh; keep one of them")
+        shape_only = [k for k in ("shape_seed", "vertices") if k in head]
+        if shape_only and starts and starts[0] != "shape":
+            raise ParameterError(
+                f"[scene] {shape_only[0]} applies to a built-in shape, not to a mesh; drop it")
         if "mesh_vertices" in head or "mesh_faces" in head:
             try:
                 V = np.asarray(head["mesh_vertices"], dtype=float)

@@ -93,3 +93,13 @@ def test_a_scene_key_written_under_params_is_pointed_to_scene():
     with pytest.raises(ParameterError, match="'max_vertices' is in \\[params\\], which holds "
                                              "only parameters: it belongs in \\[scene\\]$"):
         Scene.from_toml(text)
+
+
+@pytest.mark.parametrize("head, words", [
+    ('shape = "disk"\nmesh = "x.ply"', "both shape and mesh"),
+    ('mesh = "x.ply"\nvertices = 500', "vertices applies to a built-in shape"),
+])
+def test_a_scene_with_two_starts_is_refused(head, words):
+    # shape and mesh together silently grew the mesh
+    with pytest.raises(ParameterError, match=words):
+        Scene.from_toml(f"[scene]\n{head}\n")
