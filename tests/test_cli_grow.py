@@ -75,7 +75,9 @@ def test_grow_unknown_shape_and_bad_output(tmp_path, capsys):
     assert main(["grow", "--init", "cube", "--out", str(tmp_path / "x.ply")]) == 2
     assert "allowed shapes" in capsys.readouterr().err
     assert main(["grow", "--init", "disk", "--out", str(tmp_path / "x.xyz")]) == 2
-    assert "allowed: .ply, .obj, .glb" in capsys.readouterr().err
+    assert "allowed: .obj, .ply, .glb, .off, .stl" in capsys.readouterr().err
+    assert main(["grow", "--init", "disk", "--out", str(tmp_path)]) == 2
+    assert "it is a folder" in capsys.readouterr().err
     assert main(["grow", "--mesh", str(tmp_path / "none.obj"), "--out",
                  str(tmp_path / "x.ply")]) == 2
 
@@ -367,3 +369,32 @@ def test_a_32_bit_output_that_cannot_hold_the_start_is_refused_before_growing(tm
     assert not out.exists()
     assert main(["grow", "--mesh", str(start), "--out", str(tmp_path / "grown.ply"),
                  "--max-vertices", "2000", "--quiet"]) == 0
+
+
+def test_a_result_that_cannot_be_written_is_saved_in_the_temporary_folder(tmp_path, monkeypatch,
+                                                                        capsys):
+    # a disk that filled up during the run: the grown mesh was lost with a one-word message
+    import tempfile
+
+    import cabbage.commands.grow as grow
+    from cabbage.errors import MeshError
+
+    real = grow.write_result
+    out = tmp_path / "full" / "leaf.ply"
+    out.parent.mkdir()
+
+    def full_disk(sim, path):
+        if path == out:
+            raise MeshError("cannot write 'leaf.ply': No space left on device")
+        real(sim, path)
+
+    monkeypatch.setattr(grow, "write_result", full_disk)
+    spare = tmp_path / "spare"
+    spare.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(spare))
+    status = main(["grow", "--init", "disk", "--max-vertices", "800", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert status == 1 and f"cannot write {out}: No space left on device" in err
+    kept = list(spare.glob("cabbage-grown-*.ply"))
+    assert len(kept) == 1 and str(kept[0]) in err
+    assert read_mesh(kept[0]).V.shape[0] >= 800

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 
 from cabbage.atomic import writable_problem
-from cabbage.errors import ParameterError, SimulationError
+from cabbage.errors import MeshError, ParameterError, SimulationError
 from cabbage.params import Params, coerce, preset
 
 #: keys ``--set`` documents first (any Params field is accepted)
@@ -46,7 +46,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--max-vertices", type=int, default=None,
                    help="stop at this many vertices (default 3000 unless --max-steps is given)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many steps")
-    p.add_argument("--out", required=True, metavar="FILE", help="output mesh (.ply .obj .glb)")
+    p.add_argument("--out", required=True, metavar="FILE",
+                   help="output mesh (.ply keeps growth factors and sources, .glb colours them; "
+                        ".obj .off .stl: the surface only)")
     p.add_argument("--save-scene", metavar="FILE.toml", default=None,
                    help="also write the scene that reproduces the result")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
@@ -71,8 +73,14 @@ def parse_sets(items: list[str]) -> dict[str, object]:
 
 def _check_out(path: str) -> Path:
     out = Path(path)
-    if out.suffix.lower() not in (".ply", ".obj", ".glb"):
-        raise ParameterError(f"--out '{path}': unsupported format; allowed: .ply, .obj, .glb")
+    if out.is_dir():
+        raise ParameterError(f"--out '{path}': it is a folder; give a file in it, e.g. "
+                             f"{out / 'grown.ply'}")
+    from cabbage.mesh.io import WRITE_FORMATS
+
+    if out.suffix.lower() not in WRITE_FORMATS:
+        raise ParameterError(f"--out '{path}': unsupported format; allowed: "
+                             f"{', '.join(WRITE_FORMATS)}")
     problem = writable_problem(out)
     if problem is not None:
         raise ParameterError(f"--out '{path}': {problem}")
@@ -190,8 +198,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"cabbage grow: note: {note}", file=sys.stderr)
     if not args.quiet and max_vertices is not None and \
             FIRST_REFINEMENT * sim.n_vertices > max_vertices:
-        print(f"cabbage grow: note: the first steps refine a start about sevenfold, so "
-              f"{sim.n_vertices:,} vertices may end above --max-vertices "
+        print(f"cabbage grow: note: the first steps refine a start about sevenfold, so a "
+              f"start of {sim.n_vertices:,} vertices may end above --max-vertices "
               f"{max_vertices:,} (the run stops after the step that reaches it)",
               file=sys.stderr)
     bar = None
@@ -236,6 +244,9 @@ def run(args: argparse.Namespace) -> int:
         write_result(sim, fallback)
         print(f"cabbage grow: {err}; wrote {fallback} instead", file=sys.stderr)
         out, status = fallback, max(status, 1)
+    except MeshError as err:
+        # the disk filled up or the folder went away during the run: do not lose the growth
+        return _write_elsewhere(sim, out, err, message)
     if args.save_scene:
         save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:
@@ -243,6 +254,27 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(summary(sim, seconds, out))
     return status
+
+
+def _write_elsewhere(sim, out: Path, err: Exception, message: str) -> int:
+    """After the grown mesh could not be written to ``out``: write it to the temporary folder
+    (often another file system) and say where, or that it is lost; exit status 1."""
+    import tempfile
+
+    why = str(err).split(": ", 1)[-1]
+    state = f"{sim.n_vertices:,} vertices, step {sim.step_count}"
+    if message:
+        print(f"cabbage grow: {message}", file=sys.stderr)
+    spare = Path(tempfile.gettempdir()) / f"cabbage-grown-{os.getpid()}{out.suffix or '.ply'}"
+    try:
+        write_result(sim, spare)
+    except (MeshError, OSError):
+        print(f"cabbage grow: error: cannot write {out}: {why}; the grown mesh ({state}) could "
+              f"not be saved in {spare.parent} either and is lost", file=sys.stderr)
+        return 1
+    print(f"cabbage grow: error: cannot write {out}: {why}; wrote the grown mesh ({state}) "
+          f"to {spare} instead", file=sys.stderr)
+    return 1
 
 
 def save_scene(sim, path: str, max_vertices: int | None, max_steps: int | None) -> None:
