@@ -179,10 +179,17 @@ def run(args: argparse.Namespace) -> int:
                              "overwrite: write the grown mesh to another file")
     _check_precision(sim, out, args.out)
     if max_vertices is not None and sim.n_vertices >= max_vertices:
+        if getattr(args, "mesh", None):
+            coarser = (f"coarsen the mesh first (cabbage prepare {args.mesh} --vertices 300 "
+                       "--out coarse.ply; growth starts from about 100-300)")
+        elif getattr(args, "scene", None):
+            coarser = ("start the scene from fewer vertices ([scene] vertices, or its mesh "
+                       "coarsened with cabbage prepare; growth starts from about 100-300)")
+        else:
+            coarser = "start from fewer --vertices (growth starts from about 100-300)"
         raise ParameterError(
             f"the initial surface already has {sim.n_vertices:,} vertices, at or above "
-            f"--max-vertices {max_vertices:,}: raise --max-vertices, or coarsen the mesh first "
-            "(cabbage prepare IN --vertices 300 --out OUT; growth starts from about 100-300)")
+            f"--max-vertices {max_vertices:,}: raise --max-vertices, or {coarser}")
     why = sim.nothing_grows()
     if why is not None:
         if sim.picked_ids:  # the message says how to grow from them
