@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from cabbage.errors import ParameterError
 
@@ -77,13 +78,22 @@ def run(args: argparse.Namespace) -> int:
     topologies = TOPOLOGIES
     if args.topologies is not None:
         topologies = tuple(t.strip() for t in args.topologies.split(",") if t.strip())
-    result = evaluate(
-        args.out, count=args.count, max_vertices=args.max_vertices, jobs=args.jobs,
-        scheduler=args.scheduler, seed0=args.seed0, max_steps=args.max_steps,
-        monitor_interval=args.monitor_interval, params=overrides, topologies=topologies,
-        in_process=args.in_process,
-        resume=args.resume, progress=not args.quiet, plots=not args.no_plots,
-    )
+    try:
+        result = evaluate(
+            args.out, count=args.count, max_vertices=args.max_vertices, jobs=args.jobs,
+            scheduler=args.scheduler, seed0=args.seed0, max_steps=args.max_steps,
+            monitor_interval=args.monitor_interval, params=overrides, topologies=topologies,
+            in_process=args.in_process, resume=args.resume,
+            progress=not args.quiet and sys.stderr.isatty(), plots=not args.no_plots,
+        )
+    except KeyboardInterrupt:
+        from cabbage.evaluate import read_csv
+
+        csv_path = Path(args.out) / "results.csv"
+        kept = len(read_csv(csv_path)) if csv_path.exists() else 0
+        print(f"cabbage evaluate: interrupted; {kept} finished runs are in {csv_path}: the "
+              "same command with --resume runs the others", file=sys.stderr)
+        return 130
     if not args.quiet:
         s = result.summary
         print(

@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         args.out, knobs=knobs, meshes_per_topology=args.meshes_per_topology,
         max_vertices=args.max_vertices, seed0=args.seed0, jobs=args.jobs,
         scheduler=args.scheduler, in_process=args.in_process, geodesics=not args.no_geodesics,
-        progress=not args.quiet, plots=not args.no_plots,
+        progress=not args.quiet and sys.stderr.isatty(), plots=not args.no_plots,
         presets=tuple(x.strip() for x in args.presets.split(",") if x.strip()),
         params=base,
     )
