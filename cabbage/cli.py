@@ -106,6 +106,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("cabbage: interrupted", file=sys.stderr)
         return 130
     finally:
+        # flush through the guards: what a pipe still buffers would otherwise meet the closed
+        # pipe at the interpreter's exit (status 120 and an "Exception ignored" message)
+        for guarded in (sys.stdout, sys.stderr):
+            if isinstance(guarded, _ClosedPipeSafe):
+                guarded.flush()
         sys.stdout, sys.stderr = streams
 
 

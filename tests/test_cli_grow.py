@@ -99,15 +99,31 @@ def test_a_failed_run_keeps_its_exit_status_when_its_reader_has_gone(tmp_path, c
     # the command exited 0, as if it had succeeded
     r, w = os.pipe()
     os.close(r)  # the reader is gone before anything is written
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}  # as in a shell
     proc = subprocess.run(
         [sys.executable, "-m", "cabbage.cli", "grow", "--init", "disk", "--set", "k_split=4",
          "--set", "dt=1e-5", "--max-vertices", "3000", "--out", str(tmp_path / "x.ply")],
-        stdout=w, stderr=w if closed == "both" else subprocess.PIPE, text=True, timeout=300)
+        stdout=w, stderr=w if closed == "both" else subprocess.PIPE, text=True, timeout=300,
+        env=env)
     os.close(w)
     assert proc.returncode == 1  # stalled (SimulationError), as without the pipe
     if closed == "stdout":
         assert "growth stalled" in proc.stderr and "Traceback" not in proc.stderr
     assert read_mesh(tmp_path / "x.ply").V.shape[0] > 100  # the last good state, written
+    if closed == "stdout":
+        assert "Exception ignored" not in proc.stderr
+
+
+def test_a_successful_command_piped_into_a_closed_reader_exits_0(tmp_path):
+    V, F = make_shape("disk")
+    write_mesh(tmp_path / "d.ply", V, F)
+    r, w = os.pipe()
+    os.close(r)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    proc = subprocess.run([sys.executable, "-m", "cabbage.cli", "check", str(tmp_path / "d.ply")],
+                          stdout=w, stderr=subprocess.PIPE, text=True, timeout=120, env=env)
+    os.close(w)
+    assert proc.returncode == 0 and proc.stderr == ""  # it exited 120 with a traceback note
 
 
 def test_grow_preset_sets_its_parameters_and_set_wins(tmp_path):
