@@ -17,7 +17,9 @@ interior point.  Otherwise every pair of the fan's faces is tested exactly.
 **(B) Vertex-disjoint faces with an edge between them**: ``f`` at ``a``, ``g`` at ``b``, ``(a, b)``
 an edge, ``b`` not in ``f``, ``a`` not in ``g``.  Take the plane ``P`` through the apexes ``c, d``
 of the edge's faces (for a boundary edge: through ``c`` and the midpoint of ``ab``) whose
-normal is the part of ``b - a`` perpendicular to the line ``cd``.  If ``a`` lies strictly on one
+normal is the part of ``b - a`` perpendicular to the line ``cd`` (sides are decided by the
+orientation determinant of the exact plane through ``c``, ``d`` and a third point, so both
+apexes lie on it exactly whatever the rounding).  If ``a`` lies strictly on one
 side, ``b`` strictly on the other, and every other ring vertex of ``a`` (of ``b``) strictly on
 ``a``'s (``b``'s) side, ``f`` and ``g`` lie in opposite closed half-spaces, and a common interior
 point would lie on ``P``: impossible, since it is a strictly positive combination of its face's
@@ -282,9 +284,9 @@ def _fan_ok(V, v, ring, base, k, closed):  # pragma: no cover - compiled
 def _half_ok(V, v, w, c, d, ring, lo, hi):  # pragma: no cover - compiled
     # Class B, the half of edge (v, w) at v: apexes c, d (d = -1 on the boundary), ring of v in
     # ring[lo:hi].  The plane P holds the line through the apexes (on the boundary: through c
-    # and the midpoint of the edge) and has the normal G, the part of the edge's direction
-    # perpendicular to that line; no square root or division.  It is computed from the edge's
-    # vertices in a canonical order, so that the half at w uses bitwise the same one.
+    # and the midpoint of the edge) and is perpendicular to the plane of the line and the
+    # edge; no square root or division.  It is computed from the edge's vertices in a
+    # canonical order, so that the half at w uses bitwise the same one.
     a = min(v, w)
     b = max(v, w)
     if d >= 0:
@@ -306,14 +308,25 @@ def _half_ok(V, v, w, c, d, ring, lo, hi):  # pragma: no cover - compiled
     ux = V[b, 0] - V[a, 0]
     uy = V[b, 1] - V[a, 1]
     uz = V[b, 2] - V[a, 2]
-    ll = lx * lx + ly * ly + lz * lz
-    lu = lx * ux + ly * uy + lz * uz
-    # G = u |l|^2 - l (l . u); side(x) = G . (x - c), its margin scales with |G| |x - c|
-    gx = ux * ll - lx * lu
-    gy = uy * ll - ly * lu
-    gz = uz * ll - lz * lu
-    g2 = gx * gx + gy * gy + gz * gz
-    if not g2 > 0.0:
+    # P is the plane through three points: the apexes (on the boundary: c and the edge's
+    # midpoint) and r = c + u x l, a point off their line.  A side is the sign of the
+    # orientation determinant (x - c) . ((q - c) x (r - c)), evaluated in floating point and
+    # trusted only beyond a margin far above its rounding error, so it is the sign for the
+    # exact plane through those points, on which both apexes lie exactly whatever the
+    # rounding.  Its normal is about u |l|^2 - l (l . u): the part of the edge's direction
+    # perpendicular to the line.
+    mx = uy * lz - uz * ly
+    my = uz * lx - ux * lz
+    mz = ux * ly - uy * lx
+    ex = (cx + mx) - cx
+    ey = (cy + my) - cy
+    ez = (cz + mz) - cz
+    gx = ly * ez - lz * ey
+    gy = lz * ex - lx * ez
+    gz = lx * ey - ly * ex
+    # side(x) = G . (x - c) with G = l x e; margin scale |x - c| |l| |e|
+    g2 = (lx * lx + ly * ly + lz * lz) * (ex * ex + ey * ey + ez * ez)
+    if not (g2 > 0.0 and gx * gx + gy * gy + gz * gz > 0.0):
         return False
     dx = V[v, 0] - cx
     dy = V[v, 1] - cy
