@@ -172,6 +172,12 @@ class Params:
             value = getattr(self, f.name)
             if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0:
                 object.__setattr__(self, f.name, value.item())
+            elif f.name.endswith(("_direction", "_axis", "_center")) and not isinstance(
+                    value, (str, bytes)):
+                try:  # a vector given as an array or with numpy entries: a tuple of floats
+                    object.__setattr__(self, f.name, tuple(float(x) for x in value))
+                except (TypeError, ValueError):
+                    pass  # (validate names what is wrong)
         self.validate()
 
     @classmethod

@@ -108,8 +108,10 @@ class Snapshot:
         # next step), so a write into one must not change what the others see
         for name in ("V", "F", "growth", "sources", "picked", "ids", "boundary_edges"):
             a = getattr(self, name)
-            if isinstance(a, np.ndarray):
-                a.flags.writeable = False
+            if isinstance(a, np.ndarray) and a.flags.writeable:
+                view = a.view()  # (the caller's own array stays writeable)
+                view.flags.writeable = False
+                object.__setattr__(self, name, view)
 
     @property
     def n_vertices(self) -> int:
@@ -1243,7 +1245,8 @@ def _input_arrays(V: Any, F: Any) -> tuple[np.ndarray, np.ndarray]:
     try:
         Fa = np.asarray(F)
         if Fa.dtype.kind not in "iuf" or (Fa.dtype.kind == "f" and not (
-                np.isfinite(Fa).all() and (Fa == np.round(Fa)).all())):
+                np.isfinite(Fa).all() and (Fa == np.round(Fa)).all()
+                and (np.abs(Fa) < 2.0**62).all())):
             raise ValueError
     except (TypeError, ValueError):
         raise MeshError("F must be an (m, 3) array of whole vertex indices (rows of V), got "
@@ -1265,7 +1268,8 @@ def _vertex_ids(picked: Any) -> list[int]:
     out = []
     for v in values:
         if isinstance(v, (bool, np.bool_)) or not isinstance(
-                v, (int, np.integer, float, np.floating)) or int(v) != v:
+                v, (int, np.integer, float, np.floating)) or not (
+                isinstance(v, (int, np.integer)) or (math.isfinite(v) and int(v) == v)):
             raise ParameterError(f"picked must be vertex ids (whole numbers), got {v!r}")
         out.append(int(v))
     return out
@@ -1278,7 +1282,11 @@ def _whole(name: str, value: Any, low: int) -> int | None:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
                                                                         np.floating)):
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value!r}")
-    if not math.isfinite(value) or int(value) != value or value < low:
+    if isinstance(value, (int, np.integer)):
+        whole = True
+    else:
+        whole = math.isfinite(value) and int(value) == value
+    if not whole or value < low:
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value}")
     return int(value)
 

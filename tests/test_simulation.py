@@ -575,3 +575,23 @@ def test_from_arrays_refuses_bad_arrays_picks_and_params_in_one_line():
     sim = Simulation.from_arrays(V, F.astype(float), picked=np.array([1, 2]))
     assert sim.picked_ids == {1, 2}
     assert Simulation.from_arrays(V, F, picked={3}).picked_ids == {3}
+
+
+def test_bad_picks_vectors_and_a_caller_s_arrays_in_a_snapshot():
+    # a NaN pick escaped as a raw ValueError; a vector parameter given as an array stayed an
+    # array (Params == and scene writing failed); a Snapshot made the caller's arrays read-only
+    from cabbage.simulation import Snapshot
+
+    V, F = make_shape("disk")
+    for bad in (float("nan"), float("inf"), 2.5):
+        with pytest.raises(ParameterError, match="picked must be vertex ids"):
+            Simulation.from_arrays(V, F, picked=[bad])
+    p = Params(torque_center=np.array([1.0, 0.0, 0.0]), gravity_direction=[np.float64(0), 0, -1])
+    assert p == Params(torque_center=(1.0, 0.0, 0.0)) and type(p.torque_center) is tuple
+    assert "torque_center" in Scene(params=p).to_toml()
+    V2 = V.copy()
+    snap = Snapshot(V2, F, np.zeros(len(V)), np.zeros(len(V), bool), np.zeros(len(V), bool),
+                    np.arange(len(V)), np.zeros((0, 2), np.int64), 0)
+    V2 += 1.0  # still the caller's to change
+    with pytest.raises(ValueError, match="read-only"):
+        snap.V[0, 0] = 0.0
