@@ -225,14 +225,21 @@ def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
 
 
 def test_a_start_already_at_max_vertices_is_refused_with_what_to_do(tmp_path, capsys):
-    V, F = make_shape("disk")
-    src = tmp_path / "start.ply"
+    V, F = make_shape("disk", vertices=1000)
+    src = tmp_path / "my start.ply"
     write_mesh(src, V, F)
     out = tmp_path / "g.ply"
     assert main(["grow", "--mesh", str(src), "--max-vertices", str(V.shape[0]),
                  "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "already has" in err and "cabbage prepare" in err and not out.exists()
+    assert "already has" in err and f"cabbage prepare '{src}' --vertices 300" in err
+    assert not out.exists()
+    # a start already coarse: coarsening to 300 vertices would not help, raising the limit does
+    V, F = make_shape("disk")
+    write_mesh(src, V, F)
+    assert main(["grow", "--mesh", str(src), "--max-vertices", "50", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "raise --max-vertices" in err and "prepare" not in err
 
 
 def test_outputs_that_cannot_be_written_are_refused_before_the_work(tmp_path, capsys):

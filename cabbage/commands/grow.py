@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -179,9 +180,11 @@ def run(args: argparse.Namespace) -> int:
                              "overwrite: write the grown mesh to another file")
     _check_precision(sim, out, args.out)
     if max_vertices is not None and sim.n_vertices >= max_vertices:
-        if getattr(args, "mesh", None):
-            coarser = (f"coarsen the mesh first (cabbage prepare {args.mesh} --vertices 300 "
-                       "--out coarse.ply; growth starts from about 100-300)")
+        if sim.n_vertices <= 300:
+            coarser = "start from a smaller mesh"  # (raising the limit is the answer)
+        elif getattr(args, "mesh", None):
+            coarser = (f"coarsen the mesh first (cabbage prepare {shlex.quote(args.mesh)} "
+                       "--vertices 300 --out coarse.ply; growth starts from about 100-300)")
         elif getattr(args, "scene", None):
             coarser = ("start the scene from fewer vertices ([scene] vertices, or its mesh "
                        "coarsened with cabbage prepare; growth starts from about 100-300)")
@@ -242,18 +245,20 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
     seconds = time.perf_counter() - start
     try:
-        write_result(sim, out)
-    except SinglePrecisionError as err:
-        # the grown mesh needs more precision than the start did: keep it as a .ply
-        fallback = out.with_suffix(".ply")
-        if fallback.exists():
-            fallback = out.with_name(out.stem + ".grown.ply")
-        write_result(sim, fallback)
-        print(f"cabbage grow: {err}; wrote {fallback} instead", file=sys.stderr)
-        out, status = fallback, max(status, 1)
+        try:
+            write_result(sim, out)
+        except SinglePrecisionError as err:
+            # the grown mesh needs more precision than the start did: keep it as a .ply
+            fallback = out.with_suffix(".ply")
+            if fallback.exists():
+                fallback = out.with_name(out.stem + ".grown.ply")
+            out = fallback
+            write_result(sim, fallback)
+            print(f"cabbage grow: {err}; wrote {fallback} instead", file=sys.stderr)
+            status = max(status, 1)
     except MeshError as err:
         # the disk filled up or the folder went away during the run: do not lose the growth
-        return _write_elsewhere(sim, out, err, message)
+        return _write_elsewhere(sim, out, err, message, status)
     if args.save_scene:
         save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:
@@ -263,25 +268,26 @@ def run(args: argparse.Namespace) -> int:
     return status
 
 
-def _write_elsewhere(sim, out: Path, err: Exception, message: str) -> int:
-    """After the grown mesh could not be written to ``out``: write it to the temporary folder
-    (often another file system) and say where, or that it is lost; exit status 1."""
+def _write_elsewhere(sim, out: Path, err: Exception, message: str, status: int) -> int:
+    """After the grown mesh could not be written to ``out``: write it as a .ply to the temporary
+    folder (often another file system) and say where, or that it is lost; exit status 1 (or
+    the run's own, 130 after an interrupt)."""
     import tempfile
 
     why = str(err).split(": ", 1)[-1]
     state = f"{sim.n_vertices:,} vertices, step {sim.step_count}"
     if message:
         print(f"cabbage grow: {message}", file=sys.stderr)
-    spare = Path(tempfile.gettempdir()) / f"cabbage-grown-{os.getpid()}{out.suffix or '.ply'}"
+    spare = Path(tempfile.gettempdir()) / f"cabbage-grown-{os.getpid()}.ply"  # (full precision)
     try:
         write_result(sim, spare)
     except (MeshError, OSError):
         print(f"cabbage grow: error: cannot write {out}: {why}; the grown mesh ({state}) could "
               f"not be saved in {spare.parent} either and is lost", file=sys.stderr)
-        return 1
+        return max(status, 1)
     print(f"cabbage grow: error: cannot write {out}: {why}; wrote the grown mesh ({state}) "
           f"to {spare} instead", file=sys.stderr)
-    return 1
+    return max(status, 1)
 
 
 def save_scene(sim, path: str, max_vertices: int | None, max_steps: int | None) -> None:
