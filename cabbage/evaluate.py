@@ -277,8 +277,8 @@ def run_one(spec: RunSpec, observer: Any = None) -> dict[str, Any]:
     t0 = time.perf_counter()
     try:
         if row["failed"]:
-            # the state the simulation rolled back to; after a strict-mode failure the last
-            # published snapshot is the rejected state, so read the mesh itself
+            # the state the simulation rolled back to (the mesh itself: the snapshot and the
+            # mesh agree after any failure, read here as before)
             mesh = sim.mesh
             Vf, Ff = mesh.V[: mesh.nv] * sim.L0, mesh.F[: mesh.nf]
         else:

@@ -90,9 +90,13 @@ def run(args: argparse.Namespace) -> int:
         from cabbage.evaluate import read_csv
 
         csv_path = Path(args.out) / "results.csv"
-        kept = len(read_csv(csv_path)) if csv_path.exists() else 0
-        print(f"cabbage evaluate: interrupted; {kept} finished runs are in {csv_path}: the "
-              "same command with --resume runs the others", file=sys.stderr)
+        kept = [r for r in read_csv(csv_path) if not r.get("failed")] if csv_path.exists() \
+            else []
+        if kept:
+            print(f"cabbage evaluate: interrupted; {len(kept)} finished runs are in {csv_path}: "
+                  "the same command with --resume runs the others", file=sys.stderr)
+        else:
+            print("cabbage evaluate: interrupted before any run finished", file=sys.stderr)
         return 130
     if not args.quiet:
         s = result.summary
