@@ -807,12 +807,15 @@ class Controller:
             self._message("error", f"reset refused: {err}")
             return False
         old_picks = self.sim.picked_ids
+        # an uploaded start took a remesh to make: keep it, unless the new run starts from it
+        old_mesh = self.scene.mesh_data
+        remade = old_mesh is None or scene.mesh_data is old_mesh
         self.sim = sim
         self.scene = scene
         self._growth = StallWatch(sim.n_vertices, sim.step_count)
         self.label = label
         self._view = None
-        if not old_picks:  # an ungrown start replaced: no branch "steps 0–0" left behind
+        if not old_picks and remade:  # an ungrown start replaced: no "steps 0–0" left behind
             self.history.discard_ungrown(self.branch)
         self.branch = self.history.new_run(label)
         self.history.show(None)

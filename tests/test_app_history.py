@@ -134,6 +134,7 @@ def test_over_budget_with_only_protected_states_drops_other_branches_first():
 
 from cabbage.app.controller import Controller  # noqa: E402
 
+from cabbage.mesh.shapes import make_shape  # noqa: E402
 from cabbage.params import Params  # noqa: E402
 from cabbage.scene import Scene  # noqa: E402
 
@@ -218,6 +219,18 @@ def test_resets_before_any_growth_leave_no_empty_runs_behind():
     c.advance()
     assert {grown, picked, c.branch} == set(c.history.branches)
     assert len({grown, picked, c.branch}) == 3
+    # an uploaded start (remeshed, slow to make again) stays when another start replaces it
+    V, F = make_shape("annulus")
+    c.reset(Scene(shape=None, mesh_data=(V, F)), label="upload.ply")
+    c.advance()
+    upload = c.branch
+    c.reset()  # the same upload again: the ungrown one is replaced
+    c.advance()
+    assert upload not in c.history.branches
+    upload = c.branch
+    c.reset(Scene(shape="disk"), label="disk")
+    c.advance()
+    assert upload in c.history.branches
 
 
 def test_scene_of_a_shown_state_reproduces_it_with_the_changes_along_its_branch():
