@@ -390,3 +390,14 @@ def test_writing_through_a_symbolic_link_writes_the_file_it_points_to(tmp_path):
     atomic_write_text(dangling, "made")
     assert dangling.is_symlink() and (tmp_path / "data" / "new.txt").read_text() == "made"
     assert sorted(p.name for p in (tmp_path / "data").iterdir()) == ["new.txt", "real.ply"]
+
+
+def test_a_ply_names_the_cabbage_version_that_wrote_it(tmp_path):
+    # a dataset's files said "written by cabbage", with no version to tell runs apart by
+    import cabbage
+
+    V, F = make_shape("disk")
+    write_mesh(tmp_path / "x.ply", V, F)
+    head = (tmp_path / "x.ply").read_bytes().split(b"end_header")[0].decode()
+    assert f"comment written by cabbage {cabbage.__version__}\n" in head
+    assert read_mesh(tmp_path / "x.ply").V.shape == V.shape

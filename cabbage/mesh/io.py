@@ -580,10 +580,12 @@ def _write_off(fh: BinaryIO, V, F, growth, sources) -> None:
 
 def _write_ply(fh: BinaryIO, V, F, growth, sources, shell_thickness=None) -> None:
     fields = [("x", "<f8"), ("y", "<f8"), ("z", "<f8")]
+    from cabbage import __version__
+
     header = [
         "ply",
         "format binary_little_endian 1.0",
-        "comment written by cabbage",
+        f"comment written by cabbage {__version__}",
     ]
     if shell_thickness is not None:
         header.append(f"comment shell_thickness {float(shell_thickness)!r}")
