@@ -807,8 +807,8 @@ class Simulation:
             except BaseException as exc:
                 # a failed step, Ctrl-C or an unexpected error in the middle of the step: the
                 # simulation must not stay half-stepped (a step count ahead of its mesh, a mesh
-                # mid-remesh, a snapshot of a step it no longer has); restoring a state
-                # restored already changes nothing
+                # mid-remesh, a snapshot of a step it no longer has).  The one rollback of
+                # every failure.
                 stuck = self._stuck_steps
                 self._restore(saved)
                 (self._snapshot, self.last_stats, self.first_intersection_step, n,
@@ -878,9 +878,7 @@ class Simulation:
                 break
             check, detail, cause = problem
             step_no = saved[5] + 1
-            self._restore(saved)
-            self._refresh_snapshot_flags()
-            raise SimulationError(
+            raise SimulationError(  # (step() rolls back to ``saved``)
                 f"step {step_no} failed the {check} check ({detail}); rolled back to step "
                 f"{saved[5]}; {_cause_text(params, cause)}",
                 step=step_no, check=check, cause=cause,
@@ -889,9 +887,7 @@ class Simulation:
         self._stuck_steps = self._stuck_steps + 1 if freeze_all else 0
         if self._stuck_steps >= GUARD_STUCK_STEPS:
             step_no = saved[5] + 1
-            self._restore(saved)
-            self._refresh_snapshot_flags()
-            self._stuck_steps = 0
+            self._stuck_steps = 0  # (kept through step()'s rollback to ``saved``)
             raise SimulationError(
                 f"step {step_no}: the surface cannot move without crossing itself (the "
                 f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
