@@ -54,7 +54,13 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from cabbage.collision.spatial_hash import build_hash, column_runs, neighbourhood_max, query_cells
+from cabbage.collision.spatial_hash import (
+    build_hash,
+    column_runs,
+    neighbourhood_max,
+    query_cells,
+    slots_of,
+)
 from cabbage.intersect import _EXP_CAP, _faces_cross, _plane_of, _share_vertex
 
 __all__ = ["CrossingReport", "crossing_faces", "fan_tables", "pair_radii", "star_lengths"]
@@ -1050,15 +1056,16 @@ def crossing_faces(
     elif query is not None:
         query = np.ascontiguousarray(query, dtype=np.int64)
     nq = 0 if query is None else int(query.size)
-    g = None
+    g = slot = None
     if nq and query_radius is None:
         # any partner: max(half_x + cover_y, half_y + cover_x) over every y near x, with the
         # largest half and cover of the neighbourhood (cells no smaller than that radius)
         big = float(half.max(initial=0.0) + cover.max(initial=0.0))
         if big > 0.0:
             g = build_hash(V, big)
-            hloc = neighbourhood_max(g, half, query)
-            cloc = neighbourhood_max(g, cover, query)
+            slot = slots_of(g)
+            hloc = neighbourhood_max(g, half, query, slot)
+            cloc = neighbourhood_max(g, cover, query, slot)
             query_radius = np.maximum(half[query] + cloc, hloc + cover[query])
         else:
             query_radius = np.zeros(nq)
@@ -1067,8 +1074,7 @@ def crossing_faces(
         rad[query] = query_radius
         if g is None:
             g = build_hash(V, float(min(rad.max(), 1.5 * np.median(rad[query]))))
-        slot = np.empty(n, dtype=np.int64)
-        slot[g.order] = np.arange(n)
+            slot = slots_of(g)
         args = (V, F, FN, ptr, ring, fans, nface, half, cover, rad, g.cell, g.origin, g.strides,
                 np.int64(g.mask), g.start, g.order, g.ijk, g.P)
         cand = np.empty((nq, _CAND), dtype=np.int64)

@@ -55,6 +55,7 @@ __all__ = [
     "cell_bucket",
     "moved_hash",
     "neighbourhood_max",
+    "slots_of",
     "query_ball",
     "neighbour_lists",
     "pairs_within",
@@ -437,19 +438,23 @@ def _neighbourhood_max(values, order, ijk, strides, mask, start, slots, out):
         out[r] = m
 
 
+def slots_of(grid: SpatialHash) -> np.ndarray:
+    """(n,) int64: the slot of each point id (the inverse of ``grid.order``)."""
+    slot = np.empty(grid.order.shape[0], dtype=np.int64)
+    slot[grid.order] = np.arange(grid.order.shape[0])
+    return slot
+
+
 def neighbourhood_max(grid: SpatialHash, values: np.ndarray,
-                      points: np.ndarray | None = None) -> np.ndarray:
+                      points: np.ndarray | None = None,
+                      slot: np.ndarray | None = None) -> np.ndarray:
     """For each hashed point (or each of ``points``, ids), at least the largest of ``values``
     (one per point) over the points in its cell and the 26 cells around it -- so over every
-    point closer than ``grid.cell``."""
+    point closer than ``grid.cell``.  ``slot``: :func:`slots_of` ``(grid)``, when at hand."""
     values = np.ascontiguousarray(values, dtype=np.float64)
-    if points is None:
-        slots = np.empty(grid.order.shape[0], dtype=np.int64)
-        slots[grid.order] = np.arange(grid.order.shape[0])
-    else:
-        slot_of = np.empty(grid.order.shape[0], dtype=np.int64)
-        slot_of[grid.order] = np.arange(grid.order.shape[0])
-        slots = slot_of[np.asarray(points, dtype=np.int64)]
+    if slot is None:
+        slot = slots_of(grid)
+    slots = slot if points is None else slot[np.asarray(points, dtype=np.int64)]
     out = np.empty(slots.shape[0])
     _neighbourhood_max(values, grid.order, grid.ijk, grid.strides, np.int64(grid.mask),
                        grid.start, slots, out)
