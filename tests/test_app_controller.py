@@ -1205,6 +1205,25 @@ def test_a_run_that_stops_growing_pauses_and_says_so():
     assert any("growth has stalled" in m and f"in {STALL_STEPS} steps" in m for m in messages)
 
 
+def _running(pid: int) -> bool:
+    """Whether process ``pid`` exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _gone_within(pid: int, seconds: float) -> bool:
+    """Whether process ``pid`` has ended (or is a zombie) within ``seconds``."""
+    deadline = time.monotonic() + seconds
+    while _running(pid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.1)
+    return True
+
+
 def test_sigterm_stops_the_app_and_its_cad_worker(tmp_path):
     # a service manager stops the app with SIGTERM: the app stopped at once, without running
     # its shutdown, and left the CAD worker process (300 MB) behind
@@ -1236,23 +1255,8 @@ def test_sigterm_stops_the_app_and_its_cad_worker(tmp_path):
     finally:
         proc.kill()
     assert proc.returncode == 0 and "stopped" in out
-    for _ in range(50):
-        try:
-            os.kill(worker, 0)
-        except ProcessLookupError:
-            break
-        time.sleep(0.1)
-    else:
+    if not _gone_within(worker, 5):
         pytest.fail(f"the CAD worker {worker} outlived the app")
-
-
-def _running(pid: int) -> bool:
-    """Whether process ``pid`` exists and is not a zombie."""
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def test_the_cad_worker_ends_when_the_app_is_killed(tmp_path):
@@ -1277,11 +1281,7 @@ def test_the_cad_worker_ends_when_the_app_is_killed(tmp_path):
         assert _running(worker)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)
-        for _ in range(100):
-            if not _running(worker):
-                break
-            time.sleep(0.1)
-        else:
+        if not _gone_within(worker, 10):
             os.kill(worker, signal.SIGKILL)
             pytest.fail(f"the CAD worker {worker} outlived the killed app")
     finally:
