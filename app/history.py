@@ -176,9 +176,7 @@ class History:
         if (b is None or b.parent is not None or len(b.steps) > 1
                 or any(c.parent == bid for c in self.branches.values())):
             return False
-        del self.branches[bid]
-        for step in b.steps:
-            self._forget(b.states[step])
+        self._remove_branch(bid, counted=False)
         if self._shown is not None and self._shown[0] == bid:
             self._shown = None
         return True
@@ -405,11 +403,13 @@ class History:
                 while self._bytes > self._budget and b.steps and bid != newest:
                     self._drop(b, 0)
 
-    def _remove_branch(self, bid: int) -> None:
+    def _remove_branch(self, bid: int, counted: bool = True) -> None:
+        # counted: its states count as dropped for the budget (the panel reports those)
         b = self.branches.pop(bid)
         for step in b.steps:
             self._forget(b.states[step])
-            self.dropped += 1
+            if counted:
+                self.dropped += 1
         for c in self.branches.values():  # its children now hang from its parent
             if c.parent == bid:
                 c.parent, c.fork_step = b.parent, (
