@@ -44,7 +44,8 @@ from cabbage.atomic import atomic_write_text
 from cabbage.errors import MeshError, ParameterError
 from cabbage.params import Params
 
-SCENE_KEYS = ("shape", "shape_seed", "vertices", "mesh", "max_vertices", "max_steps")
+SCENE_KEYS = ("shape", "shape_seed", "vertices", "mesh", "mesh_sha256", "max_vertices",
+              "max_steps")
 EVENT_KEYS = ("step", "set", "pick", "unpick")
 
 
@@ -62,6 +63,10 @@ class Scene:
         Approximate vertex count of the built-in shape (None: its coarse default).
     mesh : str or None
         Path of an initial mesh file (relative paths are relative to the scene file).
+    mesh_sha256 : str or None
+        SHA-256 of that file's bytes, filled when the file is first read and written with the
+        scene; reading a file that no longer matches adds a note to :attr:`load_notes` (the
+        run would not reproduce the saved one).
     mesh_data : tuple of arrays or None
         The initial mesh inline, ``(V, F)`` (used for uploads, written into the TOML).
     params : Params
@@ -79,6 +84,7 @@ class Scene:
     vertices: int | None = None
     mesh: str | None = None
     mesh_data: tuple[np.ndarray, np.ndarray] | None = None
+    mesh_sha256: str | None = field(default=None, compare=False)
     params: Params = field(default_factory=Params)
     picked: list[int] = field(default_factory=list)
     schedule: list[dict[str, Any]] = field(default_factory=list)
@@ -98,7 +104,12 @@ class Scene:
             head["mesh_vertices"] = np.asarray(V, dtype=float).tolist()
             head["mesh_faces"] = np.asarray(F, dtype=np.int64).tolist()
         elif self.mesh is not None:
-            head["mesh"] = self.mesh
+            # resolved against the scene's own folder, so that the scene stays valid wherever
+            # it is written (save() makes it relative again when the mesh is beside it)
+            p = self.mesh_path()
+            head["mesh"] = os.path.abspath(p) if p is not None else self.mesh
+            if self.mesh_sha256 is not None:
+                head["mesh_sha256"] = self.mesh_sha256
         else:
             head["shape"] = self.shape
             if self.shape_seed is not None:
@@ -163,6 +174,15 @@ class Scene:
         elif "mesh" in head:
             scene.mesh = str(head["mesh"])
             scene.shape = None
+            if "mesh_sha256" in head:
+                digest = head["mesh_sha256"]
+                if not (isinstance(digest, str) and len(digest) == 64
+                        and all(c in "0123456789abcdef" for c in digest)):
+                    raise ParameterError("[scene] mesh_sha256 must be the 64 lowercase hex "
+                                         f"digits of a SHA-256, got {str(digest)[:70]!r}")
+                scene.mesh_sha256 = digest
+        if "mesh_sha256" in head and "mesh" not in head:
+            raise ParameterError("[scene] mesh_sha256 checks a mesh file: it goes with mesh")
         else:
             from cabbage.mesh.shapes import SHAPES
 
@@ -221,8 +241,18 @@ class Scene:
         return cls.from_toml(text, base_dir=p.resolve().parent)
 
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write the scene atomically (temporary file in the same folder, then rename)."""
-        write_text_atomic(Path(path), self.to_toml())
+        """Write the scene atomically (temporary file in the same folder, then rename).
+
+        A mesh file in the scene's folder or below it is named relative to the folder (the
+        two move together); any other by its absolute path."""
+        data = self.to_dict()
+        head = data["scene"]
+        if "mesh" in head:
+            folder = os.path.abspath(os.path.dirname(os.path.abspath(path)))
+            rel = os.path.relpath(head["mesh"], folder)
+            if not rel.startswith(os.pardir):
+                head["mesh"] = Path(rel).as_posix()
+        write_text_atomic(Path(path), tomli_w.dumps(data))
 
     # ------------------------------------------------------------------ building
     def mesh_path(self) -> Path | None:
@@ -249,6 +279,13 @@ class Scene:
             data = read_mesh(p)
             summary = check_mesh(data.V, data.F)
             self.load_notes = list(data.notes) + list(summary.notes)
+            digest = _file_sha256(p)
+            if self.mesh_sha256 is None:
+                self.mesh_sha256 = digest
+            elif digest != self.mesh_sha256:
+                self.load_notes.insert(0, (
+                    f"the mesh file {os.path.normpath(p)} has changed since the scene was "
+                    "saved (its SHA-256 differs), so this run will not repeat the saved one"))
             return data.V, data.F
         from cabbage.mesh.shapes import make_shape
 
@@ -316,6 +353,17 @@ def _plain_event(e: dict[str, Any]) -> dict[str, Any]:
         if key in e:
             out[key] = [int(i) for i in e[key]]
     return out
+
+
+def _file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes, as 64 lowercase hex digits."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -573,7 +573,8 @@ class Simulation:
             merged = sorted(sched + list(self.events), key=lambda e: e["step"])
             return Scene(
                 shape=base.shape, shape_seed=base.shape_seed, vertices=base.vertices,
-                mesh=base.mesh, mesh_data=base.mesh_data, params=self._initial_params,
+                mesh=base.mesh, mesh_data=base.mesh_data, mesh_sha256=base.mesh_sha256,
+                params=self._initial_params,
                 picked=list(self._initial_picked), schedule=merged,
                 # a run that has not stepped keeps its start's limits
                 max_vertices=base.max_vertices if not self.step_count else None,

@@ -374,7 +374,8 @@ def test_check_command_refuses_with_one_line(tmp_path, capsys, case):
 
 def test_check_command_missing_file(capsys):
     status, _, err = _run_cli(capsys, ["check", "no/such/mesh.obj"])
-    assert status == 2 and err == "cabbage check: error: cannot read 'mesh.obj': no such file\n"
+    assert status == 2 and err == ("cabbage check: error: cannot read 'no/such/mesh.obj': no such "
+                                         "file\n")
 
 
 def test_check_command_in_a_real_process(tmp_path):

@@ -272,8 +272,9 @@ def test_unreadable_files(tmp_path, name, content, message):
 
 
 def test_missing_file_and_directory(tmp_path):
-    with pytest.raises(MeshError, match="cannot read 'nope.obj': no such file"):
+    with pytest.raises(MeshError) as info:
         read_mesh(tmp_path / "nope.obj")
+    assert str(info.value) == f"cannot read {str(tmp_path / 'nope.obj')!r}: no such file"
     (tmp_path / "dir.obj").mkdir()
     with pytest.raises(MeshError, match="it is a directory"):
         read_mesh(tmp_path / "dir.obj")

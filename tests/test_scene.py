@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from cabbage.errors import CabbageError, ParameterError
 from cabbage.scene import Scene
+
+_ASSETS = Path(__file__).resolve().parent.parent / "assets"
 
 
 def test_saved_scene_files_get_the_usual_permissions(tmp_path):
@@ -103,3 +107,67 @@ def test_a_scene_with_two_starts_is_refused(head, words):
     # shape and mesh together silently grew the mesh
     with pytest.raises(ParameterError, match=words):
         Scene.from_toml(f"[scene]\n{head}\n")
+
+
+def _grow_scene(scene_path, out_path):
+    from cabbage.cli import main
+
+    assert main(["grow", "--scene", str(scene_path), "--out", str(out_path), "--quiet"]) == 0
+    return out_path.read_bytes()
+
+
+def test_a_saved_scene_finds_its_mesh_from_any_folder(tmp_path, capsys):
+    # A scene naming its mesh relative to its own folder, saved into another folder, used to
+    # keep the relative name there ("cannot read 'disk.obj'").  A mesh beside the saved scene
+    # is named relative to it, so the two can move together.
+    import shutil
+
+    from cabbage.cli import main
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "scenes").mkdir()
+    (tmp_path / "elsewhere").mkdir()
+    shutil.copy(_ASSETS / "meshes" / "disk.obj", tmp_path / "meshes" / "disk.obj")
+    start = tmp_path / "scenes" / "a.toml"
+    start.write_text('[scene]\nmesh = "../meshes/disk.obj"\nmax_steps = 2\n')
+    first = _grow_scene(start, tmp_path / "a.ply")
+    saved = tmp_path / "elsewhere" / "again.toml"
+    assert main(["grow", "--scene", str(start), "--out", str(tmp_path / "b.ply"), "--quiet",
+                 "--save-scene", str(saved)]) == 0
+    again = Scene.load(saved)
+    assert Path(again.mesh) == tmp_path / "meshes" / "disk.obj"  # absolute: not beside it
+    assert _grow_scene(saved, tmp_path / "c.ply") == first
+    beside = tmp_path / "meshes" / "beside.toml"
+    again.save(beside)
+    assert Scene.load(beside).mesh == "disk.obj"
+    moved = tmp_path / "moved"
+    shutil.copytree(tmp_path / "meshes", moved)
+    assert _grow_scene(moved / "beside.toml", tmp_path / "d.ply") == first
+
+
+def test_a_changed_mesh_file_is_noted_and_a_bad_checksum_refused(tmp_path, capsys):
+    import hashlib
+    import shutil
+
+    from cabbage.cli import main
+
+    mesh = tmp_path / "disk.obj"
+    shutil.copy(_ASSETS / "meshes" / "disk.obj", mesh)
+    saved = tmp_path / "s.toml"
+    assert main(["grow", "--mesh", str(mesh), "--max-steps", "1", "--out",
+                 str(tmp_path / "a.ply"), "--quiet", "--save-scene", str(saved)]) == 0
+    scene = Scene.load(saved)
+    assert scene.mesh_sha256 == hashlib.sha256(mesh.read_bytes()).hexdigest()
+    capsys.readouterr()
+    assert main(["grow", "--scene", str(saved), "--out", str(tmp_path / "b.ply")]) == 0
+    assert "has changed" not in capsys.readouterr().err
+    mesh.write_text(mesh.read_text() + "# edited\n")
+    assert main(["grow", "--scene", str(saved), "--out", str(tmp_path / "c.ply")]) == 0
+    err = capsys.readouterr().err
+    assert f"the mesh file {mesh} has changed since the scene was saved" in err
+    for head, words in (('mesh = "disk.obj"\nmesh_sha256 = "abc"', "64 lowercase hex"),
+                        ('mesh = "disk.obj"\nmesh_sha256 = 5', "64 lowercase hex"),
+                        ('shape = "disk"\nmesh_sha256 = "' + "0" * 64 + '"', "goes with mesh")):
+        with pytest.raises(ParameterError) as info:
+            Scene.from_toml(f"[scene]\n{head}\n")
+        assert words in str(info.value) and "\n" not in str(info.value)

@@ -132,7 +132,8 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             f"cannot read {name!r}: unsupported format; allowed: {', '.join(READ_FORMATS)}"
         )
     if not os.path.exists(path):
-        raise MeshError(f"cannot read {name!r}: no such file")
+        # the whole path: a relative one (from a scene's folder) says where it was looked for
+        raise MeshError(f"cannot read {os.path.normpath(path)!r}: no such file")
     if os.path.isdir(path):
         raise MeshError(f"cannot read {name!r}: it is a directory")
     if os.path.getsize(path) == 0:
