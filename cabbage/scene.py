@@ -249,7 +249,10 @@ class Scene:
         head = data["scene"]
         if "mesh" in head:
             folder = os.path.abspath(os.path.dirname(os.path.abspath(path)))
-            rel = os.path.relpath(head["mesh"], folder)
+            try:
+                rel = os.path.relpath(head["mesh"], folder)
+            except ValueError:  # another drive (Windows): no relative path exists
+                rel = os.pardir
             if not rel.startswith(os.pardir):
                 head["mesh"] = Path(rel).as_posix()
         write_text_atomic(Path(path), tomli_w.dumps(data))
