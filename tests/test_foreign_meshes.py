@@ -411,3 +411,35 @@ def test_prepare_says_when_it_decimates_a_far_too_fine_mesh_first():
     assert f"decimated {F.shape[0]:,} faces to" in line and "far finer than the target" in line
     assert check_mesh(result.V, result.F).topology == "disk"
     assert abs(result.V.shape[0] - 300) < 100
+
+
+def test_fill_holes_fills_holes_of_at_most_n_edges_and_never_the_rim(tmp_path, capsys):
+    # A disk with one hole round an interior vertex: "--fill-holes 6" left a 6-edge hole open
+    # (MeshLab fills fewer than its size), and a size reaching the rim capped the rim too,
+    # which made a closed, self-crossing surface of the open sheet.
+    from cabbage.intersect import self_intersecting_faces
+    from cabbage.mesh.io import write_mesh
+    from cabbage.mesh.prepare import _hole_sizes
+    from cabbage.mesh.shapes import make_shape
+
+    V, F = make_shape("disk", seed=3)
+    centre = int(np.argmin(np.linalg.norm(V[:, :2], axis=1)))
+    holed = F[~(F == centre).any(axis=1)]
+    src = tmp_path / "holed.obj"
+    write_mesh(src, V, holed)
+    hole = int((F == centre).any(axis=1).sum())
+    sizes = sorted(_hole_sizes(V, holed))
+    assert sizes[0] == hole and len(sizes) == 2
+    rim = sizes[1]
+    for size, loops in ((hole - 1, 2), (hole, 1), (rim, 1), (10 * rim, 1)):
+        out = tmp_path / f"filled{size}.ply"
+        status, text, err = _run(capsys, ["prepare", str(src), "--out", str(out),
+                                          "--vertices", "0", "--fill-holes", str(size)])
+        assert status == 0, err
+        data = read_mesh(out)
+        s = check_mesh(data.V, data.F)
+        assert len(s.boundary_loops) == loops, (size, text)
+        assert s.topology == ("disk" if loops == 1 else "annulus")
+        assert not self_intersecting_faces(data.V, data.F).any()
+        if size >= rim:
+            assert f"kept the rim ({rim} edges) open" in text

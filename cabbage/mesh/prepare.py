@@ -10,7 +10,8 @@ where MeshLab has one, and records one line per repair that changed something:
    vertices;
 4. split non-manifold edges and bowtie vertices (each fan of faces gets its own copy);
 5. keep the largest connected piece (by area), unless ``keep_pieces``;
-6. optionally fill holes of up to ``fill_holes`` boundary edges;
+6. optionally fill holes of up to ``fill_holes`` boundary edges (never the longest boundary
+   loop: the rim growth starts from);
 7. remesh isotropically to about ``vertices`` vertices: the growth assumes nearly equilateral
    faces of one size (SPEC section 1).  A mesh much finer than that is first decimated by
    quadric edge collapse, so that the remesher starts near its target.
@@ -347,8 +348,9 @@ def prepare_mesh(
         Target vertex count of the isotropic remeshing (at least 50), or 0 to keep the
         triangles as they are after the repairs.
     fill_holes : int or None
-        Fill holes bounded by at most this many edges (MeshLab's hole filling).  None leaves
-        every boundary open (the boundary is where growth starts).
+        Fill holes bounded by at most this many edges (MeshLab's hole filling), except the
+        longest boundary loop, the rim.  None leaves every boundary open (the boundary is
+        where growth starts).
     keep_pieces : bool
         Keep every connected piece instead of only the largest one (growth needs one).
     welded : int
@@ -418,20 +420,30 @@ def prepare_mesh(
     unfilled = None
     if fill_holes is not None:
         before = _hole_sizes(V, F)
-        small = sum(1 for k in before if k <= fill_holes)
+        # the longest loop is the rim growth starts from: never closed (closing it made a
+        # capped, self-crossing surface of an open sheet)
+        rim = max(before, default=0)
+        small = [k for k in before if k <= fill_holes and k < rim]
         if not small:
             unfilled = f"no hole of at most {fill_holes} edges to fill (" + (
                 "the surface has no boundary" if not before else
-                f"its only boundary loop has {before[0]} edges" if len(before) == 1 else
-                f"the smallest of its {len(before)} boundary loops has {min(before)} edges") + ")"
+                f"its only boundary loop has {before[0]} edges and is its rim"
+                if len(before) == 1 else
+                f"the smallest of its {len(before)} boundary loops has {min(before)} edges"
+                if min(before) > fill_holes else
+                f"the longest of its boundary loops, {rim} edges, is the rim, which stays "
+                "open") + ")"
         if small:
             ms = _meshset(V, F)
-            ms.meshing_close_holes(maxholesize=int(fill_holes), newfaceselected=False,
+            # MeshLab fills loops of fewer than maxholesize edges
+            ms.meshing_close_holes(maxholesize=int(max(small)) + 1, newfaceselected=False,
                                    selfintersection=False)
             V, F = _arrays(ms)
             after = _hole_sizes(V, F)
+            kept = (f"; kept the rim ({rim} edges) open" if fill_holes >= rim else "")
             repairs.append(f"filled {_plural(len(before) - len(after), 'hole')} of at most "
-                           f"{fill_holes} edges; {_plural(len(after), 'boundary loop')} left")
+                           f"{fill_holes} edges{kept}; {_plural(len(after), 'boundary loop')} "
+                           "left")
     if F.shape[0] == 0:
         raise MeshError("nothing usable is left: no face remains")
 
