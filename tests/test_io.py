@@ -124,7 +124,9 @@ def test_ply_polygons_are_triangulated_as_obj_polygons_are(tmp_path, binary):
     kite = [[0.0, 0, 0], [1, -0.3, 0], [3, 0, 0], [1, 0.3, 0]]
     ell = [[1.0, 2, 0], [0, 2, 0], [0, 0, 0], [2, 0, 0], [2, 1, 0], [1, 1, 0]]
     for name, V, polys in (("kite", kite, [[0, 1, 2, 3]]), ("ell", ell, [[0, 1, 2, 3, 4, 5]]),
-                           ("two", kite, [[0, 1, 3], [1, 2, 3]])):
+                           ("two", kite, [[0, 1, 3], [1, 2, 3]]),
+                           # mixed sizes: trimesh cannot read them from a binary face list
+                           ("mixed", kite + [[2.0, 1, 0]], [[0, 1, 2, 3], [3, 2, 4]])):
         ply = tmp_path / f"{name}.ply"
         ply.write_bytes(_ply_text(V, polys, binary))
         obj = tmp_path / f"{name}.obj"
@@ -137,6 +139,13 @@ def test_ply_polygons_are_triangulated_as_obj_polygons_are(tmp_path, binary):
 
         assert not self_intersecting_faces(a.V, a.F).any()
     assert read_mesh(tmp_path / "kite.ply").F.tolist() == [[0, 1, 3], [1, 2, 3]]
+    assert sorted(read_mesh(tmp_path / "mixed.ply").F.tolist()) == [[0, 1, 3], [1, 2, 3],
+                                                                     [3, 2, 4]]
+    whole = (tmp_path / "mixed.ply").read_bytes()
+    for cut in (whole[:-2], whole + b"\0") if binary else ():  # short, or bytes past the end
+        (tmp_path / "cut.ply").write_bytes(cut)
+        with pytest.raises(MeshError, match="truncated or corrupt"):
+            read_mesh(tmp_path / "cut.ply")
     assert read_mesh(tmp_path / "ell.ply").notes == [
         "triangulated 1 polygons with more than three corners"]
 

@@ -148,7 +148,15 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             V, polys = _parse_obj(text) if ext == ".obj" else _parse_off(text)
             F, triangulated = _triangulate(V, polys)
         else:
-            V, F, growth, sources, triangulated = _load_with_trimesh(path, ext)
+            try:
+                V, F, growth, sources, triangulated = _load_with_trimesh(path, ext)
+            except Exception as exc:
+                mixed = (_read_mixed_binary_ply(path)
+                         if ext == ".ply" and "unexpected length" in _first_line(exc) else None)
+                if mixed is None:
+                    raise
+                V, polys, growth, sources = mixed
+                F, triangulated = _triangulate(V, polys)
     except MeshError as exc:
         raise MeshError(f"cannot read {name!r}: {exc}") from None
     except UnicodeDecodeError:  # a header or a body that is not what it says
@@ -158,9 +166,6 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         detail = _first_line(exc)
         if isinstance(exc, KeyError):  # a header that lacks what its data needs (PLY)
             detail = f"no {detail} where the file needs one"
-        if ext == ".ply" and "unexpected length" in detail:
-            detail += (" (or a binary PLY whose faces have different numbers of corners, which "
-                       "the reader cannot take: save it as ASCII PLY or OBJ)")
         raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file "
                         f"(truncated or corrupt?): {detail}") from None
     if F.size == 0:
@@ -205,6 +210,88 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         shell = None
     return MeshData(V, F, growth, sources, welded=welded, triangulated=triangulated,
                     notes=notes, shell_thickness=shell)
+
+
+#: struct codes of the PLY scalar types
+_PLY_TYPES = {"char": "b", "uchar": "B", "int8": "b", "uint8": "B", "short": "h",
+              "ushort": "H", "int16": "h", "uint16": "H", "int": "i", "uint": "I",
+              "int32": "i", "uint32": "I", "float": "f", "float32": "f", "double": "d",
+              "float64": "d"}
+
+
+def _read_mixed_binary_ply(path: str):
+    """(V, polygons, growth, sources) of a binary PLY whose faces have different numbers of
+    corners, which trimesh cannot read (one size per binary face list); None for another
+    layout (a list property outside the face element) or a file shorter or longer than its
+    header says.  Faces are read record by record: each starts with its corner count."""
+    import struct
+
+    with open(path, "rb") as fh:
+        data = fh.read()
+    end = data.find(b"end_header")
+    if end < 0:
+        return None
+    lines = data[:end].decode("ascii", errors="replace").splitlines()
+    body = data.index(b"\n", end) + 1
+    fmt = [x.split() for x in lines if x.startswith("format")]
+    if not fmt or len(fmt[0]) < 2 or fmt[0][1] not in ("binary_little_endian",
+                                                       "binary_big_endian"):
+        return None
+    order = "<" if fmt[0][1] == "binary_little_endian" else ">"
+    elements: list[tuple[str, int, list[list[str]]]] = []
+    for line in lines:
+        w = line.split()
+        if len(w) == 3 and w[0] == "element" and w[2].isdigit():
+            elements.append((w[1], int(w[2]), []))
+        elif len(w) >= 3 and w[0] == "property" and elements:
+            elements[-1][2].append(w[1:])
+    offset = body
+    V = polys = None
+    growth = sources = None
+    for name, count, props in elements:
+        lists = [p for p in props if p[0] == "list"]
+        if any((p[0] == "list" and (len(p) != 4 or p[1] not in _PLY_TYPES
+                                    or p[2] not in _PLY_TYPES))
+               or (p[0] != "list" and (len(p) != 2 or p[0] not in _PLY_TYPES))
+               for p in props):
+            return None
+        if not lists:  # fixed-size records: read at once
+            dtype = np.dtype([(p[1], order + _PLY_TYPES[p[0]]) for p in props])
+            if offset + count * dtype.itemsize > len(data):
+                return None
+            rec = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
+            offset += count * dtype.itemsize
+            if name == "vertex":
+                if not {"x", "y", "z"} <= set(dtype.names):
+                    return None
+                V = np.column_stack([rec[c].astype(np.float64) for c in "xyz"])
+                if "growth" in dtype.names:
+                    growth = rec["growth"].astype(np.float64)
+                if "source" in dtype.names:
+                    sources = rec["source"] != 0
+            continue
+        if name != "face" or len(lists) != 1:
+            return None
+        polys = []
+        for _ in range(count):
+            for p in props:
+                if p[0] != "list":
+                    offset += struct.calcsize(order + _PLY_TYPES[p[0]])
+                    continue
+                c_fmt = order + _PLY_TYPES[p[1]]
+                i_fmt = _PLY_TYPES[p[2]]
+                if offset + struct.calcsize(c_fmt) > len(data):
+                    return None
+                (k,) = struct.unpack_from(c_fmt, data, offset)
+                offset += struct.calcsize(c_fmt)
+                size = k * struct.calcsize(order + i_fmt)
+                if offset + size > len(data):
+                    return None
+                polys.append(list(struct.unpack_from(f"{order}{k}{i_fmt}", data, offset)))
+                offset += size
+    if V is None or polys is None or offset != len(data):
+        return None
+    return V, polys, growth, sources
 
 
 def _stl_has_data(path: str) -> bool:
