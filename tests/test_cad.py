@@ -1185,3 +1185,26 @@ def test_the_cli_offers_the_units_the_writers_know():
     from cabbage.commands.cad import UNITS
 
     assert set(UNITS) == set(UNITS_3DM) == set(STEP_UNITS)
+
+
+def test_the_thickness_that_works_does_not_depend_on_the_first_one_tried():
+    # The shell's welded tessellation was built at the first thickness checked: a huge one
+    # welded nearly every sample together, and every later check of the search failed
+    # ("no thickness down to ... works" on a gently curled strip).
+    pitch = 0.12
+    V, F = curled_strip(pitch=pitch, r0=0.3, h=0.05)
+    limits = []
+    for asked in (2.5 * pitch, 1e3, 1e7):
+        with pytest.raises(MeshError, match="largest thickness that works is") as info:
+            convert(V, F, asked, side="outer")
+        limits.append(float(str(info.value).rsplit(" ", 1)[1]))
+    assert limits[0] == limits[1] == limits[2]
+
+
+def test_a_thickness_far_below_the_part_size_is_refused_in_one_line():
+    V, F = curled_strip(pitch=0.12, r0=0.3, h=0.05)
+    size = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    with pytest.raises(ParameterError) as info:
+        convert(V, F, 1e-9 * size, side="outer")
+    assert "too thin for a part" in str(info.value) and "\n" not in str(info.value)
+    assert convert(V, F, 1e-5 * size, side="outer").thickness == 1e-5 * size

@@ -23,6 +23,9 @@ from cabbage.mesh.io import SinglePrecisionError, single_precision_problem
 
 #: Fewest vertices an input may have (a coarser sheet cannot be quad-remeshed usefully).
 MIN_VERTICES = 100
+#: Thinnest solid accepted, over the part's bounding-box diagonal: far thinner (1e-9 of it)
+#: openNURBS no longer tells the two faces apart ("a Brep face does not match a quad").
+MIN_RELATIVE_THICKNESS = 1e-6
 
 
 @dataclass
@@ -225,6 +228,12 @@ def convert(
     t0 = time.perf_counter()
     stage("check")
     V, F, orientable = check_input(V, F)
+    size = float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    if thickness < MIN_RELATIVE_THICKNESS * size:
+        raise ParameterError(
+            f"thickness {thickness:g} is too thin for a part {size:.4g} across (its bounding "
+            f"box diagonal): at least {MIN_RELATIVE_THICKNESS * size:.3g}, a millionth of its "
+            "size, keeps the two faces of the solid apart in a CAD program")
     if not orientable and side != "both":
         raise MeshError(
             f"side {side!r} needs an orientable surface; this one is non-orientable "

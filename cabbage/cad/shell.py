@@ -276,7 +276,10 @@ class ShellFamily:
         m, k = P.shape[0], P.shape[1]
         flat = P.reshape(-1, 3)
         if self._labels is None:
-            self._labels = _weld_labels(flat)
+            # samples shared by patches coincide at every thickness: weld by position and by
+            # offset direction together, not at the first thickness asked (a huge one welded
+            # nearly everything, a tiny one the front to the back, for every later check)
+            self._labels = _weld_labels(self.P0.reshape(-1, 3), self.P1.reshape(-1, 3))
         label = self._labels
         first = np.full(label.max() + 1, -1, dtype=np.int64)
         first[label[::-1]] = np.arange(flat.shape[0])[::-1]
@@ -451,14 +454,19 @@ def _round_down(x: float, digits: int = 4) -> float:
     return float(np.floor(x / 10.0**e) * 10.0**e)
 
 
-def _weld_labels(flat: np.ndarray) -> np.ndarray:
-    """Labels (k,) merging points closer than a round-off tolerance (shared patch samples)."""
+def _weld_labels(flat: np.ndarray, offsets: np.ndarray | None = None) -> np.ndarray:
+    """Labels (k,) merging points closer than a round-off tolerance (shared patch samples);
+    with ``offsets`` (k, 3) (their motion per unit thickness), only points close in both,
+    each relative to its own extent."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
     from scipy.spatial import cKDTree
 
-    tol = 1e-9 * max(float(np.ptp(flat, axis=0).max()), 1e-300)
-    pairs = cKDTree(flat).query_pairs(tol, output_type="ndarray")
+    tol = 1e-9
+    pts = flat / max(float(np.ptp(flat, axis=0).max()), 1e-300)
+    if offsets is not None:
+        pts = np.hstack([pts, offsets / max(float(np.ptp(offsets, axis=0).max()), 1e-300)])
+    pairs = cKDTree(pts).query_pairs(tol, output_type="ndarray")
     graph = coo_matrix(
         (np.ones(pairs.shape[0]), (pairs[:, 0], pairs[:, 1])), shape=(flat.shape[0],) * 2
     )
