@@ -70,8 +70,8 @@ from cabbage.mesh.check import FINE_START
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
-__all__ = ["App", "PlotSeries", "Settler", "Tab", "load_uploaded_mesh", "read_uploaded_mesh",
-           "read_uploaded_scene"]
+__all__ = ["App", "PlotSeries", "Settler", "Tab", "load_meshlab", "load_uploaded_mesh",
+           "read_uploaded_mesh", "read_uploaded_scene"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
 _POLL = 0.25
@@ -270,6 +270,15 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
 UPLOAD_PREPARE_ABOVE = FINE_START
 
 
+def load_meshlab() -> None:
+    """Load MeshLab (pymeshlab), which repairs uploads in a handler thread, on this thread.
+
+    Call it on the main thread before any handler runs: loaded first by a handler thread and
+    used there, MeshLab corrupted the heap, and the app aborted when it stopped
+    ("malloc_consolidate(): unaligned fastbin chunk detected")."""
+    import pymeshlab  # noqa: F401
+
+
 def load_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """An uploaded mesh ready to grow, and what was done to it.
 
@@ -285,16 +294,29 @@ def load_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
     from cabbage.errors import RepairableMeshError
     from cabbage.mesh.prepare import prepare_mesh
 
+    clean = False
     try:
         V, F = read_uploaded_mesh(name, content)
     except RepairableMeshError as err:
         reason = str(err)
         V, F = _read_upload_raw(name, content)
     else:
+        clean = True
         if V.shape[0] <= UPLOAD_PREPARE_ABOVE:
             return V, F, []
         reason = f"{V.shape[0]:,} vertices is far more than growth starts from"
     result = prepare_mesh(V, F)
+    if clean:
+        from cabbage.intersect import self_intersecting_faces
+
+        crossed = int(self_intersecting_faces(result.V, result.F).sum())
+        if crossed and not self_intersecting_faces(V, F).any():
+            # a grown form (the app's own PLY download): its sheets lie closer than the
+            # coarse copy's edges, so coarsening made it cross itself; the form is kept
+            return V, F, [f"kept {name!r} as it is ({V.shape[0]:,} vertices): a coarser copy "
+                          f"crossed itself ({crossed} faces), its sheets lie too close; a "
+                          "start this fine refines about sevenfold in its first steps, so "
+                          "raise stop at to let it grow"]
     notes = [f"prepared {name!r} ({reason})", *result.repairs,
              f"Hausdorff distance {100 * result.hausdorff_relative:.2f} % of the diagonal"]
     return result.V, result.F, notes + result.notes
@@ -621,6 +643,7 @@ class App:
         history_mb: float = 1000.0,
     ) -> None:
         scene = scene or Scene()
+        load_meshlab()
         if engine not in ("process", "thread"):
             raise ValueError(f"engine must be 'process' or 'thread', got {engine!r}")
         self.engine = engine

@@ -611,6 +611,70 @@ def test_upload_that_needs_repairs_is_prepared_and_says_so(app, tmp_path):
     assert summary.components == 1 and abs(summary.n_vertices - 3000) < 400
 
 
+def test_a_fine_clean_upload_is_kept_when_its_coarse_copy_would_cross(monkeypatch):
+    # The app's own PLY download of a grown form (30,000 vertices) was coarsened on upload,
+    # which made its close sheets cross, and the upload was refused as the user's fault.
+    import cabbage.app.main as main_mod
+
+    import cabbage.mesh.prepare as prep
+    from cabbage.intersect import self_intersecting_faces
+
+    def obj(V, F):
+        n = len(V)
+        return obj_bytes(Snapshot(V, F, np.zeros(n), np.zeros(n, bool), np.zeros(n, bool),
+                                  np.arange(n), np.zeros((0, 2), np.int64), 0))
+
+    V, F = make_shape("disk", vertices=5000)
+    data = obj(V, F)
+    monkeypatch.setattr(main_mod, "UPLOAD_PREPARE_ABOVE", 1000)  # "far too fine" from here
+    real = prep.prepare_mesh
+    V2, F2, notes = main_mod.load_uploaded_mesh("fine.obj", data)
+    assert V2.shape[0] < V.shape[0] and notes[0].startswith("prepared 'fine.obj'")
+
+    def crossing_copy(V, F, **kw):  # a coarse copy whose sheets pass through each other
+        result = real(V, F, **kw)
+        n = result.V.shape[0]
+        W = np.vstack([result.V, [[0, 0, 5], [1, 0, 5], [0, 1, 5],
+                                  [0.2, 0.2, 4], [0.2, 0.2, 6], [0.3, 0.3, 5]]])
+        G = np.vstack([result.F, [[n, n + 1, n + 2], [n + 3, n + 4, n + 5]]])
+        assert self_intersecting_faces(W, G).any()
+        return prep.PrepareResult(V=W, F=G, repairs=result.repairs,
+                                  hausdorff=result.hausdorff, diagonal=result.diagonal,
+                                  notes=result.notes)
+
+    monkeypatch.setattr(prep, "prepare_mesh", crossing_copy)
+    V3, F3, notes = main_mod.load_uploaded_mesh("fine.obj", data)
+    assert np.array_equal(F3, F) and np.allclose(V3, V, atol=1e-6)
+    assert len(notes) == 1 and notes[0].startswith("kept 'fine.obj' as it is (") \
+        and "raise stop at" in notes[0]
+    # a start that needs repairs is never kept as it is: there is nothing clean to keep
+    _, _, notes = main_mod.load_uploaded_mesh("dup.obj", obj(V, np.vstack([F, F[:1]])))
+    assert notes[0].startswith("prepared 'dup.obj'")
+
+
+def test_meshlab_used_from_a_handler_thread_does_not_abort_the_app_at_exit(tmp_path):
+    # MeshLab loaded first by a handler thread (an upload being repaired) corrupted the heap:
+    # the app aborted when it stopped, about one run in two.  The app loads it first.
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    mesh = tmp_path / "fin.obj"  # three faces on one edge: repaired on upload
+    mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n")
+    script = (
+        "import sys, threading\n"
+        "from cabbage.app.main import load_meshlab, load_uploaded_mesh\n"
+        "load_meshlab()\n"
+        "data = open(sys.argv[1], 'rb').read()\n"
+        "t = threading.Thread(target=load_uploaded_mesh, args=('fin.obj', data))\n"
+        "t.start(); t.join()\n")
+    root = Path(__file__).resolve().parents[1]
+    for _ in range(4):
+        proc = subprocess.run([sys.executable, "-c", script, str(mesh)], cwd=root,
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, proc.stderr[-300:]
+
+
 def test_panel_sliders_follow_the_engine_and_refuse_out_of_range(app):
     slider = app.gui.params["cutoff"]
     slider.value = 0.3  # what a browser's slider event does (runs on_update)
