@@ -579,9 +579,10 @@ class Controller:
             cp = None
         if cp is None:
             if bid == self.branch and step == self.sim.step_count:
-                return reproducing_scene(self.sim, step).to_toml()
+                return reproducing_scene(self.sim, step, self._max_vertices).to_toml()
             raise CabbageError(f"step {step} of branch #{bid} is no longer kept")
-        return reproducing_scene(Simulation.from_checkpoint(cp), step).to_toml()
+        return reproducing_scene(Simulation.from_checkpoint(cp), step,
+                                 self._max_vertices).to_toml()
 
     def close(self) -> None:
         """Make :meth:`wait_for_snapshot` and :meth:`wait_for_work` return at once."""
@@ -936,10 +937,14 @@ class Controller:
             return self._snapshot, self._version
 
 
-def reproducing_scene(sim: Simulation, step: int) -> Scene:
+def reproducing_scene(sim: Simulation, step: int, stop_at: int | None = None) -> Scene:
     """The scene that grows ``sim``'s run again up to ``step``: start, parameters, every
-    parameter change and pick at the step it took effect, and ``max_steps = step``."""
+    parameter change and pick at the step it took effect, and ``max_steps = step``.
+
+    ``stop_at``: the app's *stop at* count, written as ``max_vertices`` (at least the state's
+    own count), so that the scene uploaded again sets *stop at* back instead of keeping
+    whatever it was then (which paused a 30,000-vertex form at 6,000)."""
     scene = sim.scene()
     scene.max_steps = int(step)
-    scene.max_vertices = None
+    scene.max_vertices = None if stop_at is None else max(int(stop_at), sim.n_vertices)
     return scene

@@ -254,6 +254,33 @@ def test_scene_of_a_shown_state_reproduces_it_with_the_changes_along_its_branch(
     assert "steepness" in text and "bending_stiffness" in text
 
 
+def test_a_scene_downloaded_and_uploaded_again_sets_stop_at_back():
+    # The download wrote no max_vertices, so an upload kept the stop-at of the run before
+    # (a 30,000-vertex form paused at 6,000).
+    c = Controller(Scene(shape="disk"), playing=False)
+    c.set_max_vertices(2500)
+    c.play()
+    for _ in range(400):
+        c.advance()
+        if not c.playing:
+            break
+    grown = c.snapshot
+    assert not c.playing and grown.V.shape[0] >= 2500
+    text = c.scene_toml(grown.step)
+    c.set_max_vertices(1000)  # what a library scene or the user set meanwhile
+    scene = Scene.from_toml(text)
+    assert scene.max_vertices == max(2500, grown.V.shape[0])
+    c.reset(scene, label="again.toml", limits=True)
+    c.advance()
+    assert c.max_vertices == scene.max_vertices
+    c.play()
+    for _ in range(400):
+        c.advance()
+        if not c.playing:
+            break
+    assert c.snapshot.step == grown.step and _same_mesh(c.snapshot, grown)
+
+
 def test_undo_reverts_settings_and_picks_one_change_at_a_time():
     c = Controller(Scene(shape="disk"), playing=False)
     assert c.undo_label is None
