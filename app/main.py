@@ -694,8 +694,10 @@ class App:
         #: back what was there before the typing began)
         self._burst: dict[str, float] = {}
         self._library = scene_library()
-        #: the panel's shape and seed when the current run started
+        #: the panel's shape and seed when the current run started, and whether a user has
+        #: chosen either since (then Reset starts from them, even when they read the same)
         self._panel_start = (self.gui.shape.value, scene.shape_seed)
+        self._panel_chosen = False
         self.controller.subscribe(self._on_event)
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
@@ -1101,6 +1103,13 @@ class App:
         def _(_ev) -> None:
             c.set_steps_per_frame(int(g.steps_per_frame.value))
 
+        def chosen(_ev) -> None:
+            if self._by_user():
+                self._panel_chosen = True
+
+        g.shape.on_update(chosen)
+        g.seed.on_update(chosen)
+
         @g.max_vertices.on_update
         def _(ev) -> None:
             if self._by_user():
@@ -1392,16 +1401,18 @@ class App:
         g, c = self.gui, self.controller
         seed = None if int(g.seed.value) < 0 else int(g.seed.value)
         shape = str(g.shape.value)
-        if (shape, seed) == self._panel_start:
+        if (shape, seed) == self._panel_start and not self._panel_chosen:
             c.reset()
-        else:
+        else:  # chosen since (after an upload: annulus, then disk again, is the disk)
             c.reset(Scene(shape=shape, shape_seed=seed, params=c.params))
         self._panel_start = (shape, seed)
+        self._panel_chosen = False
 
     def _start_scene(self, scene: Scene, label: str, sim: Any = None) -> None:
         self.controller.reset(scene, sim, label=label, limits=True)
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))
+        self._panel_chosen = False
         if not self.controller.playing:
             self.controller.play()
 
@@ -1452,6 +1463,7 @@ class App:
         self.controller.reset(scene, sim, label=name, note="; ".join(notes))
         self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
                              else int(self.gui.seed.value))
+        self._panel_chosen = False
 
     def _download(self, kind: str, client: Any) -> None:
         tab = self._tab_of(client)

@@ -593,6 +593,29 @@ def test_upload_is_validated_and_refused_visibly(app):
     assert app.controller.label == "ring.obj" and "ring.obj" in app.gui.message.content
 
 
+def test_reset_starts_from_the_shape_chosen_after_an_upload(app):
+    # After an upload the dropdown still read "disk": choosing annulus, then disk again,
+    # and Reset restarted the upload, as the choice read the same as at its start.
+    V, F = make_shape("annulus", vertices=300)
+    n = len(V)
+    app._upload("ring.obj", obj_bytes(Snapshot(V, F, np.zeros(n), np.zeros(n, bool),
+                                               np.zeros(n, bool), np.arange(n),
+                                               np.zeros((0, 2), np.int64), 0)), client=None)
+    app.controller.advance()
+    assert app.controller.label == "ring.obj" and app.gui.shape.value == "disk"
+    app._reset_from_panel()  # nothing chosen: the upload again
+    app.controller.advance()
+    assert app.controller.label == "ring.obj"
+    app.gui.shape.value = "annulus"  # what a browser's choice does (runs on_update)
+    app.gui.shape.value = "disk"
+    app._reset_from_panel()
+    app.controller.advance()
+    assert app.controller.label != "ring.obj" and app.controller.scene.shape == "disk"
+    app._reset_from_panel()  # and a Reset after that is the disk again
+    app.controller.advance()
+    assert app.controller.scene.shape == "disk"
+
+
 def test_upload_that_needs_repairs_is_prepared_and_says_so(app, tmp_path):
     from _foreign import scan_like
 
