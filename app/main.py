@@ -80,8 +80,9 @@ MAX_FPS = 30.0
 #: Quality numbers and the History folder are refreshed at most this often while growing (s).
 PANEL_PERIOD = 0.5
 #: The quality numbers (a half-edge table, 5 ms at 30k vertices) are computed at most this
-#: often while growing (s), and a point added to the plots.
-STATS_PERIOD = 1.0
+#: often while growing (s), and a point added to the plots (at 1 s the default form's run of
+#: about 8 s left its plots with seven points).
+STATS_PERIOD = 0.25
 #: The plots (arrays of up to 600 points) are sent at most this often while growing (s).
 PLOT_PERIOD = 1.0
 #: A tab that has not taken a frame in within this many seconds gets the next one anyway.
@@ -832,6 +833,11 @@ class App:
                 s = self._shown
                 s.snapshot, s.shown, s.version = snap, shown, version
                 self._sync_panel()
+                # the plots still get their points: a tab opened later shows the whole run
+                if time.perf_counter() - self._stats_time > STATS_PERIOD:
+                    self._stats_time = time.perf_counter()
+                    self._stats = mesh_stats(snap.V, snap.F)
+                    self._plot_point(snap, shown)
                 time.sleep(PANEL_PERIOD)
                 continue
             self._wait_for_a_free_tab(2.0)
@@ -870,9 +876,7 @@ class App:
         if not growing or now - self._stats_time > STATS_PERIOD:
             self._stats_time = now
             self._stats = mesh_stats(snap.V, snap.F, frame.twin)
-            if shown is not None and shown.live:
-                self.plots.add(shown.branch, frame.step, frame.n_vertices,
-                               self._stats["face_quality_mean"], self._stats["dihedral_sq_mean"])
+            self._plot_point(snap, shown)
         if not growing or now - self._plot_time > PLOT_PERIOD:
             self._plot_time = now
             self._update_plots(shown)
@@ -890,6 +894,12 @@ class App:
             if rec.bytes > RECORD_MAX_BYTES:
                 self.gui.record.value = False
                 self._show_message("warning", "recording stopped at its size limit")
+
+    def _plot_point(self, snap: Snapshot, shown: Shown | None) -> None:
+        """A point of the plots from ``snap`` and the stats just computed of it (live only)."""
+        if shown is not None and shown.live:
+            self.plots.add(shown.branch, snap.step, snap.V.shape[0],
+                           self._stats["face_quality_mean"], self._stats["dihedral_sq_mean"])
 
     def _update_plots(self, shown: Shown | None) -> None:
         info = self.controller.history_info()

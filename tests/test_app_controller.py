@@ -593,6 +593,25 @@ def test_upload_is_validated_and_refused_visibly(app):
     assert app.controller.label == "ring.obj" and "ring.obj" in app.gui.message.content
 
 
+def test_the_plots_get_their_points_while_no_tab_watches():
+    # The app grows at once; the plots started where the first tab connected (step 90), and a
+    # point a second left the default form's run with seven of them.
+    from cabbage.app.main import App
+
+    a = App(Scene(shape="disk"), port=0, playing=True, engine="thread",
+            max_vertices=100_000).start()
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(a.plots.arrays()[0]) < 6:
+            time.sleep(0.2)
+        steps, nv, q, _ = a.plots.arrays()
+    finally:
+        a.stop()
+        a.server.stop()
+    assert len(steps) >= 6 and steps[0] <= 20  # from the start, with no tab open
+    assert np.all(np.diff(steps) > 0) and nv[-1] > nv[0] and np.all(q > 0.5)
+
+
 def test_reset_starts_from_the_shape_chosen_after_an_upload(app):
     # After an upload the dropdown still read "disk": choosing annulus, then disk again,
     # and Reset restarted the upload, as the choice read the same as at its start.
