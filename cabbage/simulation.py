@@ -541,7 +541,21 @@ class Simulation:
 
     def schedule_events(self, events: list[dict[str, Any]]) -> None:
         """Queue scene events (``{"step": N, "set"|"pick"|"unpick": ...}``), applied before
-        step ``N + 1`` runs."""
+        step ``N + 1`` runs.
+
+        Raises
+        ------
+        ParameterError
+            For a ``shell_thickness`` too thick for this mesh (what ``set_params`` refuses
+            would otherwise stop the run at that step).
+        """
+        for e in events:
+            t = e.get("set", {}).get("shell_thickness")
+            if t is not None:
+                try:
+                    shell_normal_radius(self._params.rn_factor, t, self.L0)
+                except ParameterError as err:
+                    raise ParameterError(f"[[schedule]] step {int(e['step'])}: {err}") from None
         with self.lock:
             for e in events:
                 self.schedule.setdefault(int(e["step"]), []).append(e)
@@ -1332,13 +1346,16 @@ class StallWatch:
 
 def _cause_text(params: Params, cause: str) -> str:
     """``likely cause: dt = 0.04 (changed from the defaults: ...)``.  When the time step is
-    named but is already below its default and other settings were changed, those are the
-    likelier cause (a user who lowered dt and failed again would be told to lower it again)."""
+    named but is at or below its default and other settings were changed, those are the
+    likelier cause (a run at the default dt that fails after k_split was changed was blamed
+    on dt; a user who lowered dt and failed again would be told to lower it again)."""
     value = getattr(params, cause)
     changed = _changed_list(params, cause, only_dynamics=True)
-    if cause == "dt" and value < _DEFAULTS.dt and changed:
+    if cause == "dt" and value <= _DEFAULTS.dt and changed:
+        where = ("its default" if value == _DEFAULTS.dt else
+                 f"below its default {_DEFAULTS.dt} already")
         return (f"likely cause: a setting changed from the defaults ({changed}), not dt = "
-                f"{value}, which is below its default {_DEFAULTS.dt} already")
+                f"{value}, {where}")
     return f"likely cause: {cause} = {value}{_changed_note(params, cause)}"
 
 

@@ -171,3 +171,20 @@ def test_a_changed_mesh_file_is_noted_and_a_bad_checksum_refused(tmp_path, capsy
         with pytest.raises(ParameterError) as info:
             Scene.from_toml(f"[scene]\n{head}\n")
         assert words in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_scheduled_shell_too_thick_for_the_mesh_is_refused_before_the_run(tmp_path, capsys):
+    # The same value given with --set was refused at once; scheduled, it failed the run at its
+    # step ("exception check ... likely cause: dt").
+    from cabbage.cli import main
+
+    scene = tmp_path / "thick.toml"
+    scene.write_text('[scene]\nshape = "disk"\nmax_steps = 10\n\n[[schedule]]\nstep = 5\n'
+                     "set = { shell_thickness = 1e9 }\n")
+    out = tmp_path / "t.ply"
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "[[schedule]] step 5: shell_thickness 1e+09 is too thick for this mesh" in err
+    assert "\n" not in err and not out.exists()
+    scene.write_text(scene.read_text().replace("1e9", "0.01"))  # a thickness that fits runs
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0

@@ -481,7 +481,11 @@ def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
         "likely cause: dt = 0.04 (changed from the defaults: k_split = 0.5)")
     assert _cause_text(Params(dt=0.002, k_split=0.5), "dt") == (
         "likely cause: a setting changed from the defaults (k_split = 0.5), not dt = 0.002, "
-        "which is below its default 0.01 already")
+        "below its default 0.01 already")
+    # at the default time step too: k_split and k_collapse changed, then the edges exploded
+    assert _cause_text(Params(k_split=0.6, k_collapse=0.3), "dt") == (
+        "likely cause: a setting changed from the defaults (k_split = 0.6, k_collapse = 0.3), "
+        "not dt = 0.01, its default")
     assert _cause_text(Params(dt=0.002), "dt") == "likely cause: dt = 0.002"  # nothing else
     # settings that do not move the surface are no likelier cause
     assert _cause_text(Params(dt=0.002, sources="picked", shell_thickness=0.01), "dt") == (
