@@ -198,6 +198,8 @@ def status_line(snapshot: Snapshot) -> str:
 
 def _what_to_do(sim: Simulation) -> str:
     """What the panel offers where ``sim.nothing_grows()`` (appended to its reason)."""
+    if sim.mesh.nf == 1:  # no pick helps a single triangle; the reason says what does
+        return ""
     if sim.picked_ids:  # picks that the source mode leaves out: the mode is the fix
         return " (the 'sources' dropdown), then press Play"
     return ": click or Box pick the vertices it should grow from, then press Play"

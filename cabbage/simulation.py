@@ -631,6 +631,9 @@ class Simulation:
         """Why no growth can happen from here, or None: no vertex is a source and no scheduled
         event will make one (a closed surface with no picks, or ``sources = "picked"`` with
         none).  Splits then stop, and smoothing and the collapses slowly shrink the surface."""
+        if self.mesh.nf == 1:
+            return ("nothing can grow: a single triangle cannot grow (each split's new corner "
+                    "is removed as an ear); start from two or more faces (a quad of two grows)")
         if self.source_count() or self.sources_scheduled():
             return None
         picked = len(self.picked_ids)
@@ -981,9 +984,13 @@ class Simulation:
                 now = stats.n_vertices
                 shrinking = (f"; it has shrunk to {now:,}: remeshing removes more than growth "
                              "adds" if now < 0.9 * peak else f"; {now:,} now")
+                changed = _changed_list(self._params, "", only_dynamics=True)
+                held = (f"; settings changed from the defaults may hold it back: {changed}"
+                        if changed else "")
                 raise SimulationError(
                     f"growth stalled: the vertex count has not passed {peak:,} (step "
-                    f"{at}) in {STALL_STEPS} steps, aiming at {max_vertices:,}{shrinking}")
+                    f"{at}) in {STALL_STEPS} steps, aiming at {max_vertices:,}{shrinking}"
+                    f"{held}")
         return out
 
     def _sources(self, t: _Tables, mode: str) -> np.ndarray:

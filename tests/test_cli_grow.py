@@ -208,20 +208,23 @@ def test_nothing_to_grow_is_refused(tmp_path, capsys):
     assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
 
 
-def test_a_run_that_cannot_grow_stops_as_stalled(tmp_path, capsys):
-    """A single triangle splits and loses the new corners as ears, step after step."""
+def test_a_single_triangle_is_refused_before_it_runs(tmp_path, capsys):
+    """A single triangle splits and loses the new corners as ears, step after step: it ran
+    500 steps to a stall; it is refused at once, with what does grow."""
     tri = tmp_path / "tri.obj"
     tri.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
     out = tmp_path / "t.ply"
-    assert main(["grow", "--mesh", str(tri), "--max-vertices", "100", "--out", str(out)]) == 1
-    captured = capsys.readouterr()
-    assert "note: a single triangle cannot grow" in captured.err  # said at the start
-    assert "growth stalled: the vertex count has not passed" in captured.err
-    assert "Traceback" not in captured.err
-    assert read_mesh(out).V.shape[0] >= 3  # the last good state is written
-    # its summary has no dihedral angle to show (no interior edge), and says so
-    assert main(["grow", "--mesh", str(tri), "--max-steps", "1", "--out", str(out)]) == 0
-    assert "no interior edge" in capsys.readouterr().out
+    for limit in (["--max-vertices", "100"], ["--max-steps", "1"]):
+        assert main(["grow", "--mesh", str(tri), *limit, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "error: nothing can grow: a single triangle cannot grow" in err
+        assert "two or more faces" in err and "pick sources" not in err
+        assert "Traceback" not in err and not out.exists()
+    quad = tmp_path / "quad.obj"  # what the message offers does grow
+    quad.write_text("v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nf 1 2 3\nf 1 3 4\n")
+    assert main(["grow", "--mesh", str(quad), "--max-vertices", "50", "--out", str(out),
+                 "--quiet"]) == 0
+    assert read_mesh(out).V.shape[0] >= 50
 
 
 def test_a_start_already_at_max_vertices_is_refused_with_what_to_do(tmp_path, capsys):

@@ -435,7 +435,6 @@ def test_run_to_a_vertex_count_always_ends():
     # size stops as stalled after STALL_STEPS steps
     import trimesh
 
-    from cabbage.simulation import STALL_STEPS
 
     sphere = trimesh.creation.icosphere(subdivisions=2)
     sim = Simulation.from_arrays(sphere.vertices, sphere.faces)
@@ -444,12 +443,12 @@ def test_run_to_a_vertex_count_always_ends():
         sim.run(max_vertices=2000)
     assert sim.step_count == 0
     assert len(sim.run(max_vertices=2000, max_steps=3)) == 3  # a step limit: it runs
-    # a single triangle splits and loses the new corners as ears, step after step
+    # a single triangle splits and loses the new corners as ears, step after step: it ran to
+    # a stall; it is refused at once
     tri = Simulation.from_arrays(np.eye(3), np.array([[0, 1, 2]]))
-    with pytest.raises(SimulationError, match=rf"growth stalled: .* in {STALL_STEPS} steps, "
-                                              "aiming at 5,000"):
+    with pytest.raises(ParameterError, match="a single triangle cannot grow"):
         tri.run(max_vertices=5000)
-    assert STALL_STEPS <= tri.step_count <= STALL_STEPS + 10
+    assert tri.step_count == 0
 
 
 def test_from_arrays_refuses_what_check_refuses():
@@ -599,3 +598,19 @@ def test_bad_picks_vectors_and_a_caller_s_arrays_in_a_snapshot():
     V2 += 1.0  # still the caller's to change
     with pytest.raises(ValueError, match="read-only"):
         snap.V[0, 0] = 0.0
+
+
+def test_a_stall_names_the_settings_changed_from_the_defaults(monkeypatch):
+    # k_split = 3 is in its range but never splits on the default disk; the stall said only
+    # "growth stalled", which left the user to guess the setting
+    import cabbage.simulation as simulation
+
+    monkeypatch.setattr(simulation, "STALL_STEPS", 15)
+    V, F = make_shape("disk")
+    sim = Simulation.from_arrays(V, F, params=Params(k_split=3.0, steepness=0.4))
+    with pytest.raises(SimulationError) as info:
+        sim.run(max_vertices=5000)
+    text = str(info.value)
+    assert text.startswith("growth stalled") and "\n" not in text
+    assert "settings changed from the defaults may hold it back: " in text
+    assert "k_split = 3.0" in text and "steepness = 0.4" in text

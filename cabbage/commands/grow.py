@@ -195,6 +195,8 @@ def run(args: argparse.Namespace) -> int:
             f"--max-vertices {max_vertices:,}: raise --max-vertices, or {coarser}")
     why = sim.nothing_grows()
     if why is not None:
+        if sim.mesh.nf == 1:  # no source helps: the reason says what does
+            raise ParameterError(why)
         if sim.picked_ids:  # the message says how to grow from them
             raise ParameterError(f"{why} (--set sources=picked)")
         raise ParameterError(
