@@ -70,8 +70,8 @@ from cabbage.mesh.check import FINE_START
 from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
-__all__ = ["App", "PlotSeries", "Settler", "Tab", "load_meshlab", "load_uploaded_mesh",
-           "read_uploaded_mesh", "read_uploaded_scene"]
+__all__ = ["App", "PlotSeries", "Settler", "Tab", "box_change", "load_meshlab",
+           "load_uploaded_mesh", "read_uploaded_mesh", "read_uploaded_scene"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
 _POLL = 0.25
@@ -269,6 +269,20 @@ def read_uploaded_mesh(name: str, content: bytes) -> tuple[np.ndarray, np.ndarra
 #: An upload with more vertices than this is remeshed to ``prepare``'s default size: the growth
 #: refines about sevenfold in its first steps.
 UPLOAD_PREPARE_ABOVE = FINE_START
+
+
+def box_change(picked: np.ndarray, caught: np.ndarray,
+               remove: bool) -> tuple[np.ndarray, str, str]:
+    """What a box pick (or unpick) changes: the caught vertices (indices) that are not picked
+    (that are), and the message ``(level, text)``.  The count is of those alone, as the undo
+    entry's is (it counted the whole box, one more than Undo when one was picked already)."""
+    caught = np.asarray(caught, dtype=np.int64)
+    idx = caught[picked[caught]] if remove else caught[~picked[caught]]
+    if len(idx):
+        return idx, "info", f"box: {len(idx):,} vertices {'unpicked' if remove else 'picked'}"
+    why = (" that is picked" if remove else
+           "; drag it over the mesh" if not len(caught) else " that is not picked already")
+    return idx, "warning", "the box caught no visible vertex" + why
 
 
 def load_meshlab() -> None:
@@ -1393,16 +1407,11 @@ class App:
         cam = ev.client.camera
         idx = box_select(snap.V, snap.F, Camera.of(cam), ev.screen_min, ev.screen_max,
                          image_height=int(cam.image_height or 720))
-        if remove:
-            idx = idx[snap.picked[idx]]
-        if not len(idx):
-            self._show_message("warning", "the box caught no visible vertex" + (
-                " that is picked" if remove else "; drag it over the mesh"), client=ev.client)
-            return
-        self.controller.pick_ids(snap.ids[idx], on=not remove,
-                                 label="box unpick" if remove else "box pick")
-        self._show_message("info", f"box: {len(idx):,} vertices "
-                           f"{'unpicked' if remove else 'picked'}")
+        idx, level, text = box_change(snap.picked, idx, remove)
+        if len(idx):
+            self.controller.pick_ids(snap.ids[idx], on=not remove,
+                                     label="box unpick" if remove else "box pick")
+        self._show_message(level, text, client=None if len(idx) else ev.client)
 
     # ------------------------------------------------------------------ runs and files
     def _reset_from_panel(self) -> None:

@@ -278,9 +278,7 @@ class Params:
         """A validated copy with ``changes`` applied; unknown names are refused."""
         unknown = sorted(set(changes) - set(self.names()))
         if unknown:
-            raise ParameterError(
-                f"unknown parameter {unknown[0]!r}; allowed: {', '.join(self.names())}"
-            )
+            raise ParameterError(unknown_parameter(unknown[0]))
         coerced = {k: coerce(k, v) for k, v in changes.items()}
         return dataclasses.replace(self, **coerced)
 
@@ -371,11 +369,22 @@ def _range_text(spec: FieldSpec) -> str:
     return f"[{low}, {high}]{unit}"
 
 
+def unknown_parameter(name: str, where: str = "") -> str:
+    """``unknown parameter 'bending_stifness'[ where] (did you mean 'bending_stiffness'?);
+    allowed: ...``: the message for a name no field has, with the close ones first."""
+    import difflib
+
+    close = difflib.get_close_matches(str(name), Params.names(), n=2, cutoff=0.75)
+    hint = (f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else "")
+    return (f"unknown parameter {name!r}{where}{hint}; allowed: "
+            f"{', '.join(Params.names())}")
+
+
 def coerce(name: str, value: Any) -> Any:
     """Convert a value (possibly a command-line string) to the type of field ``name``."""
     spec = Params.field_specs().get(name)
     if spec is None:
-        raise ParameterError(f"unknown parameter {name!r}; allowed: {', '.join(Params.names())}")
+        raise ParameterError(unknown_parameter(name))
     d = spec.default
     if isinstance(value, str):
         text = value.strip()

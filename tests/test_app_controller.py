@@ -612,6 +612,23 @@ def test_the_plots_get_their_points_while_no_tab_watches():
     assert np.all(np.diff(steps) > 0) and nv[-1] > nv[0] and np.all(q > 0.5)
 
 
+def test_a_box_counts_the_vertices_it_changes_as_its_undo_entry_does():
+    # "box: 837 vertices picked" while Undo said "(836)": one was picked already
+    from cabbage.app.main import box_change
+
+    picked = np.zeros(10, dtype=bool)
+    picked[[2, 3]] = True
+    idx, level, text = box_change(picked, np.array([1, 2, 5]), remove=False)
+    assert idx.tolist() == [1, 5] and level == "info" and text == "box: 2 vertices picked"
+    idx, level, text = box_change(picked, np.array([1, 2, 3]), remove=True)
+    assert idx.tolist() == [2, 3] and text == "box: 2 vertices unpicked"
+    for caught, remove, words in (([2, 3], False, "not picked already"),
+                                  ([1, 5], True, "that is picked"),
+                                  ([], False, "drag it over the mesh")):
+        idx, level, text = box_change(picked, np.array(caught, dtype=np.int64), remove)
+        assert not len(idx) and level == "warning" and words in text
+
+
 def test_reset_starts_from_the_shape_chosen_after_an_upload(app):
     # After an upload the dropdown still read "disk": choosing annulus, then disk again,
     # and Reset restarted the upload, as the choice read the same as at its start.

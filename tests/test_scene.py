@@ -188,3 +188,22 @@ def test_a_scheduled_shell_too_thick_for_the_mesh_is_refused_before_the_run(tmp_
     assert "\n" not in err and not out.exists()
     scene.write_text(scene.read_text().replace("1e9", "0.01"))  # a thickness that fits runs
     assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
+
+
+def test_a_misspelt_parameter_is_answered_with_the_close_names(tmp_path, capsys):
+    from cabbage.cli import main
+    from cabbage.params import Params
+
+    with pytest.raises(ParameterError) as info:
+        Params().replace(cutof=0.4)
+    assert "unknown parameter 'cutof' (did you mean 'cutoff'?); allowed: " in str(info.value)
+    with pytest.raises(ParameterError) as info:
+        Scene.from_toml("[params]\nbending_stifness = 0.02\n")
+    assert "(did you mean 'bending_stiffness'" in str(info.value)
+    with pytest.raises(ParameterError) as info:  # nothing close: no guess
+        Params().replace(wobble=1)
+    assert "did you mean" not in str(info.value)
+    assert main(["grow", "--init", "disk", "--set", "stepness=0.3", "--out",
+                 str(tmp_path / "x.ply")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown parameter 'stepness' in --set (did you mean 'steepness'?)" in err

@@ -11,7 +11,7 @@ from pathlib import Path
 
 from cabbage.atomic import writable_problem
 from cabbage.errors import MeshError, ParameterError, SimulationError
-from cabbage.params import Params, coerce, preset
+from cabbage.params import Params, coerce, preset, unknown_parameter
 
 #: keys ``--set`` documents first (any Params field is accepted)
 MAIN_KEYS = ("method", "bending_stiffness", "stretch_stiffness", "collision_stiffness", "dt",
@@ -67,7 +67,7 @@ def parse_sets(items: list[str]) -> dict[str, object]:
         key, value = item.split("=", 1)
         key = key.strip().replace("-", "_")
         if key not in names:
-            raise ParameterError(f"unknown parameter {key!r} in --set; allowed: {', '.join(names)}")
+            raise ParameterError(unknown_parameter(key, " in --set"))
         out[key] = coerce(key, value)
     return out
 
