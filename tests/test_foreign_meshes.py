@@ -443,3 +443,34 @@ def test_fill_holes_fills_holes_of_at_most_n_edges_and_never_the_rim(tmp_path, c
         assert not self_intersecting_faces(data.V, data.F).any()
         if size >= rim:
             assert f"kept the rim ({rim} edges) open" in text
+
+
+def test_prepare_coarsens_a_rim_far_finer_than_the_target(tmp_path, capsys):
+    # A scan's cut edge is as fine as the scan; MeshLab's remesher never collapses a boundary
+    # edge, so "--vertices 300" gave 610 vertices, three in four on the rim, quality 0.57.
+    from cabbage.mesh.check import check_mesh
+    from cabbage.metrics import mesh_metrics
+
+    sphere = trimesh.creation.icosphere(subdivisions=5)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    cap = trimesh.Trimesh(V, F[V[F][:, :, 2].min(axis=1) > 0.2])
+    cap.remove_unreferenced_vertices()
+    src, out = tmp_path / "cap.stl", tmp_path / "cap.ply"
+    cap.export(src)
+    rim_before = len(check_mesh(np.asarray(cap.vertices), np.asarray(cap.faces)).boundary_loops[0])
+    status, text, err = _run(capsys, ["prepare", str(src), "--out", str(out), "--vertices",
+                                      "300"])
+    assert status == 0, err
+    assert "coarsened the boundary: merged" in text
+    data = read_mesh(out)
+    s = check_mesh(data.V, data.F)
+    assert s.topology == "disk" and abs(s.n_vertices - 300) <= 0.15 * 300
+    m = mesh_metrics(data.V, data.F)
+    rim = len(s.boundary_loops[0])
+    # edges of about one length: the rim about its perimeter over the mean edge
+    perimeter = 2 * np.pi * np.sqrt(1 - 0.2**2)
+    assert 0.6 < rim * m["edge_length_mean"] / perimeter < 1.6 and rim < rim_before / 2
+    assert m["face_quality_mean"] > 0.9
+    d = _distance_to_surface(data.V, V, F[V[F][:, :, 2].min(axis=1) > 0.2], spacing=0.01)
+    assert d.max() < 0.01 * np.linalg.norm(np.ptp(V, axis=0))
+    _grows(data.V, data.F)

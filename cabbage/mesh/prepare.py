@@ -14,7 +14,9 @@ where MeshLab has one, and records one line per repair that changed something:
    loop: the rim growth starts from);
 7. remesh isotropically to about ``vertices`` vertices: the growth assumes nearly equilateral
    faces of one size (SPEC section 1).  A mesh much finer than that is first decimated by
-   quadric edge collapse, so that the remesher starts near its target.
+   quadric edge collapse, so that the remesher starts near its target, and a rim much finer
+   than the target is coarsened along each boundary loop (the remesher never collapses a
+   boundary edge).
 
 The result is checked with :func:`cabbage.mesh.check.check_mesh`, and its two-sided Hausdorff
 distance to the repaired input surface (before remeshing) is measured by MeshLab's sampling
@@ -240,6 +242,13 @@ def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: fl
             progress(f"decimated {nf} faces to {F.shape[0]} before remeshing")
     # equilateral triangles of side L: about 2 per vertex, each sqrt(3)/4 L^2
     length = math.sqrt(2.0 * area / (math.sqrt(3.0) * target))
+    # MeshLab's remesher never collapses a boundary edge: a rim much finer than the target
+    # (a scan's cut edge) stayed, and made most of the result thin rim triangles
+    V, F, merged = _coarsen_rim(V, F, RIM_SPACING * length)
+    if merged:
+        what = _plural(merged, "rim vertex", "rim vertices")
+        repairs.append(f"coarsened the boundary: merged {what} into their neighbours (it was "
+                       "far finer than the target)")
     # The remesher only splits edges longer than 4/3 L and collapses those shorter than 4/5 L,
     # so the vertex count it reaches is a step function of L: search L in a bracket.
     lo = hi = None
@@ -272,6 +281,82 @@ def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: fl
     repairs.append(f"remeshed isotropically to {got} vertices (target {target}, edge length "
                    f"{length:.4g})")
     return ms
+
+
+#: Rim vertices closer than this fraction of the target edge length along a boundary loop are
+#: merged into a neighbour before remeshing (the remesher splits what is then too long).
+RIM_SPACING = 0.75
+#: A rim merge is refused when it would turn a face's normal by more than this (cosine).
+RIM_TURN_COS = 0.5
+
+
+def _coarsen_rim(V: np.ndarray, F: np.ndarray,
+                 spacing: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Merge boundary vertices along each loop into the previous kept one while they lie
+    closer than ``spacing`` to it: ``(V, F, merged)``, unreferenced vertices left in ``V``.
+
+    A merge of ``r`` into its loop neighbour ``k`` collapses the boundary edge ``(r, k)``: it
+    is made only when ``r`` and ``k`` share exactly one neighbour (the edge's face; anything
+    else would pinch the surface), when ``r`` is not the loop's last three vertices' worth
+    short of closing it, and when no face of ``r`` that survives would turn over (its normal
+    turning by more than ``acos(RIM_TURN_COS)``) or lose its area."""
+    from cabbage.mesh.adjacency import edge_table
+    from cabbage.mesh.check import _boundary_loops
+
+    F = np.array(F, dtype=np.int64)
+    E, EF, _, _ = edge_table(F, V.shape[0])
+    loops = [loop for loop in _boundary_loops(E, EF, V.shape[0]) if loop.size > 3]
+    if not loops:
+        return V, F, 0
+    faces_of: dict[int, set[int]] = {}
+    for f, row in enumerate(F.tolist()):
+        for v in row:
+            faces_of.setdefault(v, set()).add(f)
+    alive = np.ones(F.shape[0], dtype=bool)
+
+    def neighbours(v: int) -> set[int]:
+        return {int(x) for f in faces_of[v] for x in F[f]} - {v}
+
+    def normal(a, b, c):
+        return np.cross(b - a, c - a)
+
+    merged = 0
+    for loop in loops:
+        order = loop.tolist()
+        left = len(order)
+        kept = order[0]
+        for r in order[1:]:
+            if left <= 4 or np.linalg.norm(V[r] - V[kept]) >= spacing:
+                kept = r
+                continue
+            if len(neighbours(r) & neighbours(kept)) != 1:
+                kept = r
+                continue
+            gone = [f for f in faces_of[r] if kept in F[f]]
+            stay = [f for f in faces_of[r] if kept not in F[f]]
+            ok = True
+            for f in stay:
+                tri = V[F[f]]
+                moved = np.where((F[f] == r)[:, None], V[kept], tri)
+                n0, n1 = normal(*tri), normal(*moved)
+                l0, l1 = np.linalg.norm(n0), np.linalg.norm(n1)
+                if not (l1 > 1e-12 * max(l0, 1e-300) and n0 @ n1 > RIM_TURN_COS * l0 * l1):
+                    ok = False
+                    break
+            if not ok:
+                kept = r
+                continue
+            for f in gone:
+                alive[f] = False
+                for x in F[f].tolist():
+                    faces_of[x].discard(f)
+            for f in stay:
+                F[f][F[f] == r] = kept
+                faces_of[kept].add(f)
+            faces_of[r] = set()
+            merged += 1
+            left -= 1
+    return V, F[alive], merged
 
 
 #: Vertices closer than this fraction of the bounding-box diagonal are taken for one vertex
