@@ -397,7 +397,10 @@ class Controller:
             self._message("warning", why)
             return
         if not self._playing:  # says so, so that an old "paused at ..." does not stay up
-            self._message("info", f"growing on from step {self._shown.step:,}")
+            with self._lock:
+                fresh = self._reset_to is not None or self._shown.step == 0
+            if not fresh:  # a new run's start says "started from ..." itself
+                self._message("info", f"growing on from step {self._shown.step:,}")
             self._playing = True
             self._emit(Event("playing"))
         self._wake()

@@ -1232,6 +1232,24 @@ def test_play_replaces_a_stale_pause_message(app):
     assert "growing on from step" in g.message.content and "paused at" not in g.message.content
 
 
+def test_a_scene_chosen_while_paused_says_what_started(app):
+    # choosing a library scene while paused said "growing on from step 0" over its
+    # "started from petal.toml"
+    c, g = app.controller, app.gui
+    assert not c.playing
+    g.scene.value = "petal"
+    c.advance()
+    assert c.playing and "started from petal.toml" in g.message.content
+    assert "growing on" not in g.message.content
+    # the engine process takes the two commands in turn: the reset, then Play
+    c.pause()
+    c.reset(Scene(shape="annulus"), label="ring.toml", limits=True)
+    c.advance()
+    c.play()
+    assert "started from ring.toml" in g.message.content
+    assert "growing on" not in g.message.content
+
+
 def test_a_stop_at_below_the_mesh_does_not_pause_a_growing_run(app):
     """A keystroke held back by a busy browser can make "50" of "50000" look final."""
     c, g = app.controller, app.gui
