@@ -258,7 +258,8 @@ def test_failed_replace_is_a_mesh_error_and_keeps_the_old_file(tmp_path, monkeyp
         ),
         ("noext", b"v 0 0 0\n", "cannot read 'noext': unsupported format"),
         ("empty.obj", b"", "cannot read 'empty.obj': the file is empty"),
-        ("bad.ply", b"hello world\n", "cannot read 'bad.ply': "),
+        ("bad.ply", b"hello world\n", "cannot read 'bad.ply': it is not a valid PLY file "
+         "(truncated or corrupt?): it does not start with a PLY header"),
         ("bad.glb", b"garbage\x00\x01", "cannot read 'bad.glb': "),
         ("points.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\n", "cannot read 'points.obj': it holds no"),
         ("empty.stl", b"solid x\nendsolid x\n", "cannot read 'empty.stl': it holds no"),
