@@ -171,11 +171,11 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
         detail = _first_line(exc)
         if isinstance(exc, KeyError):  # a header that lacks what its data needs (PLY)
             detail = f"no {detail} where the file needs one"
+        if ext == ".ply" and not _starts_with(path, b"ply"):
+            detail = "it does not start with a PLY header ('ply', then 'format ...')"
         elif isinstance(exc, (IndexError, TypeError, AttributeError)):
             # a reader tripping over what it did not expect: its words mean nothing to a user
-            detail = ("it does not start with a PLY header ('ply', then 'format ...')"
-                      if ext == ".ply" and not _starts_with(path, b"ply") else
-                      "its contents do not match its format")
+            detail = "its contents do not match its format"
         raise MeshError(f"cannot read {name!r}: it is not a valid {ext[1:].upper()} file "
                         f"(truncated or corrupt?): {detail}") from None
     if F.size == 0:
