@@ -474,3 +474,12 @@ def test_prepare_coarsens_a_rim_far_finer_than_the_target(tmp_path, capsys):
     d = _distance_to_surface(data.V, V, F[V[F][:, :, 2].min(axis=1) > 0.2], spacing=0.01)
     assert d.max() < 0.01 * np.linalg.norm(np.ptp(V, axis=0))
     _grows(data.V, data.F)
+
+
+def test_prepare_refuses_its_options_before_reading_the_input(tmp_path, capsys):
+    # the range of --vertices was checked after the file was read and triangulated
+    for extra, words in ((["--vertices", "5"], "--vertices must be 0 (no remeshing) or between"),
+                         (["--fill-holes", "2"], "--fill-holes must be at least 3")):
+        status, _, err = _run(capsys, ["prepare", str(tmp_path / "missing.obj"), "--out",
+                                       str(tmp_path / "p.ply"), *extra])
+        assert status == 2 and words in err and "no such file" not in err

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     from cabbage.commands.check import CROSSING_NOTE
     from cabbage.intersect import count_self_intersections
     from cabbage.mesh.io import WRITE_FORMATS, read_mesh, write_mesh
-    from cabbage.mesh.prepare import prepare_mesh
+    from cabbage.mesh.prepare import check_options, prepare_mesh
 
     out = Path(args.out)
     if out.suffix.lower() not in WRITE_FORMATS:
@@ -59,6 +59,7 @@ def run(args: argparse.Namespace) -> int:
     problem = writable_problem(out)
     if problem is not None:
         raise ParameterError(f"--out '{args.out}': {problem}")
+    check_options(args.vertices, args.fill_holes)  # before the file is read
     data = read_mesh(args.input)
     for note in data.notes:
         if not note.startswith("welded"):  # welding is reported with the repairs

@@ -413,6 +413,15 @@ def _consistent_winding(F: np.ndarray, n: int, repairs: list[str]) -> np.ndarray
     return oriented
 
 
+def check_options(vertices: int, fill_holes: int | None) -> None:
+    """Refuse a target or hole size out of range (:class:`ParameterError`), before any work."""
+    if vertices != 0 and not MIN_VERTICES <= vertices <= MAX_VERTICES:
+        raise ParameterError(f"--vertices must be 0 (no remeshing) or between {MIN_VERTICES} "
+                             f"and {MAX_VERTICES}, got {vertices}")
+    if fill_holes is not None and fill_holes < 3:
+        raise ParameterError(f"--fill-holes must be at least 3 boundary edges, got {fill_holes}")
+
+
 def prepare_mesh(
     V: np.ndarray,
     F: np.ndarray,
@@ -455,11 +464,7 @@ def prepare_mesh(
         When nothing usable is left (every face degenerate, nothing but pieces too small, ...),
         or the result still fails ``check_mesh``.
     """
-    if vertices != 0 and not MIN_VERTICES <= vertices <= MAX_VERTICES:
-        raise ParameterError(f"--vertices must be 0 (no remeshing) or between {MIN_VERTICES} "
-                             f"and {MAX_VERTICES}, got {vertices}")
-    if fill_holes is not None and fill_holes < 3:
-        raise ParameterError(f"--fill-holes must be at least 3 boundary edges, got {fill_holes}")
+    check_options(vertices, fill_holes)
     V = np.asarray(V, dtype=np.float64).reshape(-1, 3)
     F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
     repairs: list[str] = []
