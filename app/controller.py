@@ -947,9 +947,13 @@ def reproducing_scene(sim: Simulation, step: int, stop_at: int | None = None) ->
     parameter change and pick at the step it took effect, and ``max_steps = step``.
 
     ``stop_at``: the app's *stop at* count, written as ``max_vertices`` (at least the state's
-    own count), so that the scene uploaded again sets *stop at* back instead of keeping
-    whatever it was then (which paused a 30,000-vertex form at 6,000)."""
+    own count; none for a start already at it), so that the scene uploaded again sets *stop
+    at* back instead of keeping whatever it was then (which paused a 30,000-vertex form at
+    6,000)."""
     scene = sim.scene()
     scene.max_steps = int(step)
-    scene.max_vertices = None if stop_at is None else max(int(stop_at), sim.n_vertices)
+    # at least the state's count; but at step 0 a stop-at it has reached already would stop
+    # the regrowth at its start (grow refuses that): then max_steps alone says where to stop
+    scene.max_vertices = (None if stop_at is None or (step == 0 and stop_at <= sim.n_vertices)
+                          else max(int(stop_at), sim.n_vertices))
     return scene

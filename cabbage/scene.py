@@ -162,6 +162,8 @@ class Scene:
         if shape_only and starts and starts[0] != "shape":
             raise ParameterError(
                 f"[scene] {shape_only[0]} applies to a built-in shape, not to a mesh; drop it")
+        if "mesh_sha256" in head and "mesh" not in head:
+            raise ParameterError("[scene] mesh_sha256 checks a mesh file: it goes with mesh")
         if "mesh_vertices" in head or "mesh_faces" in head:
             try:
                 V = np.asarray(head["mesh_vertices"], dtype=float)
@@ -181,8 +183,6 @@ class Scene:
                     raise ParameterError("[scene] mesh_sha256 must be the 64 lowercase hex "
                                          f"digits of a SHA-256, got {str(digest)[:70]!r}")
                 scene.mesh_sha256 = digest
-        if "mesh_sha256" in head and "mesh" not in head:
-            raise ParameterError("[scene] mesh_sha256 checks a mesh file: it goes with mesh")
         else:
             from cabbage.mesh.shapes import SHAPES
 
@@ -248,13 +248,14 @@ class Scene:
         data = self.to_dict()
         head = data["scene"]
         if "mesh" in head:
-            folder = os.path.abspath(os.path.dirname(os.path.abspath(path)))
+            # both resolved: a folder reached through a link is the folder it links to
+            folder = os.path.realpath(os.path.dirname(os.path.abspath(path)))
             try:
-                rel = os.path.relpath(head["mesh"], folder)
+                rel = Path(os.path.relpath(os.path.realpath(head["mesh"]), folder))
             except ValueError:  # another drive (Windows): no relative path exists
-                rel = os.pardir
-            if not rel.startswith(os.pardir):
-                head["mesh"] = Path(rel).as_posix()
+                rel = Path(os.pardir)
+            if rel.parts and rel.parts[0] != os.pardir:
+                head["mesh"] = rel.as_posix()
         write_text_atomic(Path(path), tomli_w.dumps(data))
 
     # ------------------------------------------------------------------ building
@@ -289,6 +290,7 @@ class Scene:
                 self.load_notes.insert(0, (
                     f"the mesh file {os.path.normpath(p)} has changed since the scene was "
                     "saved (its SHA-256 differs), so this run will not repeat the saved one"))
+                self.mesh_sha256 = digest  # a scene saved from this run names what it read
             return data.V, data.F
         from cabbage.mesh.shapes import make_shape
 

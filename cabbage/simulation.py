@@ -549,8 +549,11 @@ class Simulation:
             For a ``shell_thickness`` too thick for this mesh (what ``set_params`` refuses
             would otherwise stop the run at that step).
         """
+        from cabbage.params import coerce
+
         for e in events:
             t = e.get("set", {}).get("shell_thickness")
+            t = None if t is None else coerce("shell_thickness", t)  # "none", "0.02": as set
             if t is not None:
                 try:
                     shell_normal_radius(self._params.rn_factor, t, self.L0)

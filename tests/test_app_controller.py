@@ -720,13 +720,14 @@ def test_meshlab_used_from_a_handler_thread_does_not_abort_the_app_at_exit(tmp_p
 
     mesh = tmp_path / "fin.obj"  # three faces on one edge: repaired on upload
     mesh.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 0 -1 0\nv 0 0 1\nf 1 2 3\nf 2 1 4\nf 1 2 5\n")
-    script = (
+    script = (  # the app as it starts, then an upload repaired in a handler's thread
         "import sys, threading\n"
-        "from cabbage.app.main import load_meshlab, load_uploaded_mesh\n"
-        "load_meshlab()\n"
+        "from cabbage.app.main import App, load_uploaded_mesh\n"
+        "app = App(port=0, playing=False, engine='thread')\n"
         "data = open(sys.argv[1], 'rb').read()\n"
         "t = threading.Thread(target=load_uploaded_mesh, args=('fin.obj', data))\n"
-        "t.start(); t.join()\n")
+        "t.start(); t.join()\n"
+        "app.server.stop()\n")
     root = Path(__file__).resolve().parents[1]
     for _ in range(4):
         proc = subprocess.run([sys.executable, "-c", script, str(mesh)], cwd=root,

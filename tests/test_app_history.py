@@ -279,6 +279,12 @@ def test_a_scene_downloaded_and_uploaded_again_sets_stop_at_back():
         if not c.playing:
             break
     assert c.snapshot.step == grown.step and _same_mesh(c.snapshot, grown)
+    # a start at or above stop at (a fine upload kept as it is) gets no max_vertices, which
+    # would stop its regrowth at once (grow refuses a start at or above it)
+    start = Controller(Scene(shape="disk"), playing=False)
+    start.set_max_vertices(100)
+    assert start.sim.n_vertices >= 100
+    assert Scene.from_toml(start.scene_toml(0)).max_vertices is None
 
 
 def test_undo_reverts_settings_and_picks_one_change_at_a_time():

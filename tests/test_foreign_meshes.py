@@ -483,3 +483,17 @@ def test_prepare_refuses_its_options_before_reading_the_input(tmp_path, capsys):
         status, _, err = _run(capsys, ["prepare", str(tmp_path / "missing.obj"), "--out",
                                        str(tmp_path / "p.ply"), *extra])
         assert status == 2 and words in err and "no such file" not in err
+
+
+def test_fill_holes_closes_pinholes_in_a_closed_surface(tmp_path, capsys):
+    # the longest loop counted as a rim even on a sphere with two pinholes, which then stayed
+    # open; a rim is a loop as long as a sheet's edge
+    from cabbage.mesh.prepare import prepare_mesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    V, F = np.asarray(sphere.vertices), np.asarray(sphere.faces)
+    top, bottom = int(np.argmax(V[:, 2])), int(np.argmin(V[:, 2]))
+    holed = F[~((F == top) | (F == bottom)).any(axis=1)]
+    result = prepare_mesh(V, holed, vertices=0, fill_holes=50)
+    assert check_mesh(result.V, result.F, single_component=True).closed
+    assert not any("kept the rim" in r for r in result.repairs)

@@ -150,6 +150,31 @@ def test_ply_polygons_are_triangulated_as_obj_polygons_are(tmp_path, binary):
         "triangulated 1 polygons with more than three corners"]
 
 
+def test_a_mixed_binary_ply_with_another_face_list_is_read(tmp_path):
+    # MeshLab writes per-corner texture coordinates as a second face list; the reader gave up
+    import struct
+
+    V = [[0.0, 0, 0], [1, -0.3, 0], [3, 0, 0], [1, 0.3, 0], [2.0, 1, 0]]
+    polys = [[0, 1, 2, 3], [3, 2, 4]]
+    head = ["ply", "format binary_little_endian 1.0", f"element vertex {len(V)}",
+            "property float x", "property float y", "property float z",
+            f"element face {len(polys)}", "property list uchar int vertex_indices",
+            "property list uchar float texcoord", "property uchar flags", "end_header"]
+    body = b"".join(struct.pack("<3f", *v) for v in V)
+    for p in polys:
+        body += struct.pack(f"<B{len(p)}i", len(p), *p)
+        body += struct.pack(f"<B{2 * len(p)}f", 2 * len(p), *([0.5] * (2 * len(p))))
+        body += struct.pack("<B", 7)
+    path = tmp_path / "tex.ply"
+    path.write_bytes(("\n".join(head) + "\n").encode() + body)
+    data = read_mesh(path)
+    assert sorted(data.F.tolist()) == [[0, 1, 3], [1, 2, 3], [3, 2, 4]]
+    (tmp_path / "cut.ply").write_bytes(path.read_bytes()[:-3])
+    with pytest.raises(MeshError) as info:  # refused, and told what to do
+        read_mesh(tmp_path / "cut.ply")
+    assert "save it as ASCII PLY or OBJ" in str(info.value)
+
+
 def test_obj_keeps_unreferenced_vertices_and_order(tmp_path):
     path = tmp_path / "u.obj"
     path.write_text("v 0 0 0\nv 5 5 5\nv 1 0 0\nv 0 1 0\nf 1 3 4\n")

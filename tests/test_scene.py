@@ -207,3 +207,42 @@ def test_a_misspelt_parameter_is_answered_with_the_close_names(tmp_path, capsys)
                  str(tmp_path / "x.ply")]) == 2
     err = capsys.readouterr().err
     assert "unknown parameter 'stepness' in --set (did you mean 'steepness'?)" in err
+
+
+def test_scene_review_mends(tmp_path, capsys):
+    """A scheduled shell_thickness written as text, a mesh scene's shape, the digest a rerun
+    saves, and a folder reached through a link."""
+    import shutil
+
+    from cabbage.cli import main
+
+    # "none" and "0.02" in a schedule are what --set takes; the new check raised ValueError
+    for value in ('"none"', '"0.02"'):
+        scene = tmp_path / "s.toml"
+        scene.write_text(f'[scene]\nshape = "disk"\nmax_steps = 6\n\n[[schedule]]\nstep = 3\n'
+                         f"set = {{ shell_thickness = {value} }}\n")
+        assert main(["grow", "--scene", str(scene), "--out", str(tmp_path / "o.ply"),
+                     "--quiet"]) == 0, capsys.readouterr().err
+    # a mesh scene has no shape (the shape branch ran for it too, and set "disk")
+    assert Scene.from_toml('[scene]\nmesh = "leaf.ply"\n') == Scene(shape=None, mesh="leaf.ply")
+    # a run on a changed file saves the digest of the file it read, not the old one
+    mesh = tmp_path / "disk.obj"
+    shutil.copy(_ASSETS / "meshes" / "disk.obj", mesh)
+    first = tmp_path / "first.toml"
+    Scene(shape=None, mesh=str(mesh)).build().scene().save(first)
+    mesh.write_text(mesh.read_text() + "# edited\n")
+    loaded = Scene.load(first)
+    rerun = loaded.build()
+    assert any("has changed" in n for n in loaded.load_notes)
+    second = tmp_path / "second.toml"
+    rerun.scene().save(second)
+    again = Scene.load(second)
+    again.build()
+    assert not any("has changed" in n for n in again.load_notes)
+    # a folder reached through a link, and a mesh whose name starts with two dots
+    real = tmp_path / "real"
+    real.mkdir()
+    shutil.copy(_ASSETS / "meshes" / "disk.obj", real / "..odd.obj")
+    (tmp_path / "link").symlink_to(real)
+    Scene(shape=None, mesh=str(real / "..odd.obj")).save(tmp_path / "link" / "s.toml")
+    assert Scene.load(tmp_path / "link" / "s.toml").mesh == "..odd.obj"

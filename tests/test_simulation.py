@@ -435,7 +435,6 @@ def test_run_to_a_vertex_count_always_ends():
     # size stops as stalled after STALL_STEPS steps
     import trimesh
 
-
     sphere = trimesh.creation.icosphere(subdivisions=2)
     sim = Simulation.from_arrays(sphere.vertices, sphere.faces)
     with pytest.raises(ParameterError, match="nothing can grow: the surface is closed.*"

@@ -34,8 +34,9 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         f"{DEFAULT_VERTICES}, {MIN_VERTICES} to {MAX_VERTICES}; 0 keeps the "
                         "triangles as they are)")
     p.add_argument("--fill-holes", type=int, default=None, metavar="SIZE",
-                   help="fill holes bounded by at most SIZE edges (default: fill none; the "
-                        "boundary is where growth starts)")
+                   help="fill holes bounded by at most SIZE edges, never the rim (the longest "
+                        "boundary loop, when it is as long as a sheet's edge); default: fill "
+                        "none, the boundary is where growth starts")
     p.add_argument("--keep-pieces", action="store_true",
                    help="keep every connected piece, not only the largest (growth needs one)")
     p.set_defaults(func=run)

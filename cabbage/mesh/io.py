@@ -173,6 +173,9 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
             detail = f"no {detail} where the file needs one"
         if ext == ".ply" and not _starts_with(path, b"ply"):
             detail = "it does not start with a PLY header ('ply', then 'format ...')"
+        elif ext == ".ply" and "unexpected length" in detail:
+            detail += (" (its data are shorter or longer than its header says, or laid out in "
+                       "a way the reader cannot take: save it as ASCII PLY or OBJ)")
         elif isinstance(exc, (IndexError, TypeError, AttributeError)):
             # a reader tripping over what it did not expect: its words mean nothing to a user
             detail = "its contents do not match its format"
@@ -280,7 +283,12 @@ def _read_mixed_binary_ply(path: str):
                 if "source" in dtype.names:
                     sources = rec["source"] != 0
             continue
-        if name != "face" or len(lists) != 1:
+        if name != "face":
+            return None
+        # the corner list (others, such as MeshLab's per-corner texcoord, are skipped)
+        named = [p for p in lists if p[3] in ("vertex_indices", "vertex_index")]
+        corners = named[0] if named else lists[0] if len(lists) == 1 else None
+        if corners is None:
             return None
         polys = []
         for _ in range(count):
@@ -297,7 +305,8 @@ def _read_mixed_binary_ply(path: str):
                 size = k * struct.calcsize(order + i_fmt)
                 if offset + size > len(data):
                     return None
-                polys.append(list(struct.unpack_from(f"{order}{k}{i_fmt}", data, offset)))
+                if p is corners:
+                    polys.append(list(struct.unpack_from(f"{order}{k}{i_fmt}", data, offset)))
                 offset += size
     if V is None or polys is None or offset != len(data):
         return None

@@ -221,6 +221,29 @@ def _hole_sizes(V, F) -> list[int]:
     return [int(loop.size) for loop in _boundary_loops(E, EF, V.shape[0])]
 
 
+#: The longest boundary loop counts as the rim (never filled) when its length is at least this
+#: share of the bounding-box diagonal: a sheet's edge is (a disk's is pi times it), a pinhole
+#: in a closed surface is not.
+RIM_MIN_LENGTH = 0.5
+
+
+def _rim_edges(V: np.ndarray, F: np.ndarray) -> int:
+    """Edges of the rim: the boundary loop longest in length, when it is at least
+    ``RIM_MIN_LENGTH`` of the bounding-box diagonal; 0 when there is none."""
+    from cabbage.mesh.adjacency import edge_table
+    from cabbage.mesh.check import _boundary_loops
+
+    E, EF, _, _ = edge_table(F, V.shape[0])
+    loops = _boundary_loops(E, EF, V.shape[0])
+    if not loops:
+        return 0
+    used = np.unique(F)
+    diagonal = float(np.linalg.norm(np.ptp(V[used], axis=0)))
+    lengths = [float(np.linalg.norm(V[lp] - V[np.roll(lp, -1)], axis=1).sum()) for lp in loops]
+    k = int(np.argmax(lengths))
+    return int(loops[k].size) if lengths[k] >= RIM_MIN_LENGTH * diagonal else 0
+
+
 def _remesh(V: np.ndarray, F: np.ndarray, target: int, diagonal: float, area: float,
             repairs: list[str], progress: Callable[[str], None] | None):
     """Decimate when far too fine, then isotropic remeshing toward ``target`` vertices.
@@ -510,10 +533,11 @@ def prepare_mesh(
     unfilled = None
     if fill_holes is not None:
         before = _hole_sizes(V, F)
-        # the longest loop is the rim growth starts from: never closed (closing it made a
-        # capped, self-crossing surface of an open sheet)
-        rim = max(before, default=0)
-        small = [k for k in before if k <= fill_holes and k < rim]
+        # the rim growth starts from is never closed (closing it made a capped, self-crossing
+        # surface of an open sheet): the longest loop, when it is as long as a sheet's edge
+        # (a closed surface with pinholes has none, and they all close)
+        rim = _rim_edges(V, F)
+        small = [k for k in before if k <= fill_holes and (not rim or k < rim)]
         if not small:
             unfilled = f"no hole of at most {fill_holes} edges to fill (" + (
                 "the surface has no boundary" if not before else
@@ -527,10 +551,10 @@ def prepare_mesh(
             ms = _meshset(V, F)
             # MeshLab fills loops of fewer than maxholesize edges
             ms.meshing_close_holes(maxholesize=int(max(small)) + 1, newfaceselected=False,
-                                   selfintersection=False)
+                                   selfintersection=False)  # max(small) + 1 <= rim
             V, F = _arrays(ms)
             after = _hole_sizes(V, F)
-            kept = (f"; kept the rim ({rim} edges) open" if fill_holes >= rim else "")
+            kept = (f"; kept the rim ({rim} edges) open" if rim and fill_holes >= rim else "")
             repairs.append(f"filled {_plural(len(before) - len(after), 'hole')} of at most "
                            f"{fill_holes} edges{kept}; {_plural(len(after), 'boundary loop')} "
                            "left")
