@@ -772,6 +772,8 @@ class Controller:
             self._emit(Event("playing"))
         self._view = new_view
         h.show(bid, s)
+        if shown is None or shown.branch != bid:  # the last run's message no longer applies
+            self._message("info", f"showing branch {h.describe(bid)}, at step {s:,}")
         return True
 
     def _checkout(self) -> bool:

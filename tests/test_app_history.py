@@ -352,9 +352,20 @@ def test_reset_and_scenes_start_new_runs_that_stay_in_the_history():
     for _ in range(5):
         c.advance()
     assert not c.playing and c.sim.step_count == 7  # the scene's max_steps
+    said = []
+    c.subscribe(lambda ev: said.append(ev.text) if ev.kind == "message" else None)
     c.select_branch(first)
     c.advance()
     assert c.snapshot.step == 20 and not c.shown.live
+    # the message line no longer keeps the other run's "paused at ..."
+    assert said[-1] == f"showing branch {c.history.describe(first)}, at step 20"
+    said.clear()
+    c.show_state(10)  # within the branch: the status line says the step, no new message
+    c.advance()
+    assert c.snapshot.step <= 10 and not said
+    c.show_state(20)
+    c.advance()
+    assert c.snapshot.step == 20 and not said
     c.request_step()
     c.advance()  # grows the first run on, with the current settings
     assert c.branch == first and c.sim.step_count == 21 and c.sim.params.cutoff == 0.4
