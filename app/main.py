@@ -1417,21 +1417,27 @@ class App:
     def _reset_from_panel(self) -> None:
         """Reset: the shape and seed chosen in the panel, or the current run's own surface
         (a mesh file, upload or scene) when the panel's choice has not changed since."""
-        g, c = self.gui, self.controller
-        seed = None if int(g.seed.value) < 0 else int(g.seed.value)
-        shape = str(g.shape.value)
-        if (shape, seed) == self._panel_start and not self._panel_chosen:
+        c = self.controller
+        shape, seed = choice = self._panel_choice()
+        if choice == self._panel_start and not self._panel_chosen:
             c.reset()
         else:  # chosen since (after an upload: annulus, then disk again, is the disk)
             c.reset(Scene(shape=shape, shape_seed=seed, params=c.params))
-        self._panel_start = (shape, seed)
+        self._mark_panel_start()
+
+    def _panel_choice(self) -> tuple[str, int | None]:
+        """The shape and seed the panel shows (seed -1: the canonical shape, None)."""
+        seed = int(self.gui.seed.value)
+        return str(self.gui.shape.value), None if seed < 0 else seed
+
+    def _mark_panel_start(self) -> None:
+        """A run started: the panel's choice as it is now, none made since."""
+        self._panel_start = self._panel_choice()
         self._panel_chosen = False
 
     def _start_scene(self, scene: Scene, label: str, sim: Any = None) -> None:
         self.controller.reset(scene, sim, label=label, limits=True)
-        self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
-                             else int(self.gui.seed.value))
-        self._panel_chosen = False
+        self._mark_panel_start()
         if not self.controller.playing:
             self.controller.play()
 
@@ -1480,9 +1486,7 @@ class App:
         finally:
             release_freed_memory()  # a large file's reading and remeshing left pages behind
         self.controller.reset(scene, sim, label=name, note="; ".join(notes))
-        self._panel_start = (self.gui.shape.value, None if int(self.gui.seed.value) < 0
-                             else int(self.gui.seed.value))
-        self._panel_chosen = False
+        self._mark_panel_start()
 
     def _download(self, kind: str, client: Any) -> None:
         tab = self._tab_of(client)

@@ -1288,26 +1288,31 @@ def _vertex_ids(picked: Any) -> list[int]:
             values = [picked]
     out = []
     for v in values:
-        if isinstance(v, (bool, np.bool_)) or not isinstance(
-                v, (int, np.integer, float, np.floating)) or not (
-                isinstance(v, (int, np.integer)) or (math.isfinite(v) and int(v) == v)):
+        if not _is_whole(v):
             raise ParameterError(f"picked must be vertex ids (whole numbers), got {v!r}")
         out.append(int(v))
     return out
+
+
+def _is_number(value: Any) -> bool:
+    """A Python or numpy number, not a bool."""
+    return not isinstance(value, (bool, np.bool_)) and isinstance(
+        value, (int, float, np.integer, np.floating))
+
+
+def _is_whole(value: Any) -> bool:
+    """A number (not a bool) with a whole value: 3, np.int64(3), 3.0; not 2.5, nan or inf."""
+    return _is_number(value) and (isinstance(value, (int, np.integer))
+                                  or (math.isfinite(value) and int(value) == value))
 
 
 def _whole(name: str, value: Any, low: int) -> int | None:
     """``value`` (None, or a whole number of at least ``low``) as an int; ParameterError else."""
     if value is None:
         return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer,
-                                                                        np.floating)):
+    if not _is_number(value):
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value!r}")
-    if isinstance(value, (int, np.integer)):
-        whole = True
-    else:
-        whole = math.isfinite(value) and int(value) == value
-    if not whole or value < low:
+    if not _is_whole(value) or value < low:
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value}")
     return int(value)
 

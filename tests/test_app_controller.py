@@ -633,10 +633,7 @@ def test_reset_starts_from_the_shape_chosen_after_an_upload(app):
     # After an upload the dropdown still read "disk": choosing annulus, then disk again,
     # and Reset restarted the upload, as the choice read the same as at its start.
     V, F = make_shape("annulus", vertices=300)
-    n = len(V)
-    app._upload("ring.obj", obj_bytes(Snapshot(V, F, np.zeros(n), np.zeros(n, bool),
-                                               np.zeros(n, bool), np.arange(n),
-                                               np.zeros((0, 2), np.int64), 0)), client=None)
+    app._upload("ring.obj", _obj_file(V, F), client=None)
     app.controller.advance()
     assert app.controller.label == "ring.obj" and app.gui.shape.value == "disk"
     app._reset_from_panel()  # nothing chosen: the upload again
@@ -670,6 +667,13 @@ def test_upload_that_needs_repairs_is_prepared_and_says_so(app, tmp_path):
     assert summary.components == 1 and abs(summary.n_vertices - 3000) < 400
 
 
+def _obj_file(V, F) -> bytes:
+    """The OBJ file of the mesh ``(V, F)``, as an upload brings it."""
+    n = len(V)
+    return obj_bytes(Snapshot(V, F, np.zeros(n), np.zeros(n, bool), np.zeros(n, bool),
+                              np.arange(n), np.zeros((0, 2), np.int64), 0))
+
+
 def test_a_fine_clean_upload_is_kept_when_its_coarse_copy_would_cross(monkeypatch):
     # The app's own PLY download of a grown form (30,000 vertices) was coarsened on upload,
     # which made its close sheets cross, and the upload was refused as the user's fault.
@@ -678,13 +682,8 @@ def test_a_fine_clean_upload_is_kept_when_its_coarse_copy_would_cross(monkeypatc
     import cabbage.mesh.prepare as prep
     from cabbage.intersect import self_intersecting_faces
 
-    def obj(V, F):
-        n = len(V)
-        return obj_bytes(Snapshot(V, F, np.zeros(n), np.zeros(n, bool), np.zeros(n, bool),
-                                  np.arange(n), np.zeros((0, 2), np.int64), 0))
-
     V, F = make_shape("disk", vertices=5000)
-    data = obj(V, F)
+    data = _obj_file(V, F)
     monkeypatch.setattr(main_mod, "UPLOAD_PREPARE_ABOVE", 1000)  # "far too fine" from here
     real = prep.prepare_mesh
     V2, F2, notes = main_mod.load_uploaded_mesh("fine.obj", data)
@@ -707,7 +706,7 @@ def test_a_fine_clean_upload_is_kept_when_its_coarse_copy_would_cross(monkeypatc
     assert len(notes) == 1 and notes[0].startswith("kept 'fine.obj' as it is (") \
         and "raise stop at" in notes[0]
     # a start that needs repairs is never kept as it is: there is nothing clean to keep
-    _, _, notes = main_mod.load_uploaded_mesh("dup.obj", obj(V, np.vstack([F, F[:1]])))
+    _, _, notes = main_mod.load_uploaded_mesh("dup.obj", _obj_file(V, np.vstack([F, F[:1]])))
     assert notes[0].startswith("prepared 'dup.obj'")
 
 

@@ -148,6 +148,15 @@ def _grow(c: Controller, until_step: int) -> None:
     c.advance()
 
 
+def _play_until_paused(c: Controller, most: int = 400) -> None:
+    """Play until the run pauses itself (at most ``most`` advances)."""
+    c.play()
+    for _ in range(most):
+        c.advance()
+        if not c.playing:
+            break
+
+
 def _same_mesh(a, b) -> bool:
     return a.V.shape == b.V.shape and np.array_equal(a.V, b.V) and np.array_equal(a.F, b.F)
 
@@ -259,11 +268,7 @@ def test_a_scene_downloaded_and_uploaded_again_sets_stop_at_back():
     # (a 30,000-vertex form paused at 6,000).
     c = Controller(Scene(shape="disk"), playing=False)
     c.set_max_vertices(2500)
-    c.play()
-    for _ in range(400):
-        c.advance()
-        if not c.playing:
-            break
+    _play_until_paused(c)
     grown = c.snapshot
     assert not c.playing and grown.V.shape[0] >= 2500
     text = c.scene_toml(grown.step)
@@ -273,11 +278,7 @@ def test_a_scene_downloaded_and_uploaded_again_sets_stop_at_back():
     c.reset(scene, label="again.toml", limits=True)
     c.advance()
     assert c.max_vertices == scene.max_vertices
-    c.play()
-    for _ in range(400):
-        c.advance()
-        if not c.playing:
-            break
+    _play_until_paused(c)
     assert c.snapshot.step == grown.step and _same_mesh(c.snapshot, grown)
     # a start at or above stop at (a fine upload kept as it is) gets no max_vertices, which
     # would stop its regrowth at once (grow refuses a start at or above it)

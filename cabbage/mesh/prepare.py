@@ -211,14 +211,20 @@ def _largest_piece(V, F, repairs: list[str]) -> tuple[np.ndarray, np.ndarray]:
     return V2, F2
 
 
-def _hole_sizes(V, F) -> list[int]:
-    """Edge counts of the boundary loops of a manifold mesh (which may still hold slivers:
-    MeshLab's hole filling can make faces of zero area, which the remeshing removes)."""
+def _loops(V, F) -> list[np.ndarray]:
+    """The boundary loops (vertex ids in order) of a manifold mesh, which may still hold
+    slivers: MeshLab's hole filling can make faces of zero area, which the remeshing removes
+    (``check_mesh`` would refuse them)."""
     from cabbage.mesh.adjacency import edge_table
     from cabbage.mesh.check import _boundary_loops
 
     E, EF, _, _ = edge_table(F, V.shape[0])
-    return [int(loop.size) for loop in _boundary_loops(E, EF, V.shape[0])]
+    return _boundary_loops(E, EF, V.shape[0])
+
+
+def _hole_sizes(V, F) -> list[int]:
+    """Edge counts of the boundary loops (see :func:`_loops`)."""
+    return [int(loop.size) for loop in _loops(V, F)]
 
 
 #: The longest boundary loop counts as the rim (never filled) when its length is at least this
@@ -227,14 +233,10 @@ def _hole_sizes(V, F) -> list[int]:
 RIM_MIN_LENGTH = 0.5
 
 
-def _rim_edges(V: np.ndarray, F: np.ndarray) -> int:
-    """Edges of the rim: the boundary loop longest in length, when it is at least
-    ``RIM_MIN_LENGTH`` of the bounding-box diagonal; 0 when there is none."""
-    from cabbage.mesh.adjacency import edge_table
-    from cabbage.mesh.check import _boundary_loops
-
-    E, EF, _, _ = edge_table(F, V.shape[0])
-    loops = _boundary_loops(E, EF, V.shape[0])
+def _rim_edges(V: np.ndarray, F: np.ndarray, loops: list[np.ndarray]) -> int:
+    """Edges of the rim: of the boundary ``loops`` (:func:`_loops`), the longest in length,
+    when it is at least ``RIM_MIN_LENGTH`` of the bounding-box diagonal; 0 when there is
+    none."""
     if not loops:
         return 0
     used = np.unique(F)
@@ -323,12 +325,8 @@ def _coarsen_rim(V: np.ndarray, F: np.ndarray,
     else would pinch the surface), when ``r`` is not the loop's last three vertices' worth
     short of closing it, and when no face of ``r`` that survives would turn over (its normal
     turning by more than ``acos(RIM_TURN_COS)``) or lose its area."""
-    from cabbage.mesh.adjacency import edge_table
-    from cabbage.mesh.check import _boundary_loops
-
     F = np.array(F, dtype=np.int64)
-    E, EF, _, _ = edge_table(F, V.shape[0])
-    loops = [loop for loop in _boundary_loops(E, EF, V.shape[0]) if loop.size > 3]
+    loops = [loop for loop in _loops(V, F) if loop.size > 3]
     if not loops:
         return V, F, 0
     faces_of: dict[int, set[int]] = {}
@@ -532,11 +530,12 @@ def prepare_mesh(
         V, F = _largest_piece(V, F, repairs)
     unfilled = None
     if fill_holes is not None:
-        before = _hole_sizes(V, F)
+        loops = _loops(V, F)
+        before = [int(loop.size) for loop in loops]
         # the rim growth starts from is never closed (closing it made a capped, self-crossing
         # surface of an open sheet): the longest loop, when it is as long as a sheet's edge
         # (a closed surface with pinholes has none, and they all close)
-        rim = _rim_edges(V, F)
+        rim = _rim_edges(V, F, loops)
         small = [k for k in before if k <= fill_holes and (not rim or k < rim)]
         if not small:
             unfilled = f"no hole of at most {fill_holes} edges to fill (" + (
