@@ -97,6 +97,19 @@ def test_grown_form_converts_at_a_tenth_of_its_edge(form, grow, tmp_path):
     assert boundary_deviation(result.sheet.V, result.sheet.Q, V, F) <= 0.6 * L
 
 
+@pytest.mark.parametrize("scene", SCENES)
+def test_every_shipped_scene_grows_out_of_its_plane(scene, grow):
+    # each scene starts as a flat sheet; a form that stays flat shows nothing of what its scene
+    # names (the first twist scene turned its growth within the disk's plane and grew a flat
+    # disk).  Flat, the faces' areas projected on the best-fitting plane add up to the whole
+    # area; the ruffled rim of the default scene, the flattest form, brings it to 0.88.
+    mesh = read_mesh(grow(f"scene {scene}"))
+    V, F = mesh.V, mesh.F
+    normal = np.linalg.svd(V - V.mean(axis=0))[2][2]
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    assert np.abs(n @ normal).sum() < 0.95 * np.linalg.norm(n, axis=1).sum()
+
+
 def test_refusal_names_a_thickness_that_works_and_smaller_ones_work(grow):
     mesh = read_mesh(grow("scene petal"))
     V, F = mesh.V, mesh.F
