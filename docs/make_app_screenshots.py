@@ -48,8 +48,14 @@ def _scroll_to(page, label: str) -> None:
 
 
 def _close_notifications(page) -> None:
+    """Close the notifications and wait until they have slid away (a screenshot taken at once
+    caught one half out of the window)."""
     page.evaluate("""() => document.querySelectorAll('.mantine-Notification-closeButton, '
         + 'button[aria-label=\"Close\"]').forEach(b => b.click())""")
+    _wait(lambda: not page.evaluate(
+        "() => document.querySelectorAll('.mantine-Notification-root').length"), 10,
+        "the notifications to close")
+    time.sleep(0.3)
 
 
 def main() -> None:
