@@ -71,7 +71,7 @@ from cabbage.scene import Scene
 from cabbage.simulation import Snapshot
 
 __all__ = ["App", "PlotSeries", "Settler", "Tab", "box_change", "load_meshlab",
-           "load_uploaded_mesh", "read_uploaded_mesh", "read_uploaded_scene"]
+           "load_uploaded_mesh", "png_size", "read_uploaded_mesh", "read_uploaded_scene"]
 
 #: Longest a display update waits before re-checking (seconds); also the idle poll period.
 _POLL = 0.25
@@ -100,6 +100,10 @@ RECORD_FRAME_SECONDS = 1.0 / 15.0
 RECORD_MAX_BYTES = 400_000_000
 #: An upload larger than this gets a "reading the mesh" notice while it is read and prepared.
 UPLOAD_NOTICE_BYTES = 1_000_000
+#: The PNG download is rendered at this many times the tab's canvas size (a 1280 x 800 window
+#: gives 2560 x 1600 pixels), its longer side capped at PNG_MAX_SIDE.
+PNG_SCALE = 2
+PNG_MAX_SIDE = 4096
 #: Upper bound of an uploaded file.
 UPLOAD_MAX_BYTES = 200_000_000
 #: A number typed into a box applies once it has stayed unchanged this long (seconds): the
@@ -351,6 +355,15 @@ def _read_upload_raw(name: str, content: bytes) -> tuple[np.ndarray, np.ndarray]
             fh.write(content)
         data = read_mesh(path)
     return data.V, data.F
+
+
+def png_size(height: int, width: int) -> tuple[int, int]:
+    """Pixel size (height, width) of the PNG download for a canvas of ``height x width``:
+    ``PNG_SCALE`` times the canvas, at least 64 pixels a side, the longer side at most
+    ``PNG_MAX_SIDE`` (the shape kept)."""
+    h, w = max(height, 64) * PNG_SCALE, max(width, 64) * PNG_SCALE
+    shrink = min(1.0, PNG_MAX_SIDE / max(h, w))
+    return max(int(h * shrink), 64), max(int(w * shrink), 64)
 
 
 def read_uploaded_scene(name: str, content: bytes) -> Scene:
@@ -1510,7 +1523,7 @@ class App:
                 name, data = stem + ".3dm", self._cad(snap, client)
             elif kind == "PNG":
                 cam = client.camera
-                h, w = max(int(cam.image_height), 64), max(int(cam.image_width), 64)
+                h, w = png_size(int(cam.image_height), int(cam.image_width))
                 image = client.get_render(h, w, transport_format="png", timeout=30.0)
                 name, data = stem + ".png", png_bytes(image)
             else:

@@ -852,7 +852,7 @@ def test_every_download_and_the_recording(app):
     from PIL import Image
 
     png = np.asarray(Image.open(io.BytesIO(client.files[stem + ".png"])))
-    assert png.shape == (120, 160, 4) and (png[..., 1] == 200).all()
+    assert png.shape == (240, 320, 4) and (png[..., 1] == 200).all()  # twice the canvas
     # the recording: refused while still recording, then a standalone page
     app._download_recording(client)
     assert "untick" in client.notes[-1]
@@ -860,6 +860,15 @@ def test_every_download_and_the_recording(app):
     app._download_recording(client)
     html = client.files["cabbage_growth.html"].decode()
     assert "__VISER_EMBED_DATA__" in html and html.startswith("<!doctype html>")
+
+
+def test_png_download_is_twice_the_canvas_within_its_cap():
+    from cabbage.app.main import PNG_MAX_SIDE, png_size
+
+    assert png_size(800, 1280) == (1600, 2560)
+    h, w = png_size(3000, 2000)  # a tall 4K window: the longer side capped, the shape kept
+    assert h == PNG_MAX_SIDE and abs(w / h - 2000 / 3000) < 1e-3
+    assert png_size(0, 0) == (128, 128)  # a canvas not measured yet
 
 
 def test_cad_download_is_a_closed_nurbs_solid(app, tmp_path):
