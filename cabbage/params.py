@@ -52,6 +52,12 @@ def _f(default: Any, low: float | None, high: float | None, unit: str, doc: str,
                                                               typical)})
 
 
+#: Largest bending_stiffness * dt the explicit step takes (SPEC pitfalls).  It is the bound
+#: past which the step always explodes, not a guarantee below it: close to it, a tight fold can
+#: still grow an exploding edge, which the stability guards then report.
+BENDING_DT_LIMIT = 5e-3
+
+
 @dataclass(frozen=True)
 class Params:
     """Parameters of a growth run, either method (all lengths in units of L0)."""
@@ -171,7 +177,12 @@ class Params:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             if type(value).__module__ == "numpy" and getattr(value, "ndim", None) == 0:
-                object.__setattr__(self, f.name, value.item())
+                value = value.item()
+                object.__setattr__(self, f.name, value)
+            default = f.metadata["spec"].default
+            if (isinstance(default, int) and not isinstance(default, bool)
+                    and isinstance(value, float) and value.is_integer()):
+                object.__setattr__(self, f.name, int(value))  # seed=3.0 as seed=3, as --set does
             elif f.name.endswith(("_direction", "_axis", "_center")) and not isinstance(
                     value, (str, bytes)):
                 try:  # a vector given as an array or with numpy entries: a tuple of floats
@@ -261,13 +272,14 @@ class Params:
                 f"stretch_stiffness * dt = {self.stretch_stiffness * self.dt:.3g} exceeds 0.1: "
                 "explicit integration would explode; lower dt or stretch_stiffness"
             )
-        if self.bending_stiffness * self.dt > 5e-3 or (
-            self.bending_stiffness_end is not None and self.bending_stiffness_end * self.dt > 5e-3
-        ):
-            raise ParameterError(
-                "bending_stiffness * dt exceeds 0.005: explicit integration would explode; "
-                "lower dt or bending_stiffness"
-            )
+        for name in ("bending_stiffness", "bending_stiffness_end"):
+            kb = getattr(self, name)
+            # (a relative allowance for rounding: 0.1 * 0.05 is 0.005000000000000001)
+            if kb is not None and kb * self.dt > BENDING_DT_LIMIT * (1.0 + 1e-9):
+                raise ParameterError(
+                    f"{name} * dt = {kb * self.dt:.3g} exceeds {BENDING_DT_LIMIT}: explicit "
+                    f"integration would explode; lower dt or {name}"
+                )
         return self
 
     def unused_fields(self) -> tuple[str, ...]:

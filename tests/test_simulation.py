@@ -548,6 +548,30 @@ def test_run_takes_numpy_whole_numbers_and_params_take_numpy_scalars():
     assert sim.step_count == 2
 
 
+def test_params_take_whole_floats_for_whole_number_fields():
+    # Params(seed=3.0) was accepted and the run then failed in numpy's SeedSequence;
+    # geodesic_refresh=3.0 was accepted by Params and refused by Simulation
+    p = Params(seed=3.0, geodesic_refresh=3.0)
+    assert type(p.seed) is int and type(p.geodesic_refresh) is int and p == Params(
+        seed=3, geodesic_refresh=3)
+    sim = Simulation.from_arrays(*make_shape("disk"), params=p)
+    sim.run(max_steps=2)
+    assert sim.step_count == 2
+    with pytest.raises(ParameterError, match="seed must be a whole number"):
+        Params(seed=3.5)
+
+
+def test_the_bending_limit_allows_its_own_bound_and_names_the_value_over_it():
+    # 0.1 * 0.05 is 0.005000000000000001 in floating point: the bound itself was refused
+    assert Params(bending_stiffness=0.1, dt=0.05).dt == 0.05
+    assert Params(bending_stiffness=0.2, dt=0.025).dt == 0.025
+    with pytest.raises(ParameterError, match=r"^bending_stiffness \* dt = 0.0055 exceeds"):
+        Params(bending_stiffness=0.11, dt=0.05)
+    # a ramp's end over the limit is named, not the start
+    with pytest.raises(ParameterError, match=r"^bending_stiffness_end \* dt = 0.01 exceeds"):
+        Params(bending_stiffness_end=0.2, dt=0.05)
+
+
 def test_snapshot_arrays_are_read_only():
     # a write into the published snapshot changed what every later reader (and grow's writer)
     # saw until the next step
