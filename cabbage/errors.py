@@ -27,11 +27,14 @@ class SimulationError(CabbageError, RuntimeError):
     Attributes
     ----------
     step : int
-        The step that failed.
+        The step that failed (for a stall: the step at which the run gave up).
     check : str
-        Which guard failed (``"non-finite"``, ``"exploding-edge"``, ...).
+        Which guard failed (``"non-finite"``, ``"exploding-edge"``, ...; ``"stall"`` when
+        growth stalled).
     cause : str
-        The parameter most likely responsible.
+        The parameter most likely responsible, the one the message blames; several names
+        are comma-separated (``"k_split,k_collapse"``), and it is empty when the message
+        blames none.
     """
 
     def __init__(self, message: str, step: int = -1, check: str = "", cause: str = "") -> None:

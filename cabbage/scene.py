@@ -216,7 +216,7 @@ class Scene:
         schedule = data.get("schedule", [])
         if not isinstance(schedule, list):
             raise ParameterError("schedule must be an array of tables ([[schedule]])")
-        scene.schedule = [_check_event(e) for e in schedule]
+        scene.schedule = [check_event(e) for e in schedule]
         return scene
 
     @classmethod
@@ -320,7 +320,15 @@ def _opt_int(d: dict[str, Any], key: str, low: int) -> int | None:
     return int(v)
 
 
-def _check_event(e: Any) -> dict[str, Any]:
+def check_event(e: Any) -> dict[str, Any]:
+    """A scene event (``{"step": N, "set"|"pick"|"unpick": ...}``) checked and normalised.
+
+    Raises
+    ------
+    ParameterError
+        For an unknown key, a step that is not a whole number >= 0, or a parameter name or
+        value that :class:`~cabbage.params.Params` refuses.
+    """
     if not isinstance(e, dict):
         raise ParameterError("each [[schedule]] entry must be a table")
     bad = sorted(set(e) - set(EVENT_KEYS))

@@ -430,7 +430,9 @@ class Simulation:
     def set_params(self, **changes: Any) -> Params:
         """Change parameters (validated; :class:`ParameterError` names field and range).
 
-        Takes effect from the next step and is recorded in :attr:`events`.
+        Takes effect from the next step and is recorded in :attr:`events`.  ``jitter`` and
+        ``seed`` shape the initial surface only (applied when the simulation is made), so
+        changing them later changes nothing.
         """
         new = self._params.replace(**changes)
         shell_normal_radius(new.rn_factor, new.shell_thickness, self.L0)  # in range for L0
@@ -543,14 +545,31 @@ class Simulation:
         """Queue scene events (``{"step": N, "set"|"pick"|"unpick": ...}``), applied before
         step ``N + 1`` runs.
 
+        Every event is checked first, as a scene file's ``[[schedule]]`` is (known keys, a
+        whole step, parameter names and values), and nothing is queued when one is refused.
+
         Raises
         ------
         ParameterError
-            For a ``shell_thickness`` too thick for this mesh (what ``set_params`` refuses
-            would otherwise stop the run at that step).
+            For an event a scene file would refuse, one at a step that has already passed
+            (it would never apply here, yet :meth:`scene` would replay it), or a
+            ``shell_thickness`` too thick for this mesh (what ``set_params`` refuses would
+            otherwise stop the run at that step).
         """
         from cabbage.params import coerce
+        from cabbage.scene import check_event
 
+        if not isinstance(events, (list, tuple)):
+            raise ParameterError(
+                f"events must be a list of events like {{'step': 10, 'set': {{'cutoff': 0.6}}}}, "
+                f"got {type(events).__name__}")
+        events = [check_event(e) for e in events]
+        for e in events:
+            if e["step"] < self.step_count:
+                raise ParameterError(
+                    f"[[schedule]] step {e['step']} has passed: the run is at step "
+                    f"{self.step_count:,}, and an event at step N applies before step N + 1 "
+                    f"runs; give a step of {self.step_count:,} or more")
         for e in events:
             t = e.get("set", {}).get("shell_thickness")
             t = None if t is None else coerce("shell_thickness", t)  # "none", "0.02": as set
@@ -899,21 +918,23 @@ class Simulation:
                 break
             check, detail, cause = problem
             step_no = saved[5] + 1
+            text, blamed = _blame(params, cause)
             raise SimulationError(  # (step() rolls back to ``saved``)
                 f"step {step_no} failed the {check} check ({detail}); rolled back to step "
-                f"{saved[5]}; {_cause_text(params, cause)}",
-                step=step_no, check=check, cause=cause,
+                f"{saved[5]}; {text}",
+                step=step_no, check=check, cause=blamed,
             )
         assert stats is not None
         self._stuck_steps = self._stuck_steps + 1 if freeze_all else 0
         if self._stuck_steps >= GUARD_STUCK_STEPS:
             step_no = saved[5] + 1
             self._stuck_steps = 0  # (kept through step()'s rollback to ``saved``)
+            text, blamed = _blame(params, "dt")
             raise SimulationError(
                 f"step {step_no}: the surface cannot move without crossing itself (the "
                 f"crossing guard held back every vertex for {GUARD_STUCK_STEPS} steps in a "
-                f"row); rolled back to step {saved[5]}; {_cause_text(params, 'dt')}",
-                step=step_no, check="crossing-guard", cause="dt",
+                f"row); rolled back to step {saved[5]}; {text}",
+                step=step_no, check="crossing-guard", cause=blamed,
             )
         if self.mesh.nv >= REORDER_GROWTH * self._nv_ordered:
             # keep what is near in space near in memory (see SurfaceMesh.reorder)
@@ -993,7 +1014,8 @@ class Simulation:
                 raise SimulationError(
                     f"growth stalled: the vertex count has not passed {peak:,} (step "
                     f"{at}) in {STALL_STEPS} steps, aiming at {max_vertices:,}{shrinking}"
-                    f"{held}")
+                    f"{held}", step=self.step_count, check="stall",
+                    cause=",".join(_changed_names(self._params, "", only_dynamics=True)))
         return out
 
     def _sources(self, t: _Tables, mode: str) -> np.ndarray:
@@ -1359,8 +1381,9 @@ class StallWatch:
         return stats.step - at >= STALL_STEPS
 
 
-def _cause_text(params: Params, cause: str) -> str:
-    """``likely cause: dt = 0.04 (changed from the defaults: ...)``.  When the time step is
+def _blame(params: Params, cause: str) -> tuple[str, str]:
+    """``("likely cause: dt = 0.04 (changed from the defaults: ...)", "dt")``: the text and the
+    names blamed (``SimulationError.cause``; several comma-separated).  When the time step is
     named but is at or below its default and other settings were changed, those are the
     likelier cause (a run at the default dt that fails after k_split was changed was blamed
     on dt; a user who lowered dt and failed again would be told to lower it again)."""
@@ -1369,9 +1392,10 @@ def _cause_text(params: Params, cause: str) -> str:
     if cause == "dt" and value <= _DEFAULTS.dt and changed:
         where = ("its default" if value == _DEFAULTS.dt else
                  f"below its default {_DEFAULTS.dt} already")
+        names = ",".join(_changed_names(params, cause, only_dynamics=True))
         return (f"likely cause: a setting changed from the defaults ({changed}), not dt = "
-                f"{value}, {where}")
-    return f"likely cause: {cause} = {value}{_changed_note(params, cause)}"
+                f"{value}, {where}", names)
+    return f"likely cause: {cause} = {value}{_changed_note(params, cause)}", cause
 
 
 def _changed_note(params: Params, cause: str) -> str:
@@ -1390,19 +1414,27 @@ _NOT_DYNAMICS = frozenset({
     "strict", "strict_retries", "min_face_quality", "max_edge"})
 
 
-def _changed_list(params: Params, cause: str, only_dynamics: bool = False) -> str:
-    """``k_split = 0.5, ...``: the parameters that differ from the defaults, other than
-    ``cause`` and the seed (at most ``_CHANGED_SHOWN``, then how many more); with
-    ``only_dynamics``, only those that change how the surface moves."""
-    def plain(value: Any) -> Any:  # a direction may be a tuple, a list or an array
-        if isinstance(value, (tuple, list, np.ndarray)):
-            return tuple(float(x) for x in value)
-        return value
+def _plain(value: Any) -> Any:
+    """A parameter value comparable with ``!=`` (a direction may be a tuple, list or array)."""
+    if isinstance(value, (tuple, list, np.ndarray)):
+        return tuple(float(x) for x in value)
+    return value
 
-    changed = [f"{name} = {plain(getattr(params, name))}" for name in Params.names()
-               if name not in (cause, "seed")
-               and not (only_dynamics and name in _NOT_DYNAMICS)
-               and plain(getattr(params, name)) != plain(getattr(_DEFAULTS, name))]
+
+def _changed_names(params: Params, cause: str, only_dynamics: bool = False) -> list[str]:
+    """The parameters that differ from the defaults, other than ``cause`` and the seed; with
+    ``only_dynamics``, only those that change how the surface moves."""
+    return [name for name in Params.names()
+            if name not in (cause, "seed")
+            and not (only_dynamics and name in _NOT_DYNAMICS)
+            and _plain(getattr(params, name)) != _plain(getattr(_DEFAULTS, name))]
+
+
+def _changed_list(params: Params, cause: str, only_dynamics: bool = False) -> str:
+    """``k_split = 0.5, ...``: :func:`_changed_names` with their values (at most
+    ``_CHANGED_SHOWN``, then how many more)."""
+    changed = [f"{name} = {_plain(getattr(params, name))}"
+               for name in _changed_names(params, cause, only_dynamics)]
     if not changed:
         return ""
     more = len(changed) - _CHANGED_SHOWN

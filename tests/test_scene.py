@@ -246,3 +246,35 @@ def test_scene_review_mends(tmp_path, capsys):
     (tmp_path / "link").symlink_to(real)
     Scene(shape=None, mesh=str(real / "..odd.obj")).save(tmp_path / "link" / "s.toml")
     assert Scene.load(tmp_path / "link" / "s.toml").mesh == "..odd.obj"
+
+
+def test_events_scheduled_from_python_are_checked_like_a_scene_files():
+    # a typo ('sett') was queued and did nothing, cutoff = 6 stopped the run at its step, a
+    # missing step raised KeyError and a string AttributeError
+    import numpy as np
+
+    from cabbage.mesh.shapes import make_shape
+    from cabbage.simulation import Simulation
+
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    sim.run(max_steps=3)
+    for events, words in (([{"step": 5, "sett": {"cutoff": 0.9}}], "unknown key 'sett'"),
+                          ([{"step": 5, "set": {"cutoff": 6}}], "cutoff = 6"),
+                          ([{"stp": 5}], "unknown key 'stp'"),
+                          (["garbage"], "must be a table"),
+                          ([{"step": -3, "set": {"cutoff": 0.6}}], "whole number >= 0"),
+                          ({"step": 5}, "must be a list")):
+        with pytest.raises(ParameterError, match=words) as info:
+            sim.schedule_events(events)
+        assert "\n" not in str(info.value)
+    # an event at a step already run was dropped by the run but replayed by its scene
+    with pytest.raises(ParameterError, match="step 1 has passed: the run is at step 3"):
+        sim.schedule_events([{"step": 5, "set": {"cutoff": 0.7}},
+                             {"step": 1, "set": {"cutoff": 0.6}}])
+    assert sim.schedule == {}  # nothing queued when one of them is refused
+    sim.schedule_events([{"step": 3, "set": {"cutoff": 0.6}}])  # the current step still applies
+    sim.run(max_steps=10)
+    assert sim.params.cutoff == 0.6
+    replay = sim.scene().build()
+    replay.run(max_steps=sim.step_count)
+    assert np.array_equal(replay.snapshot().V, sim.snapshot().V)

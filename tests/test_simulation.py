@@ -472,23 +472,34 @@ def test_from_arrays_refuses_what_check_refuses():
 
 
 def test_a_failure_at_a_lowered_time_step_names_the_changed_settings():
-    # the failure named dt, the user lowered it, the run failed again and named dt again
-    from cabbage.simulation import _cause_text
+    # the failure named dt, the user lowered it, the run failed again and named dt again; the
+    # error's cause field said dt while its message blamed the changed settings
+    from cabbage.simulation import _blame
 
-    assert _cause_text(Params(dt=0.04, k_split=0.5), "dt") == (
-        "likely cause: dt = 0.04 (changed from the defaults: k_split = 0.5)")
-    assert _cause_text(Params(dt=0.002, k_split=0.5), "dt") == (
+    assert _blame(Params(dt=0.04, k_split=0.5), "dt") == (
+        "likely cause: dt = 0.04 (changed from the defaults: k_split = 0.5)", "dt")
+    assert _blame(Params(dt=0.002, k_split=0.5), "dt") == (
         "likely cause: a setting changed from the defaults (k_split = 0.5), not dt = 0.002, "
-        "below its default 0.01 already")
+        "below its default 0.01 already", "k_split")
     # at the default time step too: k_split and k_collapse changed, then the edges exploded
-    assert _cause_text(Params(k_split=0.6, k_collapse=0.3), "dt") == (
+    assert _blame(Params(k_split=0.6, k_collapse=0.3), "dt") == (
         "likely cause: a setting changed from the defaults (k_split = 0.6, k_collapse = 0.3), "
-        "not dt = 0.01, its default")
-    assert _cause_text(Params(dt=0.002), "dt") == "likely cause: dt = 0.002"  # nothing else
+        "not dt = 0.01, its default", "k_split,k_collapse")
+    assert _blame(Params(dt=0.002), "dt") == ("likely cause: dt = 0.002", "dt")  # nothing else
     # settings that do not move the surface are no likelier cause
-    assert _cause_text(Params(dt=0.002, sources="picked", shell_thickness=0.01), "dt") == (
+    assert _blame(Params(dt=0.002, sources="picked", shell_thickness=0.01), "dt") == (
         "likely cause: dt = 0.002 (changed from the defaults: sources = picked, "
-        "shell_thickness = 0.01)")
+        "shell_thickness = 0.01)", "dt")
+
+
+def test_a_stall_error_says_where_what_and_which_settings():
+    # a stall had step -1, check '' and cause '' although the message named k_split
+    sim = Simulation.from_arrays(*make_shape("disk"), params=Params(k_split=3.0))
+    with pytest.raises(SimulationError) as info:
+        sim.run(max_vertices=3000)
+    err = info.value
+    assert err.check == "stall" and err.step == sim.step_count > 0
+    assert err.cause == "k_split" and "k_split = 3.0" in str(err)
 
 
 @pytest.mark.parametrize("where", ["_guard", "_count_intersections"])
