@@ -94,6 +94,8 @@ class Scene:
     #: what reading the initial mesh file noted (welding, triangulation, unreferenced
     #: vertices, a closed surface), filled by :meth:`initial_arrays`
     load_notes: list[str] = field(default_factory=list, compare=False, repr=False)
+    #: whether that file no longer matched ``mesh_sha256`` (its note is ``load_notes[0]``)
+    mesh_changed: bool = field(default=False, compare=False, repr=False)
 
     # ------------------------------------------------------------------ TOML
     def to_dict(self) -> dict[str, Any]:
@@ -287,6 +289,7 @@ class Scene:
             if self.mesh_sha256 is None:
                 self.mesh_sha256 = digest
             elif digest != self.mesh_sha256:
+                self.mesh_changed = True
                 self.load_notes.insert(0, (
                     f"the mesh file {os.path.normpath(p)} has changed since the scene was "
                     "saved (its SHA-256 differs), so this run will not repeat the saved one"))

@@ -165,6 +165,12 @@ def test_a_changed_mesh_file_is_noted_and_a_bad_checksum_refused(tmp_path, capsy
     assert main(["grow", "--scene", str(saved), "--out", str(tmp_path / "c.ply")]) == 0
     err = capsys.readouterr().err
     assert f"the mesh file {mesh} has changed since the scene was saved" in err
+    # --quiet keeps it: batch scripts run quiet (it printed nothing there)
+    assert main(["grow", "--scene", str(saved), "--out", str(tmp_path / "c.ply"),
+                 "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert f"the mesh file {mesh} has changed since the scene was saved" in err
+    assert err.count("\n") == 1  # and only it
     for head, words in (('mesh = "disk.obj"\nmesh_sha256 = "abc"', "64 lowercase hex"),
                         ('mesh = "disk.obj"\nmesh_sha256 = 5', "64 lowercase hex"),
                         ('shape = "disk"\nmesh_sha256 = "' + "0" * 64 + '"', "goes with mesh")):
@@ -278,3 +284,29 @@ def test_events_scheduled_from_python_are_checked_like_a_scene_files():
     replay = sim.scene().build()
     replay.run(max_steps=sim.step_count)
     assert np.array_equal(replay.snapshot().V, sim.snapshot().V)
+
+
+def test_picks_under_boundary_sources_are_noted_and_not_written_as_sources(tmp_path, capsys):
+    # the picks did nothing under sources = boundary, with no word, and the PLY still flagged
+    # them as sources (the snapshot and the app's PLY did not)
+    from cabbage.cli import main
+    from cabbage.mesh.io import read_mesh
+
+    scene = tmp_path / "s.toml"
+    scene.write_text('picked = [0, 17]\n[scene]\nshape = "disk"\nmax_steps = 3\n')
+    out = tmp_path / "s.ply"
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "2 picked vertices will not grow: sources = boundary" in err
+    data = read_mesh(out)
+    sim = Scene.load(scene).build()
+    sim.run(max_steps=3)
+    snap = sim.snapshot()
+    assert snap.picked.sum() == 2 and (data.sources == snap.sources).all()
+    assert not (data.sources & snap.picked).any()
+    scene.write_text(scene.read_text() + '[params]\nsources = "both"\n')
+    assert main(["grow", "--scene", str(scene), "--out", str(out), "--quiet"]) == 0
+    assert "will not grow" not in capsys.readouterr().err
+    sim = Scene.load(scene).build()
+    sim.run(max_steps=3)
+    assert read_mesh(out).sources[sim.snapshot().picked].all()  # both: the picks do grow

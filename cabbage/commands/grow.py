@@ -52,7 +52,10 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         ".obj .off .stl: the surface only)")
     p.add_argument("--save-scene", metavar="FILE.toml", default=None,
                    help="also write the scene that reproduces the result")
-    p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar, summary or notes, except the notes that the run "
+                   "will differ from what was asked (a scene's mesh file changed since it was "
+                   "saved, picks that do not grow)")
     p.set_defaults(func=run)
     return p
 
@@ -161,7 +164,7 @@ def write_result(sim, out: Path) -> None:
     from cabbage.mesh.io import write_mesh
 
     snap = sim.snapshot()
-    write_mesh(out, snap.V, snap.F, growth=snap.growth, sources=snap.sources | snap.picked,
+    write_mesh(out, snap.V, snap.F, growth=snap.growth, sources=snap.sources,
                shell_thickness=sim.params.shell_thickness)
 
 
@@ -203,11 +206,19 @@ def run(args: argparse.Namespace) -> int:
             f"{why}; pick sources in a scene file (picked = [vertex ids] or a [[schedule]] "
             "pick) or in the app (cabbage app); on a surface with a boundary, --set "
             "sources=boundary grows from its rim")
-    if not args.quiet and sim.origin is not None:
-        for note in sim.origin.load_notes:
+    if sim.origin is not None:
+        for k, note in enumerate(sim.origin.load_notes):
             if note == CLOSED_NOTE and sim.source_count():
                 continue  # it has picked sources
-            print(f"cabbage grow: note: {note}", file=sys.stderr)
+            # --quiet keeps the note that the run will not repeat the saved one (batch
+            # scripts run quiet, and it matters there most)
+            if not args.quiet or (k == 0 and sim.origin.mesh_changed):
+                print(f"cabbage grow: note: {note}", file=sys.stderr)
+    if sim.picked_ids and sim.params.sources == "boundary":
+        n = len(sim.picked_ids)
+        print(f"cabbage grow: note: {n} picked {'vertex' if n == 1 else 'vertices'} will not "
+              "grow: sources = boundary grows from the rim only (--set sources=both grows "
+              "from both, sources=picked from the picks alone)", file=sys.stderr)
     if not args.quiet and max_vertices is not None and \
             FIRST_REFINEMENT * sim.n_vertices > max_vertices:
         print(f"cabbage grow: note: the first steps refine a start about sevenfold, so a "
