@@ -424,3 +424,15 @@ def test_a_result_that_cannot_be_written_is_saved_in_the_temporary_folder(tmp_pa
     kept = list(spare.glob("cabbage-grown-*.ply"))
     assert len(kept) == 1 and str(kept[0]) in err
     assert read_mesh(kept[0]).V.shape[0] >= 800
+
+
+def test_version_names_the_package_version_and_the_commit(capsys):
+    # there was no --version (status 2): a dataset could not say which code made it
+    from cabbage import __version__
+    from cabbage.cli import main
+    from cabbage.evaluate import code_version
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out.strip() == f"cabbage {__version__} ({code_version()})"
