@@ -47,7 +47,8 @@ class _Version(argparse.Action):
         from cabbage import __version__
         from cabbage.evaluate import code_version
 
-        parser.exit(0, f"cabbage {__version__} ({code_version()})\n")
+        print(f"cabbage {__version__} ({code_version()})")  # (on stdout, as argparse's own)
+        parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
