@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import decimal
 import math
+import textwrap
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
@@ -381,6 +382,22 @@ def _range_text(spec: FieldSpec) -> str:
     return f"[{low}, {high}]{unit}"
 
 
+def _fields_doc() -> str:
+    """The "Attributes" section of :class:`Params`' docstring, from the field specs (so that
+    ``help(Params)`` gives every field's default, range, unit and meaning)."""
+    lines = ["", "", "    Attributes", "    ----------"]
+    for name, spec in Params.field_specs().items():
+        allowed = (", ".join(SOURCE_MODES) if name == "sources" else
+                   ", ".join(METHODS) if name == "method" else
+                   "true or false" if isinstance(spec.default, bool) else
+                   "three numbers" if isinstance(spec.default, tuple) else
+                   allowed_values(name).removeprefix("in ").strip("()"))
+        lines.append(f"    {name} : default {spec.default!r}" + (f"; {allowed}" if allowed else ""))
+        lines.append(textwrap.fill(f"{spec.doc[:1].upper()}{spec.doc[1:]}.", width=92,
+                                   initial_indent=" " * 8, subsequent_indent=" " * 8))
+    return "\n".join(lines)
+
+
 def unknown_parameter(name: str, where: str = "") -> str:
     """``unknown parameter 'bending_stifness'[ where] (did you mean 'bending_stiffness'?);
     allowed: ...``: the message for a name no field has, with the close ones first."""
@@ -445,3 +462,6 @@ def coerce(name: str, value: Any) -> Any:
     if isinstance(d, float) and isinstance(value, int) and not isinstance(value, bool):
         return float(value)
     return value
+
+
+Params.__doc__ = (Params.__doc__ or "") + _fields_doc()

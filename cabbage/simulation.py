@@ -306,7 +306,9 @@ class Simulation:
     Raises
     ------
     MeshError
-        For a mesh without edges, or a closed surface with no way to get sources.
+        For a mesh without an edge of positive length.  (A closed surface with no picks is
+        accepted; :meth:`run` aiming at ``max_vertices`` refuses it, see
+        :meth:`nothing_grows`.)
     """
 
     def __init__(
@@ -461,6 +463,8 @@ class Simulation:
             self._params = params
 
     def _slot(self, vertex_id: int) -> int:
+        if not _is_whole(vertex_id):  # pick("a") raised int()'s ValueError, pick(True) took 1
+            raise ParameterError(f"a vertex id is a whole number, got {vertex_id!r}")
         slot = self.mesh.index_of_id(int(vertex_id))
         if slot < 0:
             raise ParameterError(f"no vertex with id {vertex_id} (it may have been removed)")
@@ -966,9 +970,12 @@ class Simulation:
         max_steps: int | None = None,
         callback: Callable[[StepStats], Any] | None = None,
     ) -> list[StepStats]:
-        """Step until ``max_vertices`` is reached or ``max_steps`` steps ran.
+        """Step until the mesh has ``max_vertices`` vertices or this call has run
+        ``max_steps`` steps.
 
-        ``callback(stats)`` is called after every step; returning ``False`` stops the run.
+        ``max_steps`` counts the steps of this call (two calls with 5 end at step 10), where a
+        scene's ``max_steps`` is the step number a run ends at.  ``callback(stats)`` is called
+        after every step; returning ``False`` stops the run.
 
         Raises
         ------
@@ -981,6 +988,9 @@ class Simulation:
         """
         if max_vertices is None and max_steps is None:
             raise ParameterError("run needs max_vertices or max_steps")
+        if callback is not None and not callable(callback):
+            raise ParameterError(f"callback must be a function of the step's stats (or None), "
+                                 f"got {type(callback).__name__}")
         max_vertices = _whole("max_vertices", max_vertices, 4)
         max_steps = _whole("max_steps", max_steps, 0)
         watch = max_vertices is not None

@@ -648,3 +648,27 @@ def test_a_stall_names_the_settings_changed_from_the_defaults(monkeypatch):
     assert text.startswith("growth stalled") and "\n" not in text
     assert "settings changed from the defaults may hold it back: " in text
     assert "k_split = 3.0" in text and "steepness = 0.4" in text
+
+
+def test_picks_and_callbacks_of_the_wrong_kind_are_refused_in_one_line():
+    # pick("a") raised int()'s ValueError, pick(True) picked vertex 1, callback=5 ran a step
+    # and then raised TypeError
+    sim = Simulation.from_arrays(*make_shape("disk"))
+    for bad in ("a", True, 1.5, None):
+        for call in (sim.pick, sim.unpick, sim.toggle_pick):
+            with pytest.raises(ParameterError, match="a vertex id is a whole number"):
+                call(bad)
+    assert not sim.picked_ids and sim.events == []
+    sim.pick(np.int64(1))  # a numpy id is fine
+    assert sim.picked_ids == {1}
+    with pytest.raises(ParameterError, match="callback must be a function"):
+        sim.run(max_steps=3, callback=5)
+    assert sim.step_count == 0
+
+
+def test_help_on_params_gives_every_field_with_its_default_range_and_meaning():
+    # help(Params) showed no field's meaning or range: they were only in field_specs()
+    doc = Params.__doc__
+    for name, spec in Params.field_specs().items():
+        assert f"\n    {name} : default {spec.default!r}" in doc
+    assert "cutoff : default 0.5; [0.01, 0.99]\n        Cutoff p of the growth curve" in doc

@@ -126,7 +126,9 @@ def build_simulation(args: argparse.Namespace):
         raise ParameterError(f"--seed must be >= 0, got {args.seed}")
     if args.scene:
         if args.seed is not None or args.vertices is not None:
-            raise ParameterError("--seed and --vertices go with --init, not --scene")
+            raise ParameterError("--seed and --vertices go with --init (--seed also with "
+                                 "--mesh), not --scene: a scene sets its own ([scene] shape_seed "
+                                 "and vertices, [params] seed)")
         scene = Scene.load(args.scene)
         if changes:
             scene.params = scene.params.replace(**changes)
