@@ -130,8 +130,20 @@ class Scene:
         return out
 
     def to_toml(self) -> str:
-        """The scene as TOML text."""
-        return tomli_w.dumps(self.to_dict())
+        """The scene as TOML text; an inline mesh is written one vertex or face per line (the
+        TOML writer gives every number a line of its own: 2,473 lines for 162 vertices)."""
+        data = self.to_dict()
+        head = data["scene"]
+        rows = {}
+        for key in ("mesh_vertices", "mesh_faces"):
+            if key in head:
+                rows[key] = head[key]
+                head[key] = f"@@{key}@@"  # a placeholder the writer quotes, replaced below
+        text = tomli_w.dumps(data)
+        for key, values in rows.items():
+            lines = ",\n".join("  [" + ", ".join(repr(x) for x in row) + "]" for row in values)
+            text = text.replace(f'"@@{key}@@"', f"[\n{lines},\n]" if values else "[]", 1)
+        return text
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base_dir: Path | None = None) -> Scene:

@@ -310,3 +310,19 @@ def test_picks_under_boundary_sources_are_noted_and_not_written_as_sources(tmp_p
     sim = Scene.load(scene).build()
     sim.run(max_steps=3)
     assert read_mesh(out).sources[sim.snapshot().picked].all()  # both: the picks do grow
+
+
+def test_an_inline_mesh_is_written_a_row_per_line_and_read_back_bit_for_bit():
+    # the TOML writer gave every number its own line: 2,473 lines for a 162-vertex mesh
+    import numpy as np
+
+    from cabbage.mesh.shapes import make_shape
+
+    V, F = make_shape("annulus", seed=2)
+    V = V * np.pi * 1e-7  # digits that only repr keeps
+    scene = Scene(mesh_data=(V, F), picked=[3], max_steps=4)
+    text = scene.to_toml()
+    assert len(text.splitlines()) < len(V) + len(F) + 80
+    back = Scene.from_toml(text)
+    assert np.array_equal(back.mesh_data[0], V) and np.array_equal(back.mesh_data[1], F)
+    assert back.to_dict() == scene.to_dict() and back.picked == [3]
