@@ -436,3 +436,35 @@ def test_version_names_the_package_version_and_the_commit(capsys):
         main(["--version"])
     assert info.value.code == 0
     assert capsys.readouterr().out.strip() == f"cabbage {__version__} ({code_version()})"
+
+
+def test_summary_json_records_what_the_run_did(tmp_path, capsys):
+    # the run's steps, time and outcome were only printed as text
+    import json
+
+    from cabbage.cli import main
+    from cabbage.evaluate import code_version
+    from cabbage.mesh.io import read_mesh
+    from cabbage.params import Params
+
+    out, rec = tmp_path / "g.ply", tmp_path / "g.json"
+    assert main(["grow", "--init", "annulus", "--seed", "2", "--max-vertices", "800",
+                 "--set", "cutoff=0.6", "--out", str(out), "--summary", str(rec),
+                 "--quiet"]) == 0
+    r = json.loads(rec.read_text())
+    mesh = read_mesh(out)
+    assert r["ended"] == "done" and r["reached_max_vertices"] is True
+    assert r["metrics"]["vertices"] == len(mesh.V) >= 800 and r["steps"] > 0
+    assert Params.from_dict(r["params"]) == Params(cutoff=0.6, seed=2)
+    assert r["start"] == {"init": "annulus", "seed": 2, "vertices": None}
+    assert r["code"] == code_version() and r["metrics"]["self_intersecting_faces"] == 0
+    # a stalled run says so, with the message it printed
+    assert main(["grow", "--init", "disk", "--max-vertices", "3000", "--set", "k_split=3",
+                 "--out", str(out), "--summary", str(rec), "--quiet"]) == 1
+    r = json.loads(rec.read_text())
+    assert r["ended"] == "failed" and "growth stalled" in r["message"]
+    assert r["reached_max_vertices"] is False
+    capsys.readouterr()
+    assert main(["grow", "--init", "disk", "--out", str(out), "--summary",
+                 str(tmp_path / "g.txt")]) == 2
+    assert "--summary" in capsys.readouterr().err

@@ -52,6 +52,10 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                         ".obj .off .stl: the surface only)")
     p.add_argument("--save-scene", metavar="FILE.toml", default=None,
                    help="also write the scene that reproduces the result")
+    p.add_argument("--summary", metavar="FILE.json", default=None,
+                   help="also write what the run did as JSON: how it ended, steps, time, the "
+                   "mesh's metrics, the parameters, the start, the code's version (for "
+                   "datasets)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress bar, summary or notes, except the notes that the run "
                    "will differ from what was asked (a scene's mesh file changed since it was "
@@ -103,15 +107,16 @@ def _check_precision(sim, out: Path, given: str) -> None:
             raise ParameterError(f"--out '{given}': {problem}")
 
 
-def _check_save_scene(path: str | None) -> None:
+def _check_save_scene(path: str | None, option: str = "--save-scene",
+                      suffix: str = ".toml", what: str = "a scene file") -> None:
     if path is None:
         return
     target = Path(path)
-    if target.suffix.lower() != ".toml":
-        raise ParameterError(f"--save-scene '{path}': a scene file ends in .toml")
+    if target.suffix.lower() != suffix:
+        raise ParameterError(f"{option} '{path}': {what} ends in {suffix}")
     problem = writable_problem(target)
     if problem is not None:
-        raise ParameterError(f"--save-scene '{path}': {problem}")
+        raise ParameterError(f"{option} '{path}': {problem}")
 
 
 
@@ -178,6 +183,7 @@ def run(args: argparse.Namespace) -> int:
 
     out = _check_out(args.out)
     _check_save_scene(args.save_scene)
+    _check_save_scene(args.summary, "--summary", ".json", "a summary")
     sim, max_vertices, max_steps = build_simulation(args)
     source = sim.origin.mesh_path() if sim.origin is not None else None
     if source is not None and os.path.realpath(source) == os.path.realpath(out):
@@ -278,9 +284,42 @@ def run(args: argparse.Namespace) -> int:
         save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:
         print(f"cabbage grow: {message}; wrote the last good state to {out}", file=sys.stderr)
+    record = run_record(args, sim, seconds, out, status, message, max_vertices, max_steps)
+    if args.summary:
+        import json
+
+        from cabbage.atomic import atomic_write_text
+
+        atomic_write_text(args.summary, json.dumps(record, indent=1) + "\n")
     if not args.quiet:
-        print(summary(sim, seconds, out))
+        print(summary(record))
     return status
+
+
+def run_record(args: argparse.Namespace, sim, seconds: float, out: Path, status: int,
+               message: str, max_vertices: int | None, max_steps: int | None) -> dict:
+    """What the run did, as plain JSON data (``--summary``; the printed summary reads it)."""
+    from cabbage import __version__
+    from cabbage.evaluate import code_version
+    from cabbage.metrics import mesh_metrics
+
+    snap = sim.snapshot()
+    stage: dict[str, float] = {}
+    for s in sim.history:
+        for k, v in s.stage_seconds.items():
+            stage[k] = stage.get(k, 0.0) + v
+    ended = {0: "done", 1: "failed", 130: "interrupted"}.get(status, "failed")
+    start = ({"scene": os.path.abspath(args.scene)} if args.scene else
+             {"mesh": os.path.abspath(args.mesh)} if args.mesh else
+             {"init": args.init, "seed": args.seed, "vertices": args.vertices})
+    return {
+        "out": os.path.abspath(out), "ended": ended, "message": message,
+        "reached_max_vertices": None if max_vertices is None else sim.n_vertices >= max_vertices,
+        "max_vertices": max_vertices, "max_steps": max_steps, "steps": sim.step_count,
+        "seconds": seconds, "stage_seconds": stage, "start": start,
+        "metrics": mesh_metrics(snap.V, snap.F), "params": sim.params.to_dict(),
+        "version": __version__, "code": code_version(),
+    }
 
 
 def _write_elsewhere(sim, out: Path, err: Exception, message: str, status: int) -> int:
@@ -318,23 +357,17 @@ def save_scene(sim, path: str, max_vertices: int | None, max_steps: int | None) 
     scene.save(path)
 
 
-def summary(sim, seconds: float, out: Path) -> str:
-    """The one-screen summary printed after a run."""
-    from cabbage.metrics import mesh_metrics
-
-    snap = sim.snapshot()
-    m = mesh_metrics(snap.V, snap.F)
-    hist = sim.history
-    stage: dict[str, float] = {}
-    for s in hist:
-        for k, v in s.stage_seconds.items():
-            stage[k] = stage.get(k, 0.0) + v
+def summary(record: dict) -> str:
+    """The one-screen summary printed after a run, from its :func:`run_record`."""
+    m = record["metrics"]
+    stage = record["stage_seconds"]
     total = sum(stage.values()) or 1.0
+    seconds = record["seconds"]
     lines = [
-        f"wrote {out}",
-        f"  method           {sim.params.method}",
-        f"  steps            {sim.step_count}   ({seconds:.2f} s, "
-        f"{sim.step_count / max(seconds, 1e-9):.0f} steps/s)",
+        f"wrote {record['out']}",
+        f"  method           {record['params']['method']}",
+        f"  steps            {record['steps']}   ({seconds:.2f} s, "
+        f"{record['steps'] / max(seconds, 1e-9):.0f} steps/s)",
         f"  vertices, faces  {m['vertices']:,}, {m['faces']:,}",
         f"  topology         euler {m['euler']}, {m['boundary_loops']} boundary loop(s)",
         f"  face quality     mean {m['face_quality_mean']:.3f}, min {m['face_quality_min']:.3f}",
