@@ -5,18 +5,49 @@ The content goes to a temporary file beside the target, is flushed to disk, gets
 permissions (those of the file it replaces, else what the process's umask gives a new file:
 ``rw-r--r--`` under the usual 022, not the owner-only mode of a temporary file) and is then
 moved over the target with :func:`os.replace`. A path that is a symbolic link writes the file
-it points to (the link stays a link).
+it points to (the link stays a link).  A target in a folder that does not exist is refused
+with a :class:`MissingFolderError` naming the folder, before anything is written.
 """
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Callable
 from typing import BinaryIO
 
-__all__ = ["atomic_write", "atomic_write_text", "new_file_mode", "probe_folder",
-           "writable_problem"]
+from cabbage.errors import CabbageError
+
+__all__ = ["MissingFolderError", "atomic_write", "atomic_write_text", "new_file_mode",
+           "probe_folder", "writable_problem"]
+
+
+class MissingFolderError(CabbageError, FileNotFoundError):
+    """An atomic write into a folder that does not exist.
+
+    A :class:`~cabbage.errors.CabbageError`, so a command reports it in one line (exit status
+    2), and a :class:`FileNotFoundError`, so callers that turn an :class:`OSError` into their
+    own error keep doing so: ``strerror`` is ``"directory '<folder>' does not exist"`` and
+    ``filename`` the target.
+
+    Parameters
+    ----------
+    path : str
+        The file that was to be written.
+    folder : str
+        Its folder, the one that does not exist.
+    """
+
+    def __init__(self, path: str, folder: str) -> None:
+        super().__init__(errno.ENOENT, f"directory {folder!r} does not exist", path)
+        self.folder = folder
+
+    def __str__(self) -> str:
+        return f"cannot write {os.path.basename(self.filename) or self.filename!r}: {self.strerror}"
+
+    def __reduce__(self):  # (the OSError default would call __init__ with its own arguments)
+        return type(self), (self.filename, self.folder)
 
 
 def new_file_mode() -> int:
@@ -31,13 +62,17 @@ def atomic_write(path: str | os.PathLike[str], fill: Callable[[BinaryIO], None])
 
     Raises
     ------
+    MissingFolderError
+        The folder does not exist (an :class:`OSError` too; nothing is written).
     OSError
-        The folder does not exist or is not writable (nothing is left behind), or ``fill``
-        failed on the disk; any exception of ``fill`` propagates after the temporary file is
-        removed.
+        The folder is not writable (nothing is left behind), or ``fill`` failed on the disk;
+        any exception of ``fill`` propagates after the temporary file is removed.
     """
     target = os.path.realpath(os.fspath(path))  # through a symbolic link, to its file
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(target),
+    folder = os.path.dirname(target)
+    if not os.path.exists(folder):
+        raise MissingFolderError(os.fspath(path), folder)
+    fd, tmp = tempfile.mkstemp(dir=folder,
                                prefix="." + os.path.basename(target) + ".", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:

@@ -4,7 +4,9 @@
   degenerate one), reported as mean and minimum;
 * the squared dihedral angle ``theta**2`` over interior edges, reported as its **mean**
   (``dihedral_sq_mean``, radians squared; the paper's "squared sum" is read as the mean, see
-  SPEC section 5);
+  SPEC section 5); an interior edge is one with exactly two faces (:func:`two_face_edges`),
+  so the edges of a non-manifold fan are left out and the result does not depend on the
+  order of the faces;
 * vertex valence (number of incident edges) averaged over every vertex used by a face,
   boundary vertices included;
 * the number of self-intersecting faces, decided exactly by :mod:`cabbage.intersect`;
@@ -92,8 +94,49 @@ def face_quality(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     return np.clip(q, 0.0, 1.0)
 
 
+def two_face_edges(F: np.ndarray, E: np.ndarray, n_vertices: int) -> np.ndarray:
+    """Which edges have exactly two faces: the edges the dihedral statistics are taken over.
+
+    An edge counts when it has two distinct endpoints and is a side of exactly two faces, and
+    those are two different faces.  Left out: boundary edges (one face), non-manifold edges
+    (more than two faces, whose dihedral angle would depend on which two faces are taken, so
+    on the order of the faces), and the edges of a face that repeats a vertex (such as
+    ``[0, 0, 1]``: a zero-length loop, and an edge that is two sides of the same face).
+
+    Parameters
+    ----------
+    F : (m, 3) int array
+        Faces as vertex indices ``0..n_vertices-1``.
+    E : (e, 2) int64 array
+        Edge endpoints from :func:`cabbage.mesh.adjacency.edge_table` of ``F``.
+    n_vertices : int
+        Number of vertices ``n``.
+
+    Returns
+    -------
+    (e,) bool array
+        True for the two-face edges, in the order of ``E``.
+    """
+    F = np.asarray(F, dtype=np.int64).reshape(-1, 3)
+    E = np.asarray(E, dtype=np.int64).reshape(-1, 2)
+    if F.shape[0] == 0 or E.shape[0] == 0:
+        return np.zeros(E.shape[0], dtype=bool)
+    a = F[:, [1, 2, 0]]
+    b = F[:, [2, 0, 1]]
+    sides = np.minimum(a, b) * np.int64(n_vertices) + np.maximum(a, b)  # (m, 3) edge keys
+    keys, count = np.unique(sides, return_counts=True)
+    # a face that repeats a vertex has two sides on the same edge: keep one of them
+    dup = np.zeros(sides.shape, dtype=bool)
+    dup[:, 1] = sides[:, 1] == sides[:, 0]
+    dup[:, 2] = (sides[:, 2] == sides[:, 0]) | (sides[:, 2] == sides[:, 1])
+    faces = np.zeros(keys.shape[0], dtype=np.int64)
+    np.add.at(faces, np.searchsorted(keys, sides[~dup]), 1)
+    at = np.searchsorted(keys, E[:, 0] * np.int64(n_vertices) + E[:, 1])
+    return (count[at] == 2) & (faces[at] == 2) & (E[:, 0] != E[:, 1])
+
+
 def dihedral_angles(V: np.ndarray, F: np.ndarray, E: np.ndarray, EO: np.ndarray) -> np.ndarray:
-    """Signed dihedral angle of each interior edge, independent of face winding.
+    """Signed dihedral angle of each two-face edge, independent of face winding.
 
     For edge ``x0 -> x1`` (``E[i, 0] -> E[i, 1]``) with opposite vertices ``x2`` (first face)
     and ``x3`` (second face): ``e0 = x1 - x0``, ``N1 = e0 x (x2 - x0)``, ``N2 = (x3 - x0) x e0``
@@ -107,7 +150,7 @@ def dihedral_angles(V: np.ndarray, F: np.ndarray, E: np.ndarray, EO: np.ndarray)
     V : (n, 3) float64 array
         Vertex positions.
     F : (m, 3) int array
-        Faces (used only for validation).
+        Faces, which decide the edges taken (:func:`two_face_edges`).
     E : (e, 2) int64 array
         Edge endpoints from :func:`cabbage.mesh.adjacency.edge_table`.
     EO : (e, 2) int64 array
@@ -116,11 +159,12 @@ def dihedral_angles(V: np.ndarray, F: np.ndarray, E: np.ndarray, EO: np.ndarray)
     Returns
     -------
     (k,) float64 array
-        ``theta`` in radians, in (-pi, pi], for the ``k`` interior edges in edge-table order;
-        0 where an incident face is degenerate.
+        ``theta`` in radians, in (-pi, pi], for the ``k`` edges with exactly two faces
+        (:func:`two_face_edges`: boundary and non-manifold edges left out) in edge-table
+        order; 0 where an incident face is degenerate.
     """
     V, F = _checked(V, F)
-    interior = EO[:, 1] >= 0
+    interior = two_face_edges(F, E, V.shape[0]) & (EO[:, 1] >= 0)
     x0 = V[E[interior, 0]]
     e0 = V[E[interior, 1]] - x0
     n1 = np.cross(e0, V[EO[interior, 0]] - x0)
@@ -134,7 +178,7 @@ def dihedral_angles(V: np.ndarray, F: np.ndarray, E: np.ndarray, EO: np.ndarray)
 
 
 def dihedral_angles_unsigned(V: np.ndarray, F: np.ndarray) -> np.ndarray:
-    """Unsigned dihedral angle ``|theta|`` (radians, in [0, pi]) of each interior edge.
+    """Unsigned dihedral angle ``|theta|`` (radians, in [0, pi]) of each two-face edge.
 
     Parameters
     ----------
@@ -146,7 +190,8 @@ def dihedral_angles_unsigned(V: np.ndarray, F: np.ndarray) -> np.ndarray:
     Returns
     -------
     (k,) float64 array
-        One value per interior edge, in the order of ``edge_table(F, n)``.
+        One value per edge with exactly two faces (:func:`two_face_edges`), in the order of
+        ``edge_table(F, n)``.
     """
     V, F = _checked(V, F)
     et = edge_table(F, V.shape[0])
@@ -278,7 +323,7 @@ def mesh_metrics(V: np.ndarray, F: np.ndarray, intersections: bool = True) -> di
     -------
     dict
         Plain Python numbers (JSON-ready); None where a quantity is undefined (no interior
-        edge):
+        edge, that is no edge with exactly two faces):
 
         * ``vertices``, ``faces``, ``edges`` -- counts (``vertices`` = rows of ``V``);
         * ``isolated_vertices`` -- vertices used by no face (left out of valence and Euler);
@@ -289,7 +334,9 @@ def mesh_metrics(V: np.ndarray, F: np.ndarray, intersections: bool = True) -> di
         * ``degenerate_faces`` -- faces of zero area (exact);
         * ``face_quality_mean``, ``face_quality_min`` -- ``2 r_in / r_circ``;
         * ``dihedral_sq_mean`` -- mean of ``theta**2`` over interior edges (rad^2);
-          ``dihedral_abs_max`` -- largest ``|theta|`` (rad);
+          ``dihedral_abs_max`` -- largest ``|theta|`` (rad); interior edges are those with
+          exactly two faces (:func:`two_face_edges`), so the edges counted in
+          ``nonmanifold_edges`` are left out;
         * ``valence_mean``, ``valence_min``, ``valence_max`` -- over vertices used by a face;
         * ``edge_length_mean``, ``edge_length_min``, ``edge_length_max``, ``edge_length_std``
           (population standard deviation) -- units of ``V``;

@@ -311,8 +311,63 @@ def test_missing_file_and_directory(tmp_path):
         read_mesh(tmp_path / "nope.obj")
     assert str(info.value) == f"cannot read {str(tmp_path / 'nope.obj')!r}: no such file"
     (tmp_path / "dir.obj").mkdir()
-    with pytest.raises(MeshError, match="it is a directory"):
+    with pytest.raises(MeshError, match="it is a folder, not a mesh file"):
         read_mesh(tmp_path / "dir.obj")
+
+
+@pytest.mark.parametrize("name", ["meshes", "meshes.d", "meshes.xyz"])
+def test_a_folder_is_refused_as_a_folder_whatever_its_name(tmp_path, name, capsys):
+    from cabbage.cli import main
+
+    folder = tmp_path / name
+    folder.mkdir()
+    with pytest.raises(MeshError) as info:
+        read_mesh(folder)
+    assert str(info.value) == (f"cannot read {str(folder)!r}: it is a folder, not a mesh file "
+                               f"({', '.join(mio.READ_FORMATS)})")
+    assert main(["check", str(folder)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "it is a folder" in err and "unsupported" not in err and "\n" not in err
+
+
+_ASCII_PLY_HEAD = (b"ply\nformat ascii 1.0\ncomment cut short\nelement vertex 4\n"
+                   b"property float x\nproperty float y\nproperty float z\nelement face 3\n"
+                   b"property list uchar int vertex_indices\nend_header\n")
+_ASCII_PLY_VERTICES = [b"0 0 0", b"1 0 0", b"0 1 0", b"1 1 0"]
+_ASCII_PLY_FACES = [b"3 0 1 2", b"3 1 3 2", b"3 0 3 1"]
+
+
+def _ascii_ply(path, lines):
+    path.write_bytes(_ASCII_PLY_HEAD + b"\n".join(lines) + (b"\n" if lines else b""))
+    return path
+
+
+def test_a_whole_ascii_ply_is_read(tmp_path):
+    data = read_mesh(_ascii_ply(tmp_path / "whole.ply", _ASCII_PLY_VERTICES + _ASCII_PLY_FACES))
+    assert data.V.shape == (4, 3) and data.F.tolist() == [[0, 1, 2], [1, 3, 2], [0, 3, 1]]
+
+
+@pytest.mark.parametrize("keep, element, promised, found", [
+    (6, "face", 3, 2),  # the last face missing: trimesh silently read two
+    (5, "face", 3, 1),
+    (4, "face", 3, 0),
+    (3, "vertex", 4, 3),
+    (0, "vertex", 4, 0),
+])
+def test_a_truncated_ascii_ply_says_it_is_truncated(tmp_path, keep, element, promised, found):
+    lines = (_ASCII_PLY_VERTICES + _ASCII_PLY_FACES)[:keep]
+    path = _ascii_ply(tmp_path / "cut.ply", lines)
+    with pytest.raises(MeshError) as info:
+        read_mesh(path)
+    text = str(info.value)
+    assert text.startswith("cannot read 'cut.ply': the file is truncated: ")
+    assert f"its header promises {promised} {element} elements, the file ends after {found}" in text
+    assert "no triangles" not in text and "\n" not in text
+    # cut inside a record: the record does not count
+    path.write_bytes(path.read_bytes() + (b"3 0 1" if element == "face" else b"0.5 0.5"))
+    with pytest.raises(MeshError, match=f"promises {promised} {element} elements, the file ends "
+                       f"after {found}"):
+        read_mesh(path)
 
 
 def test_bad_writes(tmp_path):
@@ -321,13 +376,51 @@ def test_bad_writes(tmp_path):
         write_mesh(tmp_path / "x.foo", V, F)
     with pytest.raises(MeshError, match="directory .* does not exist"):
         write_mesh(tmp_path / "missing" / "x.obj", V, F)
-    with pytest.raises(MeshError, match="3 growth values"):
+    with pytest.raises(MeshError, match="3 growth values for .* one per vertex"):
         write_mesh(tmp_path / "x.ply", V, F, growth=[0.1, 0.2, 0.3])
     with pytest.raises(MeshError, match="face indices must be in"):
         write_mesh(tmp_path / "x.obj", V, F + V.shape[0])
     with pytest.raises(MeshError, match=r"need V \(n, 3\)"):
         write_mesh(tmp_path / "x.obj", V[:, :2], F)
     assert os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("growth, shown", [
+    ([0.5] * 6 + [7.0], "vertex 6 has 7.0"),
+    ([0.5] * 3 + [float("nan")] + [0.5] * 3, "vertex 3 has nan"),
+    ([0.5] * 6 + [-0.25], "vertex 6 has -0.25"),
+    ([0.5] * 6 + [float("inf")], "vertex 6 has inf"),
+    ("abc", "got 'abc'"),
+    ([0.5] * 6 + ["x"], "got [0.5, 0.5"),
+])
+def test_growth_must_be_finite_numbers_in_0_1(tmp_path, growth, shown):
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 0, 0], [2, 1, 0], [3, 0, 0]])
+    F = np.array([[0, 1, 2], [1, 3, 2], [1, 4, 3], [4, 5, 3], [4, 6, 5]])
+    for ext in (".ply", ".obj"):
+        with pytest.raises(MeshError) as info:
+            write_mesh(tmp_path / f"g{ext}", V, F, growth=growth)
+        text = str(info.value)
+        assert text.startswith(f"cannot write 'g{ext}': growth must be finite numbers in "
+                               "[0, 1], one per vertex")
+        assert shown in text and "\n" not in text
+    assert os.listdir(tmp_path) == []
+    # the ends of the range are allowed, and survive the trip
+    write_mesh(tmp_path / "g.ply", V, F, growth=[0.0, 1.0, 0.5, 0.0, 1.0, 0.25, 1.0])
+    assert read_mesh(tmp_path / "g.ply").growth.tolist() == [0.0, 1.0, 0.5, 0.0, 1.0, 0.25, 1.0]
+
+
+@pytest.mark.parametrize("thickness", [-1, -0.5, 0, 0.0, float("nan"), float("inf"), "0.1",
+                                       True])
+def test_shell_thickness_must_be_a_positive_finite_number(tmp_path, thickness):
+    V, F = make_shape("disk")
+    for ext in (".ply", ".obj"):
+        with pytest.raises(MeshError) as info:
+            write_mesh(tmp_path / f"t{ext}", V, F, shell_thickness=thickness)
+        assert str(info.value) == (f"cannot write 't{ext}': shell_thickness must be a positive "
+                                   f"finite number or None, got {thickness!r}")
+    assert os.listdir(tmp_path) == []
+    write_mesh(tmp_path / "t.ply", V, F, shell_thickness=np.float32(0.25))
+    assert read_mesh(tmp_path / "t.ply").shell_thickness == 0.25
 
 
 @pytest.mark.parametrize("kind", ["disk", "annulus", "mobius", "punctured-torus"])

@@ -10,11 +10,13 @@ from _meshes import grid, strip
 
 from cabbage.cli import main
 from cabbage.errors import MeshError
+from cabbage.mesh.adjacency import edge_table
 from cabbage.metrics import (
     dihedral_angles_unsigned,
     face_areas,
     face_quality,
     mesh_metrics,
+    two_face_edges,
     vertex_valence,
 )
 
@@ -142,6 +144,60 @@ def test_flat_grid_has_zero_dihedral():
     m = mesh_metrics(V, F)
     assert m["dihedral_sq_mean"] == 0.0
     assert m["dihedral_abs_max"] == 0.0
+
+
+def _bent_grid_with_fin():
+    """A bent grid and a fin: a fourth face on an interior edge, standing up from the sheet,
+    so that edge has three faces (a non-manifold edge) and every other edge one or two."""
+    V, F = grid(5, 4, noise=0.1, seed=5)
+    V[:, 2] = 0.3 * np.sin(V[:, 0]) * np.cos(V[:, 1])
+    et = edge_table(F, len(V))
+    e = int(np.flatnonzero(et.EF[:, 1] >= 0)[7])  # an interior edge of the sheet
+    a, b = et.E[e]
+    tip = 0.5 * (V[a] + V[b]) + [0.0, 0.0, 1.0]
+    return np.vstack([V, tip]), np.vstack([F, [[a, b, len(V)]]])
+
+
+def test_non_manifold_edges_are_left_out_of_the_dihedrals_whatever_the_face_order():
+    V, F = _bent_grid_with_fin()
+    # the reference takes only edges with exactly two faces; the fin's edge has three
+    ref = _reference_unsigned_dihedrals(V, F)
+    rng = np.random.default_rng(6)
+    orders = [np.arange(len(F)), np.arange(len(F))[::-1]] + [rng.permutation(len(F))
+                                                             for _ in range(6)]
+    for order in orders:
+        m = mesh_metrics(V, F[order])
+        assert m["nonmanifold_edges"] == 1
+        assert m["dihedral_sq_mean"] == pytest.approx(np.mean(ref**2), rel=1e-12)
+        assert m["dihedral_abs_max"] == pytest.approx(ref.max(), rel=1e-12)
+        np.testing.assert_allclose(np.sort(dihedral_angles_unsigned(V, F[order])),
+                                   np.sort(ref), atol=1e-12)
+
+
+def test_a_fan_of_three_faces_on_one_edge_has_no_dihedral_in_either_order():
+    # the reviewers' case: faces [0,1,2],[1,0,3],[0,1,4] gave 0.0, swapped 2.4674
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, -1, 0], [0.5, 0, 1]])
+    for F in ([[0, 1, 2], [1, 0, 3], [0, 1, 4]], [[0, 1, 2], [0, 1, 4], [1, 0, 3]]):
+        m = mesh_metrics(V, np.array(F))
+        assert m["nonmanifold_edges"] == 1
+        assert m["dihedral_sq_mean"] is None and m["dihedral_abs_max"] is None
+
+
+def test_a_face_repeating_a_vertex_has_no_interior_edge():
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 1, 0]])
+    m = mesh_metrics(V, np.array([[0, 0, 1]]))  # OBJ "f 1 1 2"
+    assert m["degenerate_faces"] == 1
+    assert m["dihedral_sq_mean"] is None and m["dihedral_abs_max"] is None
+    assert two_face_edges(np.array([[0, 0, 1]]), edge_table(np.array([[0, 0, 1]]), 3).E,
+                          3).tolist() == [False, False]
+    # beside a good face it makes the shared edge a three-sided one, left out too
+    V2 = np.vstack([V, [[0.5, -1.0, 0.5]]])
+    F2 = np.array([[0, 1, 2], [0, 0, 1], [1, 0, 3]])
+    assert mesh_metrics(V2, F2)["dihedral_sq_mean"] is None
+    # and a real hinge next to it still counts
+    F3 = np.array([[0, 1, 2], [1, 0, 3], [2, 2, 1]])
+    assert mesh_metrics(V2, F3)["dihedral_abs_max"] == pytest.approx(
+        _reference_unsigned_dihedrals(V2, F3[:2]).max(), rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -275,6 +331,54 @@ def test_command_refuses_bad_files_with_one_line(tmp_path, capsys):
     garbage.write_text("hello\n")
     assert main(["metrics", str(garbage)]) == 2
     assert "unsupported" in capsys.readouterr().err
+
+
+def test_command_notes_welded_vertices_on_stderr(tmp_path, capsys):
+    V, F = grid(4, 3, noise=0.1)
+    # one vertex row per face corner, as STL-like exporters write it
+    path = tmp_path / "soup.obj"
+    _write_obj(path, V[F.ravel()], np.arange(F.size).reshape(-1, 3))
+    welded = F.size - len(V)
+    assert main(["metrics", str(path), "--json"]) == 0
+    out, err = capsys.readouterr()
+    data = json.loads(out)  # stdout holds the JSON alone
+    assert data["vertices"] == len(V)
+    assert f"cabbage metrics: note: welded {welded} vertices" in err
+    assert main(["metrics", str(path)]) == 0
+    out, err = capsys.readouterr()
+    assert f"note: welded {welded} vertices" in err and "note:" not in out
+    # a file without duplicates gets no note
+    _write_obj(path, V, F)
+    assert main(["metrics", str(path), "--json"]) == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_command_table_shows_the_counts_of_a_non_manifold_mesh(tmp_path, capsys):
+    V, F = _bent_grid_with_fin()
+    V = np.vstack([V, [[40.0, 40.0, 40.0], [41.0, 40.0, 40.0]]])  # two stray vertices
+    path = tmp_path / "fin.obj"
+    _write_obj(path, V, F)
+    expected = mesh_metrics(V, F)
+    assert main(["metrics", str(path)]) == 0
+    rows = dict(line.rsplit(None, 1) for line in capsys.readouterr().out.splitlines()[1:])
+    rows = {label.strip(): value for label, value in rows.items()}
+    assert rows["non-manifold edges"] == str(expected["nonmanifold_edges"]) == "1"
+    assert rows["boundary edges"] == str(expected["boundary_edges"])
+    assert rows["isolated vertices"] == str(expected["isolated_vertices"]) == "2"
+    # every key of the JSON object has its row
+    from cabbage.commands.metrics import _ROWS
+    assert {key for key, _, _ in _ROWS} == set(expected)
+
+
+def test_command_shows_n_a_for_a_degenerate_face(tmp_path, capsys):
+    path = tmp_path / "degenerate.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0.5 1 0\nf 1 1 2\n")
+    assert main(["metrics", str(path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["dihedral_sq_mean"] is None and data["dihedral_abs_max"] is None
+    assert main(["metrics", str(path)]) == 0
+    text = capsys.readouterr().out
+    assert [line.split()[-1] for line in text.splitlines() if "dihedral" in line] == ["n/a"] * 2
 
 
 def test_projected_area_of_flat_tilted_and_folded_sheets():

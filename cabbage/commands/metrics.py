@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,9 @@ _ROWS: tuple[tuple[str, str, str], ...] = (
     ("vertices", "vertices", "d"),
     ("faces", "faces", "d"),
     ("edges", "edges", "d"),
+    ("isolated_vertices", "isolated vertices", "d"),
+    ("boundary_edges", "boundary edges", "d"),
+    ("nonmanifold_edges", "non-manifold edges", "d"),
     ("boundary_loops", "boundary loops", "d"),
     ("euler", "Euler characteristic", "d"),
     ("components", "connected components", "d"),
@@ -69,7 +73,11 @@ def format_table(metrics: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Read ``args.file``, compute :func:`cabbage.metrics.mesh_metrics`, print it; status 0."""
+    """Read ``args.file``, compute :func:`cabbage.metrics.mesh_metrics`, print it; status 0.
+
+    What the reader did to the file's data (welding duplicate vertices, triangulating
+    polygons) is noted on stderr, so that ``--json`` keeps stdout to the JSON object.
+    """
     from cabbage.mesh.io import read_mesh
     from cabbage.metrics import mesh_metrics
 
@@ -79,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
         raise MeshError(f"{args.file}: {bad} vertices have NaN or infinite coordinates; "
                         "repair it with cabbage prepare")
     metrics = mesh_metrics(data.V, data.F, intersections=not args.no_intersections)
+    for note in data.notes:
+        print(f"cabbage metrics: note: {note}", file=sys.stderr)
     if args.json:
         print(json.dumps({"file": str(args.file), **metrics}, allow_nan=False))
     else:

@@ -30,6 +30,8 @@ is untouched and the temporary file removed.
 from __future__ import annotations
 
 import functools
+import math
+import numbers
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -132,6 +134,9 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
     path = os.fspath(path)
     name = os.path.basename(path) or path
     ext = _ext(path)
+    if os.path.isdir(path):  # before the extension: a folder has none, or not a mesh's
+        raise MeshError(f"cannot read {os.path.normpath(path)!r}: it is a folder, not a mesh "
+                        f"file ({', '.join(READ_FORMATS)})")
     if ext not in READ_FORMATS:
         raise MeshError(
             f"cannot read {name!r}: unsupported format; allowed: {', '.join(READ_FORMATS)}"
@@ -139,8 +144,6 @@ def read_mesh(path: str | os.PathLike) -> MeshData:
     if not os.path.exists(path):
         # the whole path: a relative one (from a scene's folder) says where it was looked for
         raise MeshError(f"cannot read {os.path.normpath(path)!r}: no such file")
-    if os.path.isdir(path):
-        raise MeshError(f"cannot read {name!r}: it is a directory")
     if os.path.getsize(path) == 0:
         raise MeshError(f"cannot read {name!r}: the file is empty")
 
@@ -313,6 +316,79 @@ def _read_mixed_binary_ply(path: str):
     return V, polys, growth, sources
 
 
+def _ascii_ply_shortfall(path: str) -> str | None:
+    """Why an ASCII PLY is truncated (a clause: how many elements its header promises and how
+    many its body holds), or None when it is not an ASCII PLY or holds all it promises.
+
+    The body is read as a stream of numbers, record by record as the header lays them out (a
+    list property's first number is its length), so a record cut short counts as missing.
+    Only the header is read from a binary PLY (whose length trimesh checks itself).
+    """
+    with open(path, "rb") as fh:
+        head = fh.read(65536)
+        end = head.find(b"end_header")
+        if not head.startswith(b"ply") or end < 0:
+            return None
+        lines = head[:end].decode("ascii", errors="replace").splitlines()
+        if not any(line.split()[:2] == ["format", "ascii"] for line in lines):
+            return None  # binary: trimesh checks its length itself
+        data = head + fh.read()
+    elements: list[tuple[str, int, list[bool]]] = []  # name, count, which properties are lists
+    for line in lines:
+        w = line.split()
+        if len(w) == 3 and w[0] == "element" and w[2].isdigit():
+            elements.append((w[1], int(w[2]), []))
+        elif len(w) >= 3 and w[0] == "property" and elements:
+            elements[-1][2].append(w[1] == "list")
+    newline = data.find(b"\n", end)
+    tokens = data[newline + 1:].split() if newline >= 0 else []
+    at = 0
+    for index, (element, count, props) in enumerate(elements):
+        found, at = _ascii_ply_records(tokens, at, count, props)
+        if found < 0:
+            return None  # a list length that is not a number: corrupt, not truncated
+        if found < count:
+            later = [f"{c} {e}" for e, c, _ in elements[index + 1:] if c]
+            rest = f" (before the {' and '.join(later)} elements)" if later else ""
+            return (f"the file is truncated: its header promises {count} {element} elements, "
+                    f"the file ends after {found}{rest}")
+    return None
+
+
+def _ascii_ply_records(tokens: list[bytes], at: int, count: int,
+                       props: list[bool]) -> tuple[int, int]:
+    """How many of the ``count`` records of a PLY element (``props``: which properties are
+    lists) the ASCII ``tokens`` hold from ``tokens[at]`` on, and the token after them; -1
+    records when a list length is not a whole number."""
+    if not any(props):  # records of one size
+        size = len(props)
+        found = count if size == 0 else min(count, (len(tokens) - at) // size)
+        return found, at + found * size
+    if props == [True] and at < len(tokens):  # faces alone, usually all of one size: at once
+        head = tokens[at]
+        step = 1 + (int(head) if head.isdigit() else -1)
+        stop = at + count * step
+        if step > 0 and stop <= len(tokens) and all(t == head for t in tokens[at:stop:step]):
+            return count, stop
+    found = 0
+    while found < count:
+        for is_list in props:
+            if at >= len(tokens):
+                return found, at
+            if is_list:
+                try:
+                    length = int(tokens[at])
+                except ValueError:
+                    return -1, at
+                at += 1 + max(length, 0)
+            else:
+                at += 1
+        if at > len(tokens):  # the file ends inside this record
+            return found, len(tokens)
+        found += 1
+    return found, at
+
+
 def _stl_has_data(path: str) -> bool:
     """Whether an STL that gave no triangle has some: an ASCII one with a facet, a binary one
     with bytes past its 84-byte header (an empty STL of either kind has none)."""
@@ -329,6 +405,11 @@ def _load_with_trimesh(path: str, ext: str):
     (no processing; a PLY's polygons are triangulated by :func:`_triangulate`)."""
     import trimesh
 
+    # trimesh reads an ASCII PLY cut short without a word (it drops the element cut short, or
+    # keeps a last face of fewer corners than its count says): say so first
+    short = _ascii_ply_shortfall(path) if ext == ".ply" else None
+    if short is not None:
+        raise MeshError(short)
     loaded = trimesh.load(path, file_type=ext[1:], process=False)
     if isinstance(loaded, trimesh.Scene):
         V, F = _flatten_scene(loaded)
@@ -388,8 +469,6 @@ def _ply_polygons(raw: dict) -> list[list[int]] | np.ndarray | None:
 def _ply_shell_thickness(path: str) -> float | str | None:
     """The value of a ``comment shell_thickness T`` line in a PLY header, if any; its text
     when it is not a positive number."""
-    import math
-
     with open(path, "rb") as fh:
         head = fh.read(4096)
     for line in head.split(b"end_header", 1)[0].splitlines():
@@ -823,23 +902,24 @@ def write_mesh(
     F : (m, 3) int
         Triangles, indices ``0..n-1``, written in the given order and winding.
     growth : (n,) float or None
-        Growth factor per vertex: a ``float growth`` vertex property in PLY, vertex colours in
-        GLB; OBJ, OFF and STL cannot hold it and ignore it.
+        Growth factor per vertex, finite and in [0, 1]: a ``float growth`` vertex property in
+        PLY, vertex colours in GLB; OBJ, OFF and STL cannot hold it and ignore it.
     sources : (n,) bool or None
         Growth-source flag per vertex: a ``uchar source`` vertex property in PLY; ignored by
         the other formats.
     shell_thickness : float or None
-        The shell thickness the mesh was grown for: a ``comment shell_thickness T`` header
-        line in PLY (``cabbage cad`` uses it when no ``--thickness`` is given); ignored by the
-        other formats.
+        The shell thickness the mesh was grown for, a positive finite length: a
+        ``comment shell_thickness T`` header line in PLY (``cabbage cad`` uses it when no
+        ``--thickness`` is given); ignored by the other formats.
 
     Raises
     ------
     MeshError
         Unsupported extension, missing directory, arrays of the wrong shape, non-finite
-        positions, a ``.glb`` or ``.stl`` whose 32-bit coordinates would move vertices by more
-        than a hundredth of the median edge (a mesh far from the origin: a
-        :class:`SinglePrecisionError`), or a failed write
+        positions, growth values that are not finite numbers in [0, 1] (one per vertex), a
+        ``shell_thickness`` that is not a positive finite number, a ``.glb`` or ``.stl``
+        whose 32-bit coordinates would move vertices by more than a hundredth of the median
+        edge (a mesh far from the origin: a :class:`SinglePrecisionError`), or a failed write
         (the existing file, if any, is then left as it was).
     """
     path = os.fspath(path)
@@ -867,9 +947,9 @@ def write_mesh(
         if problem:
             raise SinglePrecisionError(f"cannot write {name!r}: {problem}")
     if growth is not None:
-        growth = np.asarray(growth, dtype=np.float64).reshape(-1)
-        if growth.shape[0] != n:
-            raise MeshError(f"cannot write {name!r}: {growth.shape[0]} growth values for {n}")
+        growth = _checked_growth(growth, n, name)
+    if shell_thickness is not None:
+        shell_thickness = _checked_shell_thickness(shell_thickness, name)
     if sources is not None:
         sources = np.asarray(sources).reshape(-1).astype(bool)
         if sources.shape[0] != n:
@@ -884,6 +964,38 @@ def write_mesh(
         _atomic_write(path, lambda fh: writer(fh, V, F, growth, sources))
     except OSError as exc:
         raise MeshError(f"cannot write {name!r}: {exc.strerror or _first_line(exc)}") from None
+
+
+#: What ``write_mesh`` accepts as growth factors, for its messages.
+_GROWTH_RULE = "growth must be finite numbers in [0, 1], one per vertex"
+
+
+def _checked_growth(growth: object, n: int, name: str) -> np.ndarray:
+    """``growth`` as (n,) float64 in [0, 1]; a :class:`MeshError` naming the problem else."""
+    try:
+        values = np.asarray(growth, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        got = repr(growth)
+        got = got if len(got) <= 40 else got[:37] + "..."
+        raise MeshError(f"cannot write {name!r}: {_GROWTH_RULE}; got {got}") from None
+    if values.shape[0] != n:
+        raise MeshError(f"cannot write {name!r}: {values.shape[0]} growth values for {n} "
+                        f"vertices; {_GROWTH_RULE}")
+    bad = ~np.isfinite(values) | (values < 0.0) | (values > 1.0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise MeshError(f"cannot write {name!r}: {_GROWTH_RULE}; vertex {i} has "
+                        f"{float(values[i])!r} ({int(bad.sum())} such values)")
+    return values
+
+
+def _checked_shell_thickness(value: object, name: str) -> float:
+    """``value`` as a positive finite float; a :class:`MeshError` naming the problem else."""
+    if (isinstance(value, bool) or not isinstance(value, numbers.Real)
+            or not math.isfinite(float(value)) or not float(value) > 0.0):
+        raise MeshError(f"cannot write {name!r}: shell_thickness must be a positive finite "
+                        f"number or None, got {value!r}")
+    return float(value)
 
 
 def _atomic_write(path: str, fill: Callable[[BinaryIO], None]) -> None:
