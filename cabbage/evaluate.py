@@ -28,6 +28,7 @@ reused by :mod:`cabbage.tradeoff`.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import json
@@ -35,10 +36,12 @@ import logging
 import math
 import os
 import re
+import signal
 import socket
 import statistics
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections import Counter
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -73,8 +76,21 @@ CSV_COLUMNS: tuple[str, ...] = (
     "face_quality_mean", "face_quality_min", "dihedral_sq_mean", "dihedral_abs_max",
     "valence_mean", "boundary_edges", "euler", "geodesic_solves", "strict_retries",
     "guard_rounds", "checked_states", "crossing_states",
-    "metrics_seconds", *STAGE_COLUMNS, "worker",
+    "metrics_seconds", *STAGE_COLUMNS, "worker", "code",
 )
+
+#: Columns ``resume`` needs in an existing ``results.csv`` to match its rows to planned runs.
+KEY_COLUMNS: tuple[str, ...] = ("run", "topology", "seed", "target_vertices", "failed")
+
+#: Parameters every run sets from its own spec, which an override would silently replace
+#: (the results would still record the spec's values): the option to use instead.
+PER_RUN_PARAMS: dict[str, str] = {
+    "seed": "each run's seed is that of its mesh (run i of an evaluation: seed0 + i), which "
+            "the results record; set seed0 (--seed0) instead",
+    "monitor_interval": "each run checks every monitor_interval steps as the summary and "
+                        "settings.json record it; set monitor_interval (--monitor-interval) "
+                        "instead",
+}
 
 #: The paper's Table 3 row for Cabbage: (1) % runs with self-intersection, (2) % failed runs,
 #: (3) mean face quality, (4) "squared sum of dihedral angle" (radians), (5) mean valence.
@@ -165,7 +181,9 @@ def benchmark_specs(
     monitor_interval : int
         Self-intersection check interval in steps, >= 0.
     params : dict, optional
-        :class:`Params` overrides applied to every run (validated here).
+        :class:`Params` overrides applied to every run (validated here).  Not ``seed`` or
+        ``monitor_interval``: every run sets them from its spec (``seed0 + i`` and
+        ``monitor_interval``), which the results record (:func:`check_overrides`).
     label : str
         Tag for the ``label`` column.
     topologies : sequence of str
@@ -180,7 +198,10 @@ def benchmark_specs(
     _check_int("seed0", seed0, 0)
     _check_int("max_steps", max_steps, 1)
     _check_int("monitor_interval", monitor_interval, 0)
+    check_overrides(params or {})
     topologies = tuple(topologies)
+    if any(not str(t).strip() for t in topologies):
+        raise ParameterError(f"topologies has an empty entry; allowed: {', '.join(TOPOLOGIES)}")
     bad = [t for t in topologies if t not in TOPOLOGIES]
     if bad or not topologies:
         raise ParameterError(f"unknown topology {bad[0] if bad else ''!r}; allowed: "
@@ -193,6 +214,19 @@ def benchmark_specs(
     ]
     specs[0].make_params()  # refuse bad overrides before any work starts
     return specs
+
+
+def check_overrides(params: dict[str, Any]) -> None:
+    """Refuse overrides of the parameters each run takes from its spec (:data:`PER_RUN_PARAMS`).
+
+    Raises
+    ------
+    ParameterError
+        When ``params`` sets ``seed`` or ``monitor_interval``.
+    """
+    for name, instead in PER_RUN_PARAMS.items():
+        if name in params:
+            raise ParameterError(f"{name} cannot be a parameter override: {instead}")
 
 
 def _check_int(name: str, value: Any, low: int) -> None:
@@ -387,23 +421,66 @@ def _open_client(jobs: int, scheduler: str | None) -> tuple[Any, Any]:
         # the engine's kernels are parallel: share the cores among the worker processes
         # instead of letting every worker start a thread per core
         threads = max(1, (os.cpu_count() or 1) // jobs)
-        cluster = LocalCluster(
-            n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=":0",
-            silence_logs=logging.ERROR,
-            env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)},
-        )
-        client = Client(cluster)
+        # silence_logs: a worker closed while it is busy (on a Ctrl-C) logs a traceback at
+        # ERROR level when its heartbeat meets its own closing connections; anything that
+        # matters reaches this process anyway (a task's exception, a worker that died) and
+        # becomes a failed row
+        cluster = client = None
+        try:
+            with _sigint_blocked():  # a Ctrl-C now arrives when both are up
+                cluster = LocalCluster(
+                    n_workers=jobs, threads_per_worker=1, processes=True,
+                    dashboard_address=":0", silence_logs=logging.CRITICAL,
+                    env={"NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)},
+                )
+                client = Client(cluster)
+        except BaseException:  # the workers must not outlive this process
+            if client is not None:
+                client.close()
+            if cluster is not None:
+                cluster.close()
+            raise
     try:
         client.submit(_probe, pure=False).result(timeout=120)
-    except Exception as err:
+    except BaseException as err:
         client.close()
         if cluster is not None:
             cluster.close()
+        if not isinstance(err, Exception):  # KeyboardInterrupt: closed, passed on
+            raise
         raise ParameterError(
             f"the dask workers cannot run cabbage ({_one_line(err)}); install cabbage on every "
             "worker"
         ) from None
     return client, cluster
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """Block SIGINT in this thread while the local cluster starts its worker processes.
+
+    A Ctrl-C in a terminal goes to the whole process group.  The worker processes should not
+    act on it: this process handles it (KeyboardInterrupt) and closes the cluster, which stops
+    them; a worker that took it itself would die printing tracebacks.  A thread's signal mask
+    passes to the threads it starts and through ``fork`` and ``exec`` to new processes, so
+    the cluster's threads, started now, and the worker processes they spawn (now, or later to
+    replace one) keep SIGINT blocked for their whole life; it never reaches them.  Here the
+    mask is restored when the cluster is up, and a Ctrl-C that came during the start is
+    delivered then (KeyboardInterrupt), not lost.
+    """
+    if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
+        yield
+        return
+    # multiprocessing's resource tracker, started the first time a worker process is, blocks
+    # and then *unblocks* SIGINT in the thread that starts it: start it now, before blocking
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def warm_up() -> str:
@@ -557,17 +634,41 @@ def _parse(text: str) -> Any:
         return text
 
 
+#: Columns read as text even when they look like numbers.
+_TEXT_COLUMNS: tuple[str, ...] = ("label", "error", "worker", "topology", "code")
+
+
 def read_csv(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """Rows of a results CSV, numbers parsed (ints, floats), empty cells as None."""
+    """Rows of a results CSV, numbers parsed (ints, floats), empty cells as None.
+
+    Raises
+    ------
+    ParameterError
+        When the file is damaged (a line with more or fewer cells than the header, as a
+        truncated or hand-edited file has; not UTF-8; not CSV), naming the file and the line.
+    """
+    advice = "move it away or choose another output directory"
+    rows = []
     with open(path, newline="", encoding="utf-8") as fh:
-        rows = []
-        for raw in csv.DictReader(fh):
-            row = {k: _parse(v) for k, v in raw.items()}
-            for key in ("label", "error", "worker", "topology"):
-                if key in row:
-                    row[key] = "" if row[key] is None else str(raw[key])
-            rows.append(row)
-        return rows
+        reader = csv.reader(fh)
+        try:
+            header = next(reader, None)
+            for cells in reader:
+                if not cells:  # a blank line
+                    continue
+                if len(cells) != len(header or ()):
+                    raise ParameterError(
+                        f"{path}: line {reader.line_num} is damaged ({len(cells)} cells where "
+                        f"the header has {len(header or ())}); {advice}")
+                rows.append({k: v if k in _TEXT_COLUMNS else _parse(v)
+                             for k, v in zip(header or (), cells, strict=True)})
+        except csv.Error as err:
+            raise ParameterError(f"{path}: line {reader.line_num} is not CSV ({err}); "
+                                 f"{advice}") from None
+        except UnicodeDecodeError:
+            raise ParameterError(f"{path}: line {reader.line_num + 1} is not UTF-8 text; "
+                                 f"{advice}") from None
+    return rows
 
 
 def prepare_out_dir(out: str | os.PathLike[str]) -> Path:
@@ -576,8 +677,12 @@ def prepare_out_dir(out: str | os.PathLike[str]) -> Path:
     Raises
     ------
     ParameterError
-        When the directory cannot be created or written.
+        When ``out`` is empty or blank (which would mean the current directory), or the
+        directory cannot be created or written.
     """
+    if not os.fspath(out).strip():
+        raise ParameterError(f"the output directory name {os.fspath(out)!r} is blank (it would "
+                             "mean the current directory); give a folder, e.g. results")
     path = Path(out)
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -850,6 +955,10 @@ class EvaluationResult:
     summary_path: Path
     plots: list[Path]
     wall_seconds: float
+    #: :func:`code_version` of the runs made now (the ``code`` of every row they wrote).
+    code: str = ""
+    #: How many rows were kept from an earlier evaluation (``resume``).
+    kept: int = 0
 
 
 def evaluate(
@@ -884,7 +993,9 @@ def evaluate(
         No dask: run sequentially here.
     resume : bool
         Keep the rows of an existing ``out/results.csv`` that match a planned run (same
-        topology, seed and target, did not fail) and run only the others.
+        topology, seed and target, did not fail) and run only the others (failed runs are run
+        again).  Kept rows keep their ``code``; rows of a CSV from before that column count as
+        ``"unknown"``.
     progress : bool
         Show a progress bar.
     plots : bool
@@ -897,7 +1008,8 @@ def evaluate(
     Raises
     ------
     ParameterError
-        Bad counts, overrides, output directory or scheduler address.
+        Bad counts, overrides (``seed`` and ``monitor_interval`` are options of their own),
+        output directory or scheduler address; a damaged ``results.csv`` to resume.
     """
     _check_int("jobs", jobs, 1)
     if scheduler:
@@ -916,6 +1028,7 @@ def evaluate(
     if resume and csv_path.exists():
         _check_resumable(out_dir, settings_path, settings)
         rows = read_csv(csv_path)
+        _check_result_rows(rows, csv_path)
         planned = {(s.topology, s.seed, s.max_vertices) for s in specs}
         extra = [r for r in rows
                  if (r.get("topology"), r.get("seed"), r.get("target_vertices")) not in planned]
@@ -930,13 +1043,16 @@ def evaluate(
             r = old.get((spec.topology, spec.seed, spec.max_vertices))
             if r is not None:
                 r["run"] = spec.index
+                r["code"] = r.get("code") or UNKNOWN_CODE  # a CSV from before the column
                 done[spec.index] = r
     atomic_write_text(settings_path, json.dumps(settings, indent=1, sort_keys=True) + "\n")
     todo = [s for s in specs if s.index not in done]
+    kept = len(done)
     code = code_version()  # before the runs: the workers import the code as it is now
     start = time.perf_counter()
 
     def save(row: dict[str, Any]) -> None:
+        row["code"] = code
         done[int(row["run"])] = row
         write_csv_atomic(csv_path, (done[k] for k in sorted(done)))
 
@@ -965,7 +1081,7 @@ def evaluate(
         "parameter overrides": ", ".join(f"{k}={v}" for k, v in changed.items()) or
                                "none (Params defaults)",
         "executor": executor,
-        "code": code,
+        "code": code_summary(rows),
         "wall time": f"{wall:.0f} s for the runs done now (sum of per-run wall times "
                      f"{summary.get('seconds_total', 0.0):.0f} s, of CPU times "
                      f"{summary.get('cpu_seconds_total', 0.0):.0f} s)",
@@ -974,7 +1090,42 @@ def evaluate(
     text = summary_markdown(rows, meta, method=specs[0].make_params().method)
     atomic_write_text(summary_path, text)
     written = plot_results(rows, out_dir) if plots else []
-    return EvaluationResult(rows, summary, csv_path, summary_path, written, wall)
+    return EvaluationResult(rows, summary, csv_path, summary_path, written, wall, code, kept)
+
+
+#: The ``code`` of a row that does not record it (a ``results.csv`` from before the column).
+UNKNOWN_CODE = "unknown"
+
+
+def code_summary(rows: Sequence[dict[str, Any]]) -> str:
+    """The ``code`` versions of ``rows``: the one version, or every one with its count.
+
+    Rows without a ``code`` count as :data:`UNKNOWN_CODE`; with several versions the most
+    frequent comes first, e.g. ``"git 1a2b3c4 (6 runs), unknown (2 runs)"``.
+    """
+    counts = Counter(str(r.get("code") or UNKNOWN_CODE) for r in rows)
+    if len(counts) <= 1:
+        return next(iter(counts), UNKNOWN_CODE)
+    return ", ".join(f"{name} ({n} run{'s' if n != 1 else ''})"
+                     for name, n in counts.most_common())
+
+
+def _check_result_rows(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """ParameterError unless every row of a ``results.csv`` to resume identifies its run."""
+    missing = [c for c in KEY_COLUMNS if rows and c not in rows[0]]
+    if missing:
+        raise ParameterError(
+            f"{path}: not a results.csv of cabbage evaluate (no column {missing[0]!r}); move it "
+            "away or choose another output directory")
+    for line, r in enumerate(rows, start=2):  # line 1 is the header
+        ok = (all(isinstance(r.get(c), int) and not isinstance(r.get(c), bool)
+                  for c in ("run", "seed", "target_vertices"))
+              and r.get("topology") in TOPOLOGIES and r.get("failed") in (0, 1))
+        if not ok:
+            raise ParameterError(
+                f"{path}: line {line} is damaged (its run, topology, seed, target_vertices or "
+                "failed cell is not valid); move the file away or choose another output "
+                "directory")
 
 
 #: The file beside ``results.csv`` that records how its runs were made (for ``resume``).
@@ -1052,8 +1203,9 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
 
 
 __all__ = [
-    "CSV_COLUMNS", "PAPER_TABLE3", "STAGE_COLUMNS", "TOPOLOGIES", "EvaluationResult", "RunSpec",
-    "SETTINGS_FILE", "benchmark_specs", "check_scheduler_address", "code_version", "empty_row",
+    "CSV_COLUMNS", "KEY_COLUMNS", "PAPER_TABLE3", "PER_RUN_PARAMS", "STAGE_COLUMNS", "TOPOLOGIES",
+    "UNKNOWN_CODE", "EvaluationResult", "RunSpec", "SETTINGS_FILE", "benchmark_specs",
+    "check_overrides", "check_scheduler_address", "code_summary", "code_version", "empty_row",
     "evaluate", "parse_overrides", "plot_results", "prepare_out_dir", "read_csv", "run_one",
     "run_settings", "run_specs", "summarize", "summary_markdown", "warm_up", "write_csv_atomic",
 ]

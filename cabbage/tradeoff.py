@@ -49,6 +49,7 @@ from cabbage.evaluate import (
     _one_line,
     _pyplot,
     _worker_name,
+    check_overrides,
     code_version,
     prepare_out_dir,
     run_one,
@@ -83,6 +84,17 @@ COMPANIONS: dict[str, dict[str, Any]] = {
 #: Extra columns of ``tradeoff.csv`` (after :data:`CSV_COLUMNS`).
 KNOB_COLUMNS: tuple[str, ...] = (
     "knob", "value", "growth_err_mean", "growth_err_max", "growth_err_samples",
+)
+
+#: Knobs a sweep cannot vary: the seed of every run is its mesh's seed (``seed`` column),
+#: which a knob would silently replace for the jitter.  (``monitor_interval`` can be a knob:
+#: the ``preview`` preset changes it too, and the ``label`` of the row says so.)
+FIXED_KNOBS: dict[str, str] = {"seed": "the seeds are seed0, seed0 + 1, ... (--seed0)"}
+
+#: Every file a study writes into its output folder (a folder holding any of them is refused).
+STUDY_FILES: tuple[str, ...] = (
+    "tradeoff.csv", "tradeoff.md", "geodesics.csv", "geodesics_scaling.csv",
+    "tradeoff_knobs.png", "tradeoff_refresh.png", "tradeoff_geodesics.png",
 )
 
 #: Columns of ``geodesics.csv``.
@@ -179,7 +191,8 @@ def knob_specs(
         Names in :data:`PRESETS` to run as whole parameter sets too (label ``preset:NAME``).
     params : dict, optional
         Base overrides of every run (e.g. ``{"method": "collision"}``): the baseline is
-        ``Params`` with them, and each knob changes one value from there.
+        ``Params`` with them, and each knob changes one value from there.  Not ``seed`` or
+        ``monitor_interval`` (see :func:`cabbage.evaluate.check_overrides`).
 
     Returns
     -------
@@ -194,13 +207,17 @@ def knob_specs(
     _check_int("max_vertices", max_vertices, 4)
     _check_int("seed0", seed0, 0)
     base = dict(params or {})
-    defaults = Params().replace(**base)  # validates
+    check_overrides(base)
+    # what the baseline runs use (validated): the base overrides and the spec's monitoring
+    defaults = Params().replace(**base, monitor_interval=monitor_interval)
     variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [
         ("default", tuple(sorted(base.items())))]
     for knob, values in knobs.items():
         if knob not in Params.names():
             raise ParameterError(f"unknown knob {knob!r}; knobs are Params fields: "
                                  f"{', '.join(Params.names())}")
+        if knob in FIXED_KNOBS:
+            raise ParameterError(f"{knob} cannot be a knob: {FIXED_KNOBS[knob]}")
         companions = COMPANIONS.get(knob, {})
         for value in values:
             fixed = {**base, **companions, knob: value}
@@ -692,13 +709,17 @@ def tradeoff(
     presets: Sequence[str] = (),
     params: dict[str, Any] | None = None,
 ) -> TradeoffResult:
-    """Run the three studies and write ``tradeoff.csv``, ``geodesics.csv``, ``tradeoff.md``
-    and plots into ``out``.
+    """Run the three studies and write ``tradeoff.csv``, ``geodesics.csv``,
+    ``geodesics_scaling.csv``, ``tradeoff.md`` and plots into ``out``.
+
+    ``tradeoff.csv`` is rewritten atomically after every finished run, so an interrupted study
+    keeps what finished; it is not resumed (run it again into another folder).
 
     Parameters
     ----------
     out : path
-        Output directory (created).
+        Output directory (created); one that already holds any of :data:`STUDY_FILES` is
+        refused.
     knobs : dict, optional
         Knob -> values (default :data:`KNOBS`).
     meshes_per_topology : int
@@ -721,18 +742,31 @@ def tradeoff(
     Returns
     -------
     TradeoffResult
+
+    Raises
+    ------
+    ParameterError
+        Bad knobs, presets, overrides (not ``seed`` or ``monitor_interval``) or counts; an
+        output directory that cannot be written or already holds a study.
     """
     _check_int("jobs", jobs, 1)
     specs = knob_specs(knobs, meshes_per_topology, max_vertices, seed0, presets=presets,
                        params=params)
     out_dir = prepare_out_dir(out)
+    held = [name for name in STUDY_FILES if (out_dir / name).exists()]
+    if held:
+        raise ParameterError(
+            f"{str(out_dir)!r} already holds a trade-off study ({', '.join(held)}); choose "
+            "another output directory or remove it (a study is not resumed)")
     start = time.perf_counter()
+    code = code_version()  # before the runs: the workers import the code as it is now
     columns = (*CSV_COLUMNS, *KNOB_COLUMNS)
     done: list[dict[str, Any]] = []
 
     def save(row: dict[str, Any]) -> None:
         if row.get("label") == "geodesics" or "rows" in row:
             return
+        row["code"] = code
         done.append(row)
         write_csv_atomic(out_dir / "tradeoff.csv", sorted(done, key=lambda r: r["run"]),
                          columns)
@@ -764,7 +798,9 @@ def tradeoff(
     wall = time.perf_counter() - start
     meta = {
         "meshes": f"{meshes_per_topology} per topology, seeds from {seed0}; grown to "
-                  f"{max_vertices} vertices, self-intersection checked every 10 steps",
+                  f"{max_vertices} vertices, self-intersection checked every 10 steps (unless "
+                  "a setting changes monitor_interval: preset preview checks the final mesh "
+                  "only)",
         "baseline": "Params defaults (method shell, geodesic_refresh 10, geodesic_growth_tol "
                     "0.3, dt 0.01, collision on, collision_stiffness 0.5, rn_factor 0.25)"
                     + (" with " + ", ".join(f"{k}={v}" for k, v in sorted(params.items()))
@@ -775,7 +811,7 @@ def tradeoff(
         "executor": f"dask scheduler {scheduler}" if scheduler else
                     "in-process" if in_process else f"dask LocalCluster, {jobs} workers",
         "wall time": f"{wall:.0f} s",
-        "code": code_version(),
+        "code": code,
     }
     if geo_fail:
         meta["geodesic study failures"] = "; ".join(geo_fail)
@@ -784,6 +820,8 @@ def tradeoff(
     paths = [out_dir / "tradeoff.csv", out_dir / "tradeoff.md"]
     if geo_rows:
         paths.append(out_dir / "geodesics.csv")
+    if scaling:
+        paths.append(out_dir / "geodesics_scaling.csv")
     if plots:
         paths += plot_tradeoff(rows_sorted, geo_rows, out_dir)
     return TradeoffResult(rows_sorted, geo_rows, knob_table(rows_sorted), paths, wall)
@@ -827,7 +865,8 @@ def parse_knobs(text: str) -> dict[str, tuple[Any, ...]]:
 
 
 __all__ = [
-    "COMPANIONS", "GEODESIC_COLUMNS", "KNOBS", "KNOB_COLUMNS", "PRESETS", "SCALING_COLUMNS",
+    "COMPANIONS", "FIXED_KNOBS", "GEODESIC_COLUMNS", "KNOBS", "KNOB_COLUMNS", "PRESETS",
+    "SCALING_COLUMNS", "STUDY_FILES",
     "GrowthStaleness", "TradeoffResult", "geodesic_accuracy", "geodesic_scaling", "knob_run",
     "knob_specs", "knob_table", "parse_knobs", "plot_tradeoff", "tradeoff", "tradeoff_markdown",
 ]

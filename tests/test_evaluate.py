@@ -325,3 +325,215 @@ def test_check_every_step_counts_every_accepted_state(tmp_path, capsys):
         assert r["crossing_states"] == 0 and r["self_intersection"] == 0
     text = (tmp_path / "summary.md").read_text()
     assert f"Accepted states checked exactly: {sum(r['steps'] for r in rows):,}" in text
+
+
+# --------------------------------------------------------------------------- review findings
+
+
+def test_seed_and_monitor_interval_are_not_overrides(tmp_path, capsys):
+    """``--set seed=5`` replaced every run's seed while the CSV still said 0, 1, ...;
+    ``--set monitor_interval=3`` applied while the summary said every 10 steps."""
+    from cabbage.cli import main
+
+    with pytest.raises(ParameterError, match=r"seed cannot be .*seed0 \(--seed0\)"):
+        benchmark_specs(4, TARGET, params={"seed": 5})
+    with pytest.raises(ParameterError, match=r"monitor_interval cannot .*--monitor-interval"):
+        benchmark_specs(4, TARGET, params={"monitor_interval": 3})
+    with pytest.raises(ParameterError, match="seed cannot be"):
+        evaluate(tmp_path, count=1, max_vertices=TARGET, in_process=True, progress=False,
+                 plots=False, params={"seed": 5, "dt": 0.01})
+    assert not (tmp_path / "results.csv").exists()
+    for item in ("seed=5", "monitor-interval=3"):
+        status = main(["evaluate", "--count", "1", "--max-vertices", "500", "--in-process",
+                       "--quiet", "--no-plots", "--set", item, "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert status == 2 and len(err) == 1 and "cannot be a parameter override" in err[0]
+    assert not (tmp_path / "x" / "results.csv").exists()
+
+
+def test_code_summary_by_hand():
+    from cabbage.evaluate import code_summary
+
+    assert code_summary([{"code": "git a"}, {"code": "git a"}]) == "git a"
+    assert code_summary([{"code": "git a"}, {"code": ""}, {}, {"code": "git b"},
+                         {"code": None}]) == "unknown (3 runs), git a (1 run), git b (1 run)"
+    assert code_summary([]) == "unknown"
+
+
+def test_every_row_records_its_code_and_resume_reports_mixed_code(tmp_path, small_eval,
+                                                                  capsys):
+    from cabbage.cli import main
+    from cabbage.evaluate import code_version
+
+    out, result = small_eval
+    here = code_version()
+    rows = read_csv(out / "results.csv")
+    assert "code" in CSV_COLUMNS and result.code == here
+    assert [r["code"] for r in rows] == [here] * 4
+    assert f"- code: {here}\n" in (out / "summary.md").read_text()
+    # two rows of other code, one of a CSV from before the column (an empty cell)
+    old = [dict(r, code="git 0ld0ld0") for r in rows[:2]] + [dict(rows[2], code=None)]
+    write_csv_atomic(tmp_path / "results.csv", old)
+    shutil.copy(out / SETTINGS_FILE, tmp_path / SETTINGS_FILE)
+    status = main(["evaluate", "--count", "4", "--max-vertices", str(TARGET), "--in-process",
+                   "--resume", "--no-plots", "--quiet", "--out", str(tmp_path)])
+    assert status == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "note: 3 of the 3 runs kept" in err[0]
+    assert "git 0ld0ld0 (2 runs)" in err[0] and "unknown (1 run)" in err[0]
+    got = read_csv(tmp_path / "results.csv")
+    assert [r["code"] for r in got] == ["git 0ld0ld0", "git 0ld0ld0", "unknown", here]
+    text = (tmp_path / "summary.md").read_text()
+    code_line = next(line for line in text.splitlines() if line.startswith("- code: "))
+    for part in ("git 0ld0ld0 (2 runs)", "unknown (1 run)", f"{here} (1 run)"):
+        assert part in code_line
+    # a results.csv from before the column: its rows are kept as "unknown"
+    older = tmp_path / "older"
+    older.mkdir()
+    write_csv_atomic(older / "results.csv", rows[:3], [c for c in CSV_COLUMNS if c != "code"])
+    shutil.copy(out / SETTINGS_FILE, older / SETTINGS_FILE)
+    again = evaluate(older, count=4, max_vertices=TARGET, in_process=True, resume=True,
+                     progress=False, plots=False)
+    assert [r["code"] for r in read_csv(older / "results.csv")] == ["unknown"] * 3 + [here]
+    assert again.kept == 3 and f"unknown (3 runs), {here} (1 run)" in \
+        again.summary_path.read_text()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "short line", "garbage row"])
+def test_resume_refuses_a_damaged_results_csv(tmp_path, small_eval, capsys, damage):
+    from cabbage.cli import main
+
+    out, _ = small_eval
+    text = (out / "results.csv").read_text()
+    lines = text.splitlines(keepends=True)
+    if damage == "truncate":  # cut in the middle of the third run's line
+        bad = "".join(lines[:3]) + lines[3][: len(lines[3]) // 2]
+        line = 4
+    elif damage == "short line":
+        bad = text + "garbage,,,\n"
+        line = 6
+    else:  # as many cells as the header, but no run in them
+        bad = text + "garbage" + "," * (len(CSV_COLUMNS) - 1) + "\n"
+        line = 6
+    (tmp_path / "results.csv").write_text(bad)
+    shutil.copy(out / SETTINGS_FILE, tmp_path / SETTINGS_FILE)
+    with pytest.raises(ParameterError, match=rf"results.csv: line {line} is damaged.*move"):
+        evaluate(tmp_path, count=4, max_vertices=TARGET, in_process=True, resume=True,
+                 progress=False, plots=False)
+    status = main(["evaluate", "--count", "4", "--max-vertices", str(TARGET), "--in-process",
+                   "--resume", "--no-plots", "--quiet", "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1
+    assert f"line {line}" in err[0] and "choose another output directory" in err[0]
+    assert (tmp_path / "results.csv").read_text() == bad  # left as it was
+
+
+def test_read_csv_names_the_line_of_a_damaged_file(tmp_path):
+    path = tmp_path / "r.csv"
+    path.write_text("run,topology\n0,disk\n1,annulus,extra\n")
+    with pytest.raises(ParameterError, match=r"r.csv: line 3 is damaged \(3 cells where the "
+                                             r"header has 2\)"):
+        read_csv(path)
+    path.write_bytes(b"run,topology\n0,disk\n1,\xff\n")
+    with pytest.raises(ParameterError, match="not UTF-8"):
+        read_csv(path)
+    path.write_text("run,topology,label\n0,disk,007\n\n")  # a blank line is no row
+    assert read_csv(path) == [{"run": 0, "topology": "disk", "label": "007"}]
+
+
+def test_empty_out_is_refused(tmp_path, monkeypatch, capsys):
+    from cabbage.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    for out in ("", "  "):
+        with pytest.raises(ParameterError, match="is blank"):
+            evaluate(out, count=1, max_vertices=500, in_process=True, progress=False,
+                     plots=False)
+        status = main(["evaluate", "--count", "1", "--max-vertices", "500", "--in-process",
+                       "--quiet", "--no-plots", "--out", out])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert status == 2 and len(err) == 1 and "names no folder" in err[0]
+    assert os.listdir(tmp_path) == []
+
+
+def test_interrupt_after_every_run_finished_says_so(tmp_path, monkeypatch, capsys):
+    """Interrupted while writing the summary: the message said '--resume runs the others'
+    (there were none); it says that --resume writes the summary and plots, which it does."""
+    import cabbage.evaluate
+    from cabbage.cli import main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    argv = ["evaluate", "--count", "2", "--max-vertices", "600", "--in-process", "--quiet",
+            "--no-plots", "--out", str(tmp_path)]
+    monkeypatch.setattr(cabbage.evaluate, "summary_markdown", interrupted)
+    assert main(argv) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "all 2 runs finished" in err[0]
+    assert "--resume writes them" in err[0] and "runs the others" not in err[0]
+    assert not (tmp_path / "summary.md").exists()
+    monkeypatch.undo()
+    assert main([*argv, "--resume"]) == 0
+    assert "0 run now, 2 kept" in (tmp_path / "summary.md").read_text()
+
+
+def test_interrupt_message_counts_finished_runs(tmp_path, small_eval):
+    from cabbage.commands.evaluate import interrupted_message
+
+    out, _ = small_eval
+    rows = read_csv(out / "results.csv")
+    assert interrupted_message(tmp_path, 4) == "interrupted before any run finished"
+    write_csv_atomic(tmp_path / "results.csv", [rows[0], dict(rows[1], failed=1)])
+    text = interrupted_message(tmp_path, 4)
+    assert "1 finished run is in" in text and "runs the others and runs the 1 failed run " \
+        "again" in text
+
+
+def test_local_workers_ignore_ctrl_c():
+    """A Ctrl-C reaches the whole process group: the workers must leave it to this process
+    (which closes the cluster) instead of dying with tracebacks."""
+    import signal
+    import time
+
+    from cabbage.evaluate import _open_client
+
+    client, cluster = _open_client(1, None)
+    try:
+        # this thread still takes Ctrl-C (the mask was restored after the start)
+        assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])
+        (pid,) = client.run(os.getpid).values()
+        os.kill(pid, signal.SIGINT)
+        time.sleep(1.0)
+        assert list(client.run(os.getpid).values()) == [pid]  # the same process, alive
+        assert client.submit(sum, [1, 2], pure=False).result(timeout=30) == 3
+    finally:
+        client.close()
+        cluster.close()
+
+
+def test_empty_topology_entries_and_crowded_jobs(tmp_path, monkeypatch, capsys):
+    import cabbage.evaluate
+    from cabbage.cli import main
+
+    with pytest.raises(ParameterError, match="empty entry"):
+        benchmark_specs(2, TARGET, topologies=("disk", ""))
+    status = main(["evaluate", "--count", "1", "--max-vertices", "500", "--in-process",
+                   "--quiet", "--no-plots", "--topologies", "disk,,annulus", "--out",
+                   str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and "'disk,,annulus' has an empty entry" in err[0]
+    assert not (tmp_path / "results.csv").exists()
+
+    # --jobs above the cores: a note, not a refusal (the evaluation itself stubbed out)
+    def stub(*args, **kwargs):
+        raise ParameterError("stub")
+
+    monkeypatch.setattr(cabbage.evaluate, "evaluate", stub)
+    cores = os.cpu_count() or 1
+    for jobs, notes in ((cores + 1, 1), (cores, 0)):
+        assert main(["evaluate", "--jobs", str(jobs), "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 + notes and err[-1].endswith("stub")
+        if notes:
+            assert f"--jobs {jobs} is more than the {cores} cores" in err[0]

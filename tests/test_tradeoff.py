@@ -221,3 +221,85 @@ def test_small_collision_study_and_cli_set(tmp_path, capsys):
     assert len(result.table) == 2
     assert main(["tradeoff", "--set", "method=springs", "--out", str(tmp_path)]) == 2
     assert "method must be one of" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- review findings
+
+
+def test_seed_is_no_knob_and_neither_is_a_base_override():
+    with pytest.raises(ParameterError, match="seed cannot be a parameter override"):
+        knob_specs({}, params={"seed": 3})
+    with pytest.raises(ParameterError, match="monitor_interval cannot be a parameter override"):
+        knob_specs({}, params={"monitor_interval": 0})
+    with pytest.raises(ParameterError, match=r"seed cannot be a knob.*--seed0"):
+        knob_specs({"seed": (1, 2)})
+    # monitoring is a legitimate knob (the preview preset changes it too); its label says so
+    specs = knob_specs({"monitor_interval": (0,)}, presets=("preview",))
+    by = {s.label: s.make_params().monitor_interval for s in specs}
+    assert by == {"default": 10, "monitor_interval=0": 0, "preset:preview": 0}
+
+
+def test_a_folder_holding_a_study_is_refused(tmp_path, capsys):
+    from cabbage.cli import main
+
+    (tmp_path / "tradeoff_knobs.png").write_bytes(b"a plot of an earlier study")
+    kw = dict(knobs={}, max_vertices=500, in_process=True, geodesics=False, progress=False,
+              plots=False)
+    with pytest.raises(ParameterError, match=r"already holds a trade-off study "
+                                             r"\(tradeoff_knobs.png\).*another output"):
+        tradeoff(tmp_path, **kw)
+    status = main(["tradeoff", "--knobs", "none", "--max-vertices", "500", "--in-process",
+                   "--no-geodesics", "--no-plots", "--quiet", "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 2 and len(err) == 1 and "already holds a trade-off study" in err[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tradeoff_knobs.png"]
+
+
+def test_every_file_written_is_listed_and_rows_record_the_code(tmp_path, monkeypatch):
+    import cabbage.tradeoff
+    from cabbage.evaluate import code_version
+
+    real = cabbage.tradeoff.geodesic_scaling
+    monkeypatch.setattr(cabbage.tradeoff, "geodesic_scaling", lambda: real(sizes=(300,)))
+    result = tradeoff(tmp_path / "out", knobs={}, max_vertices=500, in_process=True,
+                      progress=False, plots=False)
+    written = sorted(p.name for p in (tmp_path / "out").iterdir())
+    assert "geodesics_scaling.csv" in written
+    assert sorted(p.name for p in result.paths) == written
+    here = code_version()
+    assert [r["code"] for r in read_csv(tmp_path / "out" / "tradeoff.csv")] == [here] * 4
+    with pytest.raises(ParameterError, match="already holds"):  # and not run over
+        tradeoff(tmp_path / "out", knobs={}, max_vertices=500, in_process=True,
+                 geodesics=False, progress=False, plots=False)
+
+
+def test_interrupted_study_says_what_it_kept(tmp_path, monkeypatch, capsys):
+    import cabbage.tradeoff
+    from cabbage.cli import main
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cabbage.tradeoff, "tradeoff_markdown", interrupted)
+    status = main(["tradeoff", "--knobs", "none", "--max-vertices", "500", "--in-process",
+                   "--no-geodesics", "--quiet", "--out", str(tmp_path)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert status == 130 and len(err) == 1
+    assert f"4 finished knob runs are in {tmp_path / 'tradeoff.csv'}" in err[0]
+    assert "tradeoff.md and the plots were not written" in err[0] and "not resumed" in err[0]
+    assert len(read_csv(tmp_path / "tradeoff.csv")) == 4
+
+
+def test_cli_refuses_empty_out_and_empty_presets(tmp_path, monkeypatch, capsys):
+    from cabbage.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    base = ["tradeoff", "--knobs", "none", "--max-vertices", "500", "--in-process",
+            "--no-geodesics", "--no-plots", "--quiet"]
+    for extra, words in ((["--out", ""], "--out '' names no folder"),
+                         (["--out", "x", "--presets", ""], "--presets '' has an empty entry"),
+                         (["--out", "x", "--presets", "preview,"], "has an empty entry")):
+        assert main([*base, *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and words in err[0], err
+    assert list(tmp_path.iterdir()) == []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
@@ -44,11 +45,13 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    "results.csv counts the checked states and those with crossing faces")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a simulation parameter for every run (repeatable), e.g. "
-                   "strict=true")
+                   "strict=true (not seed or monitor_interval: use --seed0 and "
+                   "--monitor-interval)")
     p.add_argument("--resume", action="store_true",
-                   help="keep finished runs of an existing DIR/results.csv, run the rest (the same "
-                   "options as the runs kept, as DIR/settings.json records them; without "
-                   "--resume, a DIR that holds results is refused, not overwritten)")
+                   help="keep finished runs of an existing DIR/results.csv, run the rest and the "
+                   "failed ones again (the same options as the runs kept, as DIR/settings.json "
+                   "records them; without --resume, a DIR that holds results is refused, not "
+                   "overwritten)")
     p.add_argument("--no-plots", action="store_true", help="do not write plots")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory")
@@ -74,10 +77,12 @@ def run(args: argparse.Namespace) -> int:
         args.monitor_interval = 1
     if args.seed0 < 0:
         raise ParameterError(f"--seed0 must be >= 0, got {args.seed0}")
+    check_out_option(args.out)
     overrides = parse_overrides(_dash_to_underscore(item) for item in args.set)
     topologies = TOPOLOGIES
     if args.topologies is not None:
-        topologies = tuple(t.strip() for t in args.topologies.split(",") if t.strip())
+        topologies = split_list("--topologies", args.topologies, TOPOLOGIES)
+    note_jobs("evaluate", args.jobs, args.scheduler, args.in_process)
     try:
         result = evaluate(
             args.out, count=args.count, max_vertices=args.max_vertices, jobs=args.jobs,
@@ -87,17 +92,17 @@ def run(args: argparse.Namespace) -> int:
             progress=not args.quiet and sys.stderr.isatty(), plots=not args.no_plots,
         )
     except KeyboardInterrupt:
-        from cabbage.evaluate import read_csv
-
-        csv_path = Path(args.out) / "results.csv"
-        kept = [r for r in read_csv(csv_path) if not r.get("failed")] if csv_path.exists() \
-            else []
-        if kept:
-            print(f"cabbage evaluate: interrupted; {len(kept)} finished runs are in {csv_path}: "
-                  "the same command with --resume runs the others", file=sys.stderr)
-        else:
-            print("cabbage evaluate: interrupted before any run finished", file=sys.stderr)
+        print(f"cabbage evaluate: {interrupted_message(Path(args.out), args.count)}",
+              file=sys.stderr)
         return 130
+    if args.resume and result.kept:
+        other = [r for r in result.rows if r.get("code") != result.code]
+        if other:
+            from cabbage.evaluate import code_summary
+
+            print(f"cabbage evaluate: note: {len(other)} of the {result.kept} runs kept were "
+                  f"made by other code than this ({result.code}): {code_summary(other)}; "
+                  "summary.md lists every version", file=sys.stderr)
     if not args.quiet:
         s = result.summary
         print(
@@ -110,6 +115,65 @@ def run(args: argparse.Namespace) -> int:
         print(f"wrote {result.csv_path}, {result.summary_path}"
               + "".join(f", {p}" for p in result.plots), file=sys.stderr)
     return 0
+
+
+def interrupted_message(out: Path, count: int) -> str:
+    """What an interrupted evaluation of ``count`` runs into ``out`` kept, in one line."""
+    from cabbage.evaluate import read_csv
+
+    csv_path = out / "results.csv"
+    try:
+        rows = read_csv(csv_path) if csv_path.exists() else []
+    except (OSError, ParameterError):
+        rows = []
+    failed = sum(1 for r in rows if r.get("failed"))
+    again = f" and runs the {failed} failed {_runs(failed)} again" if failed else ""
+    if not rows:
+        return "interrupted before any run finished"
+    if len(rows) >= count:
+        return (f"interrupted after all {count} runs finished: they are in {csv_path}, but "
+                f"summary.md and the plots were not written; the same command with --resume "
+                f"writes them{again}")
+    ok = len(rows) - failed
+    return (f"interrupted; {ok} finished {_runs(ok)} {'is' if ok == 1 else 'are'} in "
+            f"{csv_path}: the same command with --resume runs the others{again}")
+
+
+def _runs(n: int) -> str:
+    return "run" if n == 1 else "runs"
+
+
+def check_out_option(out: str) -> None:
+    """Refuse an empty or blank ``--out`` (it would write into the current directory)."""
+    if not out.strip():
+        raise ParameterError(f"--out {out!r} names no folder (it would write into the current "
+                             "directory); give one, e.g. --out results")
+
+
+def split_list(option: str, text: str, allowed: tuple[str, ...] | None = None
+               ) -> tuple[str, ...]:
+    """``"a, b"`` -> ``("a", "b")``; an empty entry (``"a,,b"``, ``""``, ``"a,"``) is refused.
+
+    Raises
+    ------
+    ParameterError
+        Naming the option and, when given, the allowed names.
+    """
+    items = tuple(t.strip() for t in text.split(","))
+    if any(not t for t in items):
+        names = f"; allowed: {', '.join(allowed)}" if allowed else ""
+        raise ParameterError(f"{option} {text!r} has an empty entry: give comma-separated "
+                             f"names{names}")
+    return items
+
+
+def note_jobs(command: str, jobs: int, scheduler: str | None, in_process: bool) -> None:
+    """A one-line note when a local cluster would have more workers than the machine cores."""
+    cores = os.cpu_count() or 1
+    if not scheduler and not in_process and jobs > cores:
+        print(f"cabbage {command}: note: --jobs {jobs} is more than the {cores} cores of this "
+              "machine; the runs will compete for them (each takes longer, and its times "
+              "measure the crowding)", file=sys.stderr)
 
 
 def _dash_to_underscore(item: str) -> str:
