@@ -85,8 +85,8 @@ KEY_COLUMNS: tuple[str, ...] = ("run", "topology", "seed", "target_vertices", "f
 #: Parameters every run sets from its own spec, which an override would silently replace
 #: (the results would still record the spec's values): the option to use instead.
 PER_RUN_PARAMS: dict[str, str] = {
-    "seed": "each run's seed is that of its mesh (run i of an evaluation: seed0 + i), which "
-            "the results record; set seed0 (--seed0) instead",
+    "seed": "each run's seed is that of its mesh (run i: seed0 + i), which the results "
+            "record; set seed0 (--seed0) instead",
     "monitor_interval": "each run checks every monitor_interval steps as the summary and "
                         "settings.json record it; set monitor_interval (--monitor-interval) "
                         "instead",
@@ -216,17 +216,20 @@ def benchmark_specs(
     return specs
 
 
-def check_overrides(params: dict[str, Any]) -> None:
-    """Refuse overrides of the parameters each run takes from its spec (:data:`PER_RUN_PARAMS`).
+def check_overrides(params: dict[str, Any],
+                    names: Sequence[str] = tuple(PER_RUN_PARAMS)) -> None:
+    """Refuse overrides of the parameters each run takes from its spec (:data:`PER_RUN_PARAMS`;
+    ``names``: which of them this study refuses).
 
     Raises
     ------
     ParameterError
-        When ``params`` sets ``seed`` or ``monitor_interval``.
+        When ``params`` sets one of ``names`` (``seed`` or ``monitor_interval``).
     """
-    for name, instead in PER_RUN_PARAMS.items():
+    for name in names:
         if name in params:
-            raise ParameterError(f"{name} cannot be a parameter override: {instead}")
+            raise ParameterError(f"{name} cannot be a parameter override: "
+                                 f"{PER_RUN_PARAMS[name]}")
 
 
 def _check_int(name: str, value: Any, low: int) -> None:
@@ -427,7 +430,7 @@ def _open_client(jobs: int, scheduler: str | None) -> tuple[Any, Any]:
         # becomes a failed row
         cluster = client = None
         try:
-            with _sigint_blocked():  # a Ctrl-C now arrives when both are up
+            with _sigint_blocked():  # the workers are started with SIGINT blocked
                 cluster = LocalCluster(
                     n_workers=jobs, threads_per_worker=1, processes=True,
                     dashboard_address=":0", silence_logs=logging.CRITICAL,
@@ -464,9 +467,10 @@ def _sigint_blocked() -> Iterator[None]:
     them; a worker that took it itself would die printing tracebacks.  A thread's signal mask
     passes to the threads it starts and through ``fork`` and ``exec`` to new processes, so
     the cluster's threads, started now, and the worker processes they spawn (now, or later to
-    replace one) keep SIGINT blocked for their whole life; it never reaches them.  Here the
-    mask is restored when the cluster is up, and a Ctrl-C that came during the start is
-    delivered then (KeyboardInterrupt), not lost.
+    replace one) keep SIGINT blocked for their whole life; it never reaches them.  This
+    process still takes a Ctrl-C during the start at once: threads started before (numpy's
+    own) keep SIGINT open, the kernel hands it to one of them, and Python raises
+    KeyboardInterrupt in the main thread.  The mask is restored when the cluster is up.
     """
     if not hasattr(signal, "pthread_sigmask"):  # pragma: no cover - not POSIX
         yield

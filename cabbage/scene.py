@@ -132,18 +132,7 @@ class Scene:
     def to_toml(self) -> str:
         """The scene as TOML text; an inline mesh is written one vertex or face per line (the
         TOML writer gives every number a line of its own: 2,473 lines for 162 vertices)."""
-        data = self.to_dict()
-        head = data["scene"]
-        rows = {}
-        for key in ("mesh_vertices", "mesh_faces"):
-            if key in head:
-                rows[key] = head[key]
-                head[key] = f"@@{key}@@"  # a placeholder the writer quotes, replaced below
-        text = tomli_w.dumps(data)
-        for key, values in rows.items():
-            lines = ",\n".join("  [" + ", ".join(repr(x) for x in row) + "]" for row in values)
-            text = text.replace(f'"@@{key}@@"', f"[\n{lines},\n]" if values else "[]", 1)
-        return text
+        return _dumps(self.to_dict())
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], base_dir: Path | None = None) -> Scene:
@@ -270,7 +259,7 @@ class Scene:
                 rel = Path(os.pardir)
             if rel.parts and rel.parts[0] != os.pardir:
                 head["mesh"] = rel.as_posix()
-        write_text_atomic(Path(path), tomli_w.dumps(data))
+        write_text_atomic(Path(path), _dumps(data))
 
     # ------------------------------------------------------------------ building
     def mesh_path(self) -> Path | None:
@@ -322,8 +311,32 @@ class Scene:
         return sim
 
 
+def _dumps(data: dict[str, Any]) -> str:
+    """TOML text of a scene's plain data, an inline mesh a vertex or face per line."""
+    head = data["scene"]
+    rows = {}
+    for key in ("mesh_vertices", "mesh_faces"):
+        if key in head:
+            rows[key] = head[key]
+            head[key] = f"@@{key}@@"  # a placeholder the writer quotes, replaced below
+    text = tomli_w.dumps(data)
+    for key, values in rows.items():
+        lines = ",\n".join("  [" + ", ".join(repr(x) for x in row) + "]" for row in values)
+        text = text.replace(f'"@@{key}@@"', f"[\n{lines},\n]" if values else "[]", 1)
+    return text
+
+
 def _is_int(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_whole(x: Any) -> bool:
+    """A whole number, not a bool: 3, np.int64(3), 3.0 (an event scheduled from Python)."""
+    if isinstance(x, (bool, np.bool_)):
+        return False
+    if isinstance(x, (int, np.integer)):
+        return True
+    return isinstance(x, (float, np.floating)) and math.isfinite(x) and float(x).is_integer()
 
 
 def _opt_int(d: dict[str, Any], key: str, low: int) -> int | None:
@@ -352,7 +365,7 @@ def check_event(e: Any) -> dict[str, Any]:
             f"unknown key {bad[0]!r} in [[schedule]]; allowed: {', '.join(EVENT_KEYS)}"
         )
     step = e.get("step")
-    if not _is_int(step) or step < 0:
+    if not _is_whole(step) or step < 0:
         raise ParameterError(f"[[schedule]] step must be a whole number >= 0, got {step!r}")
     out: dict[str, Any] = {"step": int(step)}
     if "set" in e:
@@ -363,7 +376,9 @@ def check_event(e: Any) -> dict[str, Any]:
     for key in ("pick", "unpick"):
         if key in e:
             ids = e[key]
-            if not isinstance(ids, list) or not all(_is_int(i) for i in ids):
+            # (from Python: a tuple or an array of ids, numpy ids, as pick() takes them)
+            ids = ids.tolist() if isinstance(ids, np.ndarray) else ids
+            if not isinstance(ids, (list, tuple)) or not all(_is_whole(i) for i in ids):
                 raise ParameterError(f"[[schedule]] {key} must be a list of vertex ids")
             out[key] = [int(i) for i in ids]
     return out

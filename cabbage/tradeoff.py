@@ -191,8 +191,8 @@ def knob_specs(
         Names in :data:`PRESETS` to run as whole parameter sets too (label ``preset:NAME``).
     params : dict, optional
         Base overrides of every run (e.g. ``{"method": "collision"}``): the baseline is
-        ``Params`` with them, and each knob changes one value from there.  Not ``seed`` or
-        ``monitor_interval`` (see :func:`cabbage.evaluate.check_overrides`).
+        ``Params`` with them, and each knob changes one value from there.  Not ``seed`` (see
+        :func:`cabbage.evaluate.check_overrides`); a ``monitor_interval`` applies to every run.
 
     Returns
     -------
@@ -207,9 +207,11 @@ def knob_specs(
     _check_int("max_vertices", max_vertices, 4)
     _check_int("seed0", seed0, 0)
     base = dict(params or {})
-    check_overrides(base)
-    # what the baseline runs use (validated): the base overrides and the spec's monitoring
-    defaults = Params().replace(**base, monitor_interval=monitor_interval)
+    # a base monitor_interval is fine here: the study's files record the overrides, and every
+    # run, the baseline's included, uses it (RunSpec.make_params lets an override win)
+    check_overrides(base, names=("seed",))
+    # what the baseline runs use (validated): the spec's monitoring, unless overridden
+    defaults = Params().replace(**{"monitor_interval": monitor_interval, **base})
     variants: list[tuple[str, tuple[tuple[str, Any], ...]]] = [
         ("default", tuple(sorted(base.items())))]
     for knob, values in knobs.items():
@@ -746,7 +748,7 @@ def tradeoff(
     Raises
     ------
     ParameterError
-        Bad knobs, presets, overrides (not ``seed`` or ``monitor_interval``) or counts; an
+        Bad knobs, presets, overrides (not ``seed``) or counts; an
         output directory that cannot be written or already holds a study.
     """
     _check_int("jobs", jobs, 1)

@@ -464,7 +464,35 @@ def test_summary_json_records_what_the_run_did(tmp_path, capsys):
     r = json.loads(rec.read_text())
     assert r["ended"] == "failed" and "growth stalled" in r["message"]
     assert r["reached_max_vertices"] is False
+    # grown well but kept as a .ply: the growth is done, and the record says where it went
+    from cabbage.mesh.io import write_mesh
+    from cabbage.mesh.shapes import make_shape
+
+    V, F = make_shape("disk")
+    far = tmp_path / "far.ply"
+    write_mesh(far, V + 2e4, F)
+    assert main(["grow", "--mesh", str(far), "--max-vertices", "600", "--out",
+                 str(tmp_path / "far.stl"), "--summary", str(rec), "--quiet"]) == 1
+    r = json.loads(rec.read_text())
+    assert r["ended"] == "done" and r["out"].endswith(".ply") and "instead" in r["written"]
     capsys.readouterr()
     assert main(["grow", "--init", "disk", "--out", str(out), "--summary",
                  str(tmp_path / "g.txt")]) == 2
     assert "--summary" in capsys.readouterr().err
+
+
+def test_picks_that_a_schedule_makes_grow_are_not_noted_as_idle(tmp_path, capsys):
+    import json
+
+    from cabbage.cli import main
+
+    scene = tmp_path / "s.toml"
+    scene.write_text('picked = [0]\n[scene]\nshape = "disk"\nmax_steps = 12\n[params]\n'
+                     'sources = "boundary"\n[[schedule]]\nstep = 10\n'
+                     'set = { sources = "both" }\n')
+    rec = tmp_path / "s.json"
+    assert main(["grow", "--scene", str(scene), "--out", str(tmp_path / "s.ply"), "--quiet",
+                 "--summary", str(rec)]) == 0
+    assert "will not grow" not in capsys.readouterr().err
+    r = json.loads(rec.read_text())
+    assert r["params_at_start"]["sources"] == "boundary" and r["params"]["sources"] == "both"

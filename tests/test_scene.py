@@ -278,9 +278,14 @@ def test_events_scheduled_from_python_are_checked_like_a_scene_files():
         sim.schedule_events([{"step": 5, "set": {"cutoff": 0.7}},
                              {"step": 1, "set": {"cutoff": 0.6}}])
     assert sim.schedule == {}  # nothing queued when one of them is refused
+    # numpy steps and ids, a tuple or an array of ids, as pick() takes them (the first version
+    # of these checks refused them)
+    ids = sim.snapshot().ids[5:8]
+    sim.schedule_events([{"step": np.int64(4), "pick": ids}, {"step": 4.0, "pick": (9,)},
+                         {"step": 4, "unpick": [np.int64(9)]}])
     sim.schedule_events([{"step": 3, "set": {"cutoff": 0.6}}])  # the current step still applies
     sim.run(max_steps=10)
-    assert sim.params.cutoff == 0.6
+    assert sim.params.cutoff == 0.6 and sim.picked_ids == {int(i) for i in ids}
     replay = sim.scene().build()
     replay.run(max_steps=sim.step_count)
     assert np.array_equal(replay.snapshot().V, sim.snapshot().V)
@@ -312,7 +317,7 @@ def test_picks_under_boundary_sources_are_noted_and_not_written_as_sources(tmp_p
     assert read_mesh(out).sources[sim.snapshot().picked].all()  # both: the picks do grow
 
 
-def test_an_inline_mesh_is_written_a_row_per_line_and_read_back_bit_for_bit():
+def test_an_inline_mesh_is_written_a_row_per_line_and_read_back_bit_for_bit(tmp_path):
     # the TOML writer gave every number its own line: 2,473 lines for a 162-vertex mesh
     import numpy as np
 
@@ -326,3 +331,7 @@ def test_an_inline_mesh_is_written_a_row_per_line_and_read_back_bit_for_bit():
     back = Scene.from_toml(text)
     assert np.array_equal(back.mesh_data[0], V) and np.array_equal(back.mesh_data[1], F)
     assert back.to_dict() == scene.to_dict() and back.picked == [3]
+    # and so does a saved one (grow --save-scene; it still wrote a number per line)
+    path = tmp_path / "inline.toml"
+    scene.save(path)
+    assert path.read_text() == text

@@ -229,8 +229,11 @@ def test_small_collision_study_and_cli_set(tmp_path, capsys):
 def test_seed_is_no_knob_and_neither_is_a_base_override():
     with pytest.raises(ParameterError, match="seed cannot be a parameter override"):
         knob_specs({}, params={"seed": 3})
-    with pytest.raises(ParameterError, match="monitor_interval cannot be a parameter override"):
-        knob_specs({}, params={"monitor_interval": 0})
+    # a base monitor_interval checks every run of the study so (tradeoff has no option for
+    # it, and refusing it made such a study impossible)
+    specs = knob_specs({"dt": (0.02,)}, params={"monitor_interval": 1})
+    assert {s.label: s.make_params().monitor_interval for s in specs} == {"default": 1,
+                                                                        "dt=0.02": 1}
     with pytest.raises(ParameterError, match=r"seed cannot be a knob.*--seed0"):
         knob_specs({"seed": (1, 2)})
     # monitoring is a legitimate knob (the preview preset changes it too); its label says so

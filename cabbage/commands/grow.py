@@ -222,7 +222,9 @@ def run(args: argparse.Namespace) -> int:
             # scripts run quiet, and it matters there most)
             if not args.quiet or (k == 0 and sim.origin.mesh_changed):
                 print(f"cabbage grow: note: {note}", file=sys.stderr)
-    if sim.picked_ids and sim.params.sources == "boundary":
+    later = any("sources" in e.get("set", {}) for events in sim.schedule.values()
+                for e in events)  # a schedule that changes the sources may make them grow
+    if sim.picked_ids and sim.params.sources == "boundary" and not later:
         n = len(sim.picked_ids)
         print(f"cabbage grow: note: {n} picked {'vertex' if n == 1 else 'vertices'} will not "
               "grow: sources = boundary grows from the rim only (--set sources=both grows "
@@ -265,6 +267,8 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     seconds = time.perf_counter() - start
+    run_status = status  # how the growth ended, before any trouble writing it
+    written_note = ""
     try:
         try:
             write_result(sim, out)
@@ -275,7 +279,8 @@ def run(args: argparse.Namespace) -> int:
                 fallback = out.with_name(out.stem + ".grown.ply")
             out = fallback
             write_result(sim, fallback)
-            print(f"cabbage grow: {err}; wrote {fallback} instead", file=sys.stderr)
+            written_note = f"{err}; wrote {fallback} instead"
+            print(f"cabbage grow: {written_note}", file=sys.stderr)
             status = max(status, 1)
     except MeshError as err:
         # the disk filled up or the folder went away during the run: do not lose the growth
@@ -284,21 +289,29 @@ def run(args: argparse.Namespace) -> int:
         save_scene(sim, args.save_scene, max_vertices, max_steps)
     if message:
         print(f"cabbage grow: {message}; wrote the last good state to {out}", file=sys.stderr)
-    record = run_record(args, sim, seconds, out, status, message, max_vertices, max_steps)
-    if args.summary:
-        import json
+    if args.summary or not args.quiet:  # (the metrics' exact check costs time on big meshes)
+        record = run_record(args, sim, seconds, out, run_status, message, max_vertices,
+                            max_steps)
+        record["written"] = written_note or f"wrote {record['out']}"
+        if args.summary:
+            import json
 
-        from cabbage.atomic import atomic_write_text
+            from cabbage.atomic import atomic_write_text
 
-        atomic_write_text(args.summary, json.dumps(record, indent=1) + "\n")
-    if not args.quiet:
-        print(summary(record))
+            atomic_write_text(args.summary, json.dumps(record, indent=1) + "\n")
+        if not args.quiet:
+            print(summary(record))
     return status
 
 
 def run_record(args: argparse.Namespace, sim, seconds: float, out: Path, status: int,
                message: str, max_vertices: int | None, max_steps: int | None) -> dict:
-    """What the run did, as plain JSON data (``--summary``; the printed summary reads it)."""
+    """What the run did, as plain JSON data (``--summary``; the printed summary reads it).
+
+    ``ended`` is how the growth ended (``done``, ``failed``, ``interrupted``; ``message``
+    says why), ``params`` the parameters in effect at its end and ``params_at_start`` those
+    it started with (a scene's schedule may change them in between).
+    """
     from cabbage import __version__
     from cabbage.evaluate import code_version
     from cabbage.metrics import mesh_metrics
@@ -318,6 +331,7 @@ def run_record(args: argparse.Namespace, sim, seconds: float, out: Path, status:
         "max_vertices": max_vertices, "max_steps": max_steps, "steps": sim.step_count,
         "seconds": seconds, "stage_seconds": stage, "start": start,
         "metrics": mesh_metrics(snap.V, snap.F), "params": sim.params.to_dict(),
+        "params_at_start": sim.origin.params.to_dict() if sim.origin is not None else None,
         "version": __version__, "code": code_version(),
     }
 

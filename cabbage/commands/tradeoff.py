@@ -44,7 +44,7 @@ def register(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="also run these presets as whole parameter sets, e.g. preview,final")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a base parameter of every run (repeatable), e.g. method=collision "
-                   "to sweep the knobs of Cabbage-Collision (not seed or monitor_interval)")
+                   "to sweep the knobs of Cabbage-Collision (not seed)")
     p.add_argument("--no-geodesics", action="store_true",
                    help="skip the heat-method vs exact geodesic comparison")
     p.add_argument("--no-plots", action="store_true", help="do not write plots")
