@@ -569,12 +569,6 @@ class Simulation:
                 f"got {type(events).__name__}")
         events = [check_event(e) for e in events]
         for e in events:
-            if e["step"] < self.step_count:
-                raise ParameterError(
-                    f"[[schedule]] step {e['step']} has passed: the run is at step "
-                    f"{self.step_count:,}, and an event at step N applies before step N + 1 "
-                    f"runs; give a step of {self.step_count:,} or more")
-        for e in events:
             t = e.get("set", {}).get("shell_thickness")
             t = None if t is None else coerce("shell_thickness", t)  # "none", "0.02": as set
             if t is not None:
@@ -582,7 +576,13 @@ class Simulation:
                     shell_normal_radius(self._params.rn_factor, t, self.L0)
                 except ParameterError as err:
                     raise ParameterError(f"[[schedule]] step {int(e['step'])}: {err}") from None
-        with self.lock:
+        with self.lock:  # (a step running meanwhile cannot make an event pass unapplied)
+            for e in events:
+                if e["step"] < self.step_count:
+                    raise ParameterError(
+                        f"[[schedule]] step {e['step']} has passed: the run is at step "
+                        f"{self.step_count:,}, and an event at step N applies before step "
+                        f"N + 1 runs; give a step of {self.step_count:,} or more")
             for e in events:
                 self.schedule.setdefault(int(e["step"]), []).append(e)
 
