@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import decimal
+import functools
 import math
 import textwrap
 from dataclasses import dataclass, field
@@ -465,3 +466,21 @@ def coerce(name: str, value: Any) -> Any:
 
 
 Params.__doc__ = (Params.__doc__ or "") + _fields_doc()
+
+
+def _init_naming_unknown_fields(init: Any) -> Any:
+    """``Params.__init__`` refusing an unknown name as ``replace`` does ("did you mean ...?"),
+    where the generated one raised a bare ``TypeError``."""
+    names = frozenset(f.name for f in dataclasses.fields(Params))
+
+    @functools.wraps(init)
+    def checked(self: Params, *args: Any, **kwargs: Any) -> None:
+        unknown = sorted(set(kwargs) - names)
+        if unknown:
+            raise ParameterError(unknown_parameter(unknown[0]))
+        init(self, *args, **kwargs)
+
+    return checked
+
+
+Params.__init__ = _init_naming_unknown_fields(Params.__init__)  # type: ignore[method-assign]

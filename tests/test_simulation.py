@@ -672,3 +672,10 @@ def test_help_on_params_gives_every_field_with_its_default_range_and_meaning():
     for name, spec in Params.field_specs().items():
         assert f"\n    {name} : default {spec.default!r}" in doc
     assert "cutoff : default 0.5; [0.01, 0.99]\n        Cutoff p of the growth curve" in doc
+
+
+def test_an_unknown_params_name_is_answered_with_the_close_names():
+    # Params(foo=1) raised Python's bare TypeError; replace() and from_dict() said "did you mean"
+    with pytest.raises(ParameterError, match=r"unknown parameter 'cutof' \(did you mean 'cutoff'"):
+        Params(cutof=0.3)
+    assert Params(cutoff=0.3) == Params().replace(cutoff=0.3)
