@@ -720,7 +720,13 @@ def _checked(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if F.ndim != 2 or F.shape[1] != 3:
         raise MeshError(f"F must have shape (m, 3), got {F.shape}")
     if F.size and not np.issubdtype(F.dtype, np.integer):
-        raise MeshError(f"F must hold integer vertex indices, got dtype {F.dtype}")
+        # whole-number floats (faces read with numpy's default dtype) are indices too, as
+        # check_mesh and Simulation.from_arrays take them
+        if not (np.issubdtype(F.dtype, np.floating) and np.isfinite(F).all()
+                and (F == np.round(F)).all()):
+            raise MeshError(f"F must hold integer vertex indices, got dtype {F.dtype}"
+                            + (" with fractional or non-finite values"
+                               if np.issubdtype(F.dtype, np.floating) else ""))
     F = np.ascontiguousarray(F, dtype=np.int64)
     if F.size and (F.min() < 0 or F.max() >= V.shape[0]):
         raise MeshError(

@@ -404,3 +404,18 @@ def test_projected_area_of_flat_tilted_and_folded_sheets():
         projected_area(V, F, axis=(0, 0, 0))
     with pytest.raises(MeshError, match="pixels"):
         projected_area(V, F, pixels=4)
+
+
+def test_faces_given_as_whole_number_floats_are_indices_as_everywhere_else():
+    # mesh_metrics and self_intersecting_faces refused them ("got dtype float64"), while
+    # check_mesh and Simulation.from_arrays took them
+    from cabbage.errors import MeshError
+    from cabbage.intersect import self_intersecting_faces
+    from cabbage.mesh.shapes import make_shape
+
+    V, F = make_shape("annulus", seed=1)
+    assert mesh_metrics(V, F.astype(np.float64)) == mesh_metrics(V, F)
+    assert not self_intersecting_faces(V, F.astype(np.float32)).any()
+    for bad in (F + 0.5, np.where(F == 0, np.nan, F)):
+        with pytest.raises(MeshError, match="fractional or non-finite"):
+            mesh_metrics(V, bad)
