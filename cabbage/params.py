@@ -16,6 +16,8 @@ import textwrap
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import numpy as np
+
 from cabbage.errors import ParameterError
 
 SOURCE_MODES = ("boundary", "picked", "both")
@@ -408,6 +410,15 @@ def unknown_parameter(name: str, where: str = "") -> str:
     hint = (f" (did you mean {' or '.join(repr(c) for c in close)}?)" if close else "")
     return (f"unknown parameter {name!r}{where}{hint}; allowed: "
             f"{', '.join(Params.names())}")
+
+
+def is_whole(value: Any) -> bool:
+    """A Python or numpy number, not a bool, with a whole value: 3, np.int64(3), 3.0; not 2.5,
+    nan or inf (vertex ids, steps and limits given from Python)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(
+            value, (int, float, np.integer, np.floating)):
+        return False
+    return isinstance(value, (int, np.integer)) or (math.isfinite(value) and int(value) == value)
 
 
 def coerce(name: str, value: Any) -> Any:

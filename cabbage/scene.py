@@ -42,7 +42,7 @@ import tomli_w
 
 from cabbage.atomic import atomic_write_text
 from cabbage.errors import MeshError, ParameterError
-from cabbage.params import Params
+from cabbage.params import Params, is_whole
 
 SCENE_KEYS = ("shape", "shape_seed", "vertices", "mesh", "mesh_sha256", "max_vertices",
               "max_steps")
@@ -330,15 +330,6 @@ def _is_int(x: Any) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _is_whole(x: Any) -> bool:
-    """A whole number, not a bool: 3, np.int64(3), 3.0 (an event scheduled from Python)."""
-    if isinstance(x, (bool, np.bool_)):
-        return False
-    if isinstance(x, (int, np.integer)):
-        return True
-    return isinstance(x, (float, np.floating)) and math.isfinite(x) and float(x).is_integer()
-
-
 def _opt_int(d: dict[str, Any], key: str, low: int) -> int | None:
     if key not in d:
         return None
@@ -365,7 +356,7 @@ def check_event(e: Any) -> dict[str, Any]:
             f"unknown key {bad[0]!r} in [[schedule]]; allowed: {', '.join(EVENT_KEYS)}"
         )
     step = e.get("step")
-    if not _is_whole(step) or step < 0:
+    if not is_whole(step) or step < 0:
         raise ParameterError(f"[[schedule]] step must be a whole number >= 0, got {step!r}")
     out: dict[str, Any] = {"step": int(step)}
     if "set" in e:
@@ -378,7 +369,7 @@ def check_event(e: Any) -> dict[str, Any]:
             ids = e[key]
             # (from Python: a tuple or an array of ids, numpy ids, as pick() takes them)
             ids = ids.tolist() if isinstance(ids, np.ndarray) else ids
-            if not isinstance(ids, (list, tuple)) or not all(_is_whole(i) for i in ids):
+            if not isinstance(ids, (list, tuple)) or not all(is_whole(i) for i in ids):
                 raise ParameterError(f"[[schedule]] {key} must be a list of vertex ids")
             out[key] = [int(i) for i in ids]
     return out

@@ -52,7 +52,7 @@ from cabbage.mesh.surface import (
     boundary_edges_from_corners,
     edges_from_corners,
 )
-from cabbage.params import Params
+from cabbage.params import Params, is_whole
 from cabbage.smoothing import smooth
 
 log = logging.getLogger("cabbage.simulation")
@@ -463,7 +463,7 @@ class Simulation:
             self._params = params
 
     def _slot(self, vertex_id: int) -> int:
-        if not _is_whole(vertex_id):  # pick("a") raised int()'s ValueError, pick(True) took 1
+        if not is_whole(vertex_id):  # pick("a") raised int()'s ValueError, pick(True) took 1
             raise ParameterError(f"a vertex id is a whole number, got {vertex_id!r}")
         slot = self.mesh.index_of_id(int(vertex_id))
         if slot < 0:
@@ -1320,7 +1320,7 @@ def _vertex_ids(picked: Any) -> list[int]:
             values = [picked]
     out = []
     for v in values:
-        if not _is_whole(v):
+        if not is_whole(v):
             raise ParameterError(f"picked must be vertex ids (whole numbers), got {v!r}")
         out.append(int(v))
     return out
@@ -1332,19 +1332,13 @@ def _is_number(value: Any) -> bool:
         value, (int, float, np.integer, np.floating))
 
 
-def _is_whole(value: Any) -> bool:
-    """A number (not a bool) with a whole value: 3, np.int64(3), 3.0; not 2.5, nan or inf."""
-    return _is_number(value) and (isinstance(value, (int, np.integer))
-                                  or (math.isfinite(value) and int(value) == value))
-
-
 def _whole(name: str, value: Any, low: int) -> int | None:
     """``value`` (None, or a whole number of at least ``low``) as an int; ParameterError else."""
     if value is None:
         return None
     if not _is_number(value):
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value!r}")
-    if not _is_whole(value) or value < low:
+    if not is_whole(value) or value < low:
         raise ParameterError(f"{name} must be a whole number of at least {low}, got {value}")
     return int(value)
 

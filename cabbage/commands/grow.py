@@ -107,8 +107,8 @@ def _check_precision(sim, out: Path, given: str) -> None:
             raise ParameterError(f"--out '{given}': {problem}")
 
 
-def _check_save_scene(path: str | None, option: str = "--save-scene",
-                      suffix: str = ".toml", what: str = "a scene file") -> None:
+def _check_output_file(path: str | None, option: str = "--save-scene",
+                       suffix: str = ".toml", what: str = "a scene file") -> None:
     if path is None:
         return
     target = Path(path)
@@ -182,8 +182,8 @@ def run(args: argparse.Namespace) -> int:
     from cabbage.simulation import FIRST_REFINEMENT
 
     out = _check_out(args.out)
-    _check_save_scene(args.save_scene)
-    _check_save_scene(args.summary, "--summary", ".json", "a summary")
+    _check_output_file(args.save_scene)
+    _check_output_file(args.summary, "--summary", ".json", "a summary")
     sim, max_vertices, max_steps = build_simulation(args)
     source = sim.origin.mesh_path() if sim.origin is not None else None
     if source is not None and os.path.realpath(source) == os.path.realpath(out):
@@ -290,9 +290,8 @@ def run(args: argparse.Namespace) -> int:
     if message:
         print(f"cabbage grow: {message}; wrote the last good state to {out}", file=sys.stderr)
     if args.summary or not args.quiet:  # (the metrics' exact check costs time on big meshes)
-        record = run_record(args, sim, seconds, out, run_status, message, max_vertices,
-                            max_steps)
-        record["written"] = written_note or f"wrote {record['out']}"
+        record = run_record(args, sim, seconds, out, run_status, message, written_note,
+                            max_vertices, max_steps)
         if args.summary:
             import json
 
@@ -305,12 +304,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def run_record(args: argparse.Namespace, sim, seconds: float, out: Path, status: int,
-               message: str, max_vertices: int | None, max_steps: int | None) -> dict:
+               message: str, written: str, max_vertices: int | None,
+               max_steps: int | None) -> dict:
     """What the run did, as plain JSON data (``--summary``; the printed summary reads it).
 
     ``ended`` is how the growth ended (``done``, ``failed``, ``interrupted``; ``message``
     says why), ``params`` the parameters in effect at its end and ``params_at_start`` those
-    it started with (a scene's schedule may change them in between).
+    it started with (a scene's schedule may change them in between), and ``written`` where
+    the mesh went (the argument: a fallback's note, or empty when it went to ``out``).
     """
     from cabbage import __version__
     from cabbage.evaluate import code_version
@@ -327,6 +328,7 @@ def run_record(args: argparse.Namespace, sim, seconds: float, out: Path, status:
              {"init": args.init, "seed": args.seed, "vertices": args.vertices})
     return {
         "out": os.path.abspath(out), "ended": ended, "message": message,
+        "written": written or f"wrote {os.path.abspath(out)}",
         "reached_max_vertices": None if max_vertices is None else sim.n_vertices >= max_vertices,
         "max_vertices": max_vertices, "max_steps": max_steps, "steps": sim.step_count,
         "seconds": seconds, "stage_seconds": stage, "start": start,
